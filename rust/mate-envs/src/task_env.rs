@@ -1,0 +1,4 @@
+//! Task env (STUB).
+/// Stub.
+#[derive(Debug)]
+pub struct TaskEnv {}

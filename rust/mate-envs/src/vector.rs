@@ -1,0 +1,7 @@
+//! Vector env (STUB).
+/// Stub.
+#[derive(Debug)]
+pub struct VecEnv {}
+/// Stub.
+#[derive(Debug)]
+pub enum AutoReset {}
