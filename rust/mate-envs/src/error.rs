@@ -17,8 +17,10 @@ pub enum EnvError {
         valid: Vec<String>,
     },
     /// An action index outside `0..n_actions`.
-    #[error("invalid action {action} for agent {agent}: valid actions are 0..={max}", max = n_actions.saturating_sub(1))]
+    #[error("invalid action {action} for agent {agent}{in_env}: valid actions are 0..={max}", max = n_actions.saturating_sub(1), in_env = env.map(|e| format!(" of env {e}")).unwrap_or_default())]
     InvalidAction {
+        /// Env index within a vector env (None for a single env).
+        env: Option<usize>,
         /// Agent index (and env index for vector envs, folded in by the caller).
         agent: usize,
         /// The offending value.

@@ -1,0 +1,62 @@
+# MATE-RL developer commands. `make help` lists them. The README's two commands are
+# `make demo` (main job) and `make test` (every test); both set everything up on a fresh machine.
+
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+export VIRTUAL_ENV := $(abspath $(VENV))
+DEPS_STAMP := $(VENV)/.deps-installed
+BUILD_STAMP := $(VENV)/.core-built
+RUST_SOURCES := $(shell find rust -name '*.rs' -o -name Cargo.toml) Cargo.toml Cargo.lock pyproject.toml
+
+.DEFAULT_GOAL := help
+.PHONY: help setup build demo test test-rust test-python lint fmt bench clean
+
+help: ## list the targets
+	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk -F':.*?## ' '{printf "  make %-12s %s\n", $$1, $$2}'
+
+$(DEPS_STAMP): requirements/dev.txt requirements/reference.txt
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements/dev.txt
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements/reference.txt || echo "warning: reference envs not installed; differential tests will skip"
+	touch $@
+
+$(BUILD_STAMP): $(DEPS_STAMP) $(RUST_SOURCES)
+	$(VENV)/bin/maturin develop --release -q
+	touch $@
+
+setup: $(BUILD_STAMP) ## create .venv, install pinned Python deps, build the Rust extension
+
+build: $(BUILD_STAMP) ## (re)build the Rust extension into .venv
+
+demo: setup ## the main job: random play on rware-tiny-2ag, returns, steps/s, out/demo.gif
+	$(VENV)/bin/mate demo
+
+test: setup lint test-rust test-python ## every test: lints, Rust unit/golden/property tests, Python tests, stub check
+
+test-rust: ## Rust tests (golden replays, rules, properties)
+	cargo test --workspace --exclude mate-py --quiet
+
+test-python: setup ## Python tests and the stub check
+	$(PY) -m pytest
+	$(PY) -m mypy.stubtest mate._core --ignore-missing-stub
+
+lint: setup ## rustfmt, clippy -D warnings, ruff
+	cargo fmt --all --check
+	cargo clippy --workspace --all-targets --quiet -- -D warnings
+	$(VENV)/bin/ruff check python tests
+	$(VENV)/bin/ruff format --check python tests
+
+fmt: setup ## format Rust and Python
+	cargo fmt --all
+	$(VENV)/bin/ruff format python tests
+	$(VENV)/bin/ruff check --fix python tests
+
+bench: setup ## environment benchmark vs the PyPI reference envs (prints figures)
+	cargo run --release -q -p mate-envs --example bench
+	$(PY) benchmarks/bench_envs.py
+
+clean: ## remove build outputs and the venv
+	cargo clean
+	rm -rf $(VENV) python/mate/_core*.so out

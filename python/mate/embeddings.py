@@ -1,0 +1,335 @@
+"""Multi-agent task embeddings (MATE): Ind-MATE, Cen-MATE and Mix-MATE.
+
+Each variant is a variational encoder-decoder trained to reconstruct the joint next observation and
+every agent's reward (paper eq. 2). Policies and critics receive the distribution parameters
+`[μ, log σ²]` (2d numbers) with gradients stopped, so no RL gradient reaches the encoders.
+
+- `IndMate`: one encoder per agent on its own transitions; the shared decoder decodes every
+  agent's sample separately.
+- `CenMate`: one encoder on the joint transition; its embedding is given to every agent.
+- `MixMate`: per-agent encoders; the decoder is fed the mixture `Σ_i w_i(o) q_i` with weights from
+  a mixing network on the joint observation.
+
+`EmbeddingRollout` produces the embedding used at every acting step and implements the two ways of
+aligning embeddings with the trajectory (`paper`: trajectory up to t−1 with a carried GRU state;
+`reference`: the released code's alignment and non-carried state, spec §2.3, §2.5).
+
+Mix-MATE mixer training (`mixer_training = "expected_loss"`): the reconstruction loss is replaced by
+its exact expectation over the mixture component, `E_{k~w(o)}[ℓ(z^k)] = Σ_k w_k(o) ℓ(z^k)`, with
+`z^k` the reparameterised sample of agent k. Ancestral sampling (draw k, decode z^k) is an unbiased
+one-sample estimate of the same quantity, so encoders and decoder receive the same expected gradient
+as in the released code, but the sum is differentiable in `w`: the mixer receives the exact gradient
+`∂/∂w_k = ℓ(z^k)` and learns to weight agents whose embedding reconstructs the task best. It has
+no variance from the discrete draw (unlike REINFORCE) and costs N decoder passes instead of one.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from mate.config import MateConfig, ProfileConfig, TrainingError
+from mate.networks import MixingNetwork, TaskDecoder, VaeEncoders
+
+
+def gaussian_kl(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    """KL(N(μ, σ²) || N(0, I)) summed over the last (latent) axis."""
+    return -0.5 * (1.0 + logvar - mu.pow(2) - logvar.exp()).sum(-1)
+
+
+def reduce_kl(kl: torch.Tensor, reduction: str) -> torch.Tensor:
+    """kl  # (encoders, samples). `mean`: average over samples and encoders; `sum`: sum of all."""
+    if reduction == "sum":
+        return kl.sum()
+    return kl.mean()
+
+
+def sample_mixture_component(weights: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """One component index per row of `weights  # (samples, components)` ~ Categorical(w)."""
+    return torch.multinomial(weights, 1, generator=generator).squeeze(-1)
+
+
+class TaskEmbedding(nn.Module):
+    """Common parts of the three MATE variants: encoders, decoder, optimiser, loss, freezing."""
+
+    variant = "base"
+
+    def __init__(self, n_agents: int, obs_dim: int, n_actions: int, cfg: MateConfig, profile: ProfileConfig):
+        super().__init__()
+        self.n_agents, self.obs_dim, self.n_actions = n_agents, obs_dim, n_actions
+        self.cfg, self.profile = cfg, profile
+        self.latent_dim = cfg.latent_dim
+        self.emb_dim = 2 * cfg.latent_dim
+        self.encoders = VaeEncoders(self.n_encoders, self.encoder_input_dim, cfg.latent_dim, cfg.encoder_hidden)
+        self.decoder = TaskDecoder(cfg.latent_dim, n_agents * obs_dim, n_agents * n_actions, n_agents, cfg.decoder_hidden)
+        self.frozen = False
+        self.optimiser: torch.optim.Optimizer | None = None
+
+    def make_optimiser(self) -> None:
+        """Adam over all MATE parameters (encoders, decoder and, for Mix, the mixer)."""
+        self.optimiser = torch.optim.Adam(self.parameters(), lr=self.cfg.lr, eps=self.profile.adam_eps, foreach=True)
+
+    # -- sizes ------------------------------------------------------------------------------
+    @property
+    def n_encoders(self) -> int:
+        return self.n_agents
+
+    @property
+    def encoder_input_dim(self) -> int:
+        return self.obs_dim + self.n_actions + 1
+
+    def initial_hidden(self, batch: int) -> torch.Tensor:
+        return torch.zeros(self.n_encoders, batch, self.cfg.encoder_hidden)
+
+    # -- encoding ---------------------------------------------------------------------------
+    def encoder_inputs(self, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor) -> torch.Tensor:
+        """obs  # (B, N, D), actions  # (B, N) int, rewards  # (B, N) → (N, B, D + K + 1)."""
+        onehot = F.one_hot(actions.long(), self.n_actions).to(obs.dtype)
+        return torch.cat([obs, onehot, rewards.unsqueeze(-1)], dim=-1).transpose(0, 1)
+
+    def encode(
+        self, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, hidden: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One encoder step on a transition → μ, log σ²  # (encoders, B, d), new hidden."""
+        return self.encoders(self.encoder_inputs(obs, actions, rewards), hidden)
+
+    def agent_embedding(self, mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+        """The `[μ, log σ²]` each agent's policy and critic receive → (B, N, 2d), detached."""
+        return torch.cat([mu, logvar], dim=-1).transpose(0, 1).detach()
+
+    @torch.no_grad()
+    def embed(self, obs, actions, rewards, hidden) -> tuple[torch.Tensor, torch.Tensor]:
+        """Acting-time encoding under no_grad → (agent embeddings (B, N, 2d), new hidden)."""
+        mu, logvar, h = self.encode(obs, actions, rewards, hidden)
+        return self.agent_embedding(mu, logvar), h
+
+    def prior_embedding(self, batch: int) -> torch.Tensor:
+        """`[μ = 0, log σ² = 0]` for every agent: the embedding before any transition is seen."""
+        return torch.zeros(batch, self.n_agents, self.emb_dim)
+
+    # -- loss -------------------------------------------------------------------------------
+    def reconstruction(self, z: torch.Tensor, obs: torch.Tensor, actions: torch.Tensor, next_obs: torch.Tensor, rewards: torch.Tensor):
+        """Per-sample squared errors of decoding z  # (encoders, M, d) → obs, rew  # (encoders, M)."""
+        m = obs.shape[0]
+        joint_obs = obs.reshape(m, -1)
+        joint_act = F.one_hot(actions.long(), self.n_actions).to(obs.dtype).reshape(m, -1)
+        e = z.shape[0]
+        pred_obs, pred_rew = self.decoder(z, joint_obs.expand(e, m, -1), joint_act.expand(e, m, -1))
+        obs_err = (pred_obs - next_obs.reshape(m, -1)).pow(2).mean(-1)
+        rew_err = (pred_rew - rewards).pow(2).mean(-1)
+        return obs_err, rew_err
+
+    def decoder_losses(self, z, obs, actions, next_obs, rewards) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean reconstruction losses (Ind/Cen: every encoder's sample decoded separately)."""
+        obs_err, rew_err = self.reconstruction(z, obs, actions, next_obs, rewards)
+        return obs_err.mean(), rew_err.mean()
+
+    def loss(
+        self,
+        obs: torch.Tensor,  # (M, N, D)
+        actions: torch.Tensor,  # (M, N)
+        rewards: torch.Tensor,  # (M, N) raw rewards
+        next_obs: torch.Tensor,  # (M, N, D)
+        hidden: torch.Tensor,  # (encoders, M, H) encoder state before the transition
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """MATE loss `obs + rew + β KL` on valid transitions."""
+        mu, logvar, _ = self.encode(obs, actions, rewards, hidden)
+        z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar)
+        obs_loss, rew_loss = self.decoder_losses(z, obs, actions, next_obs, rewards)
+        kl = reduce_kl(gaussian_kl(mu, logvar), self.profile.kl_reduction)
+        total = self.cfg.obs_loss_coef * obs_loss + self.cfg.rew_loss_coef * rew_loss + self.cfg.kl_coef * kl
+        return total, {"mate/obs_loss": obs_loss, "mate/rew_loss": rew_loss, "mate/kl_loss": kl, "mate/loss": total}
+
+    def update(self, obs, actions, rewards, next_obs, hidden, valid: torch.Tensor) -> dict[str, float]:
+        """One MATE optimiser step on the transitions where `valid  # (T, E)` is true.
+
+        All inputs are (T, E, ...) rollout tensors; hidden is (T, encoders, E, H).
+        """
+        if self.frozen:
+            return {}
+        if self.optimiser is None:
+            self.make_optimiser()
+        assert self.optimiser is not None
+        idx = valid.reshape(-1).nonzero().squeeze(-1)
+        if idx.numel() == 0:
+            return {}
+        flat = lambda x: x.reshape(-1, *x.shape[2:])[idx]  # noqa: E731
+        h = hidden.transpose(1, 2).reshape(-1, self.n_encoders, hidden.shape[-1])[idx].transpose(0, 1)
+        total, metrics = self.loss(flat(obs), flat(actions), flat(rewards), flat(next_obs), h.contiguous())
+        if not torch.isfinite(total):
+            raise FloatingPointError(f"non-finite MATE loss {total.item()}")
+        self.optimiser.zero_grad(set_to_none=True)
+        total.backward()
+        nn.utils.clip_grad_norm_(self.parameters(), self.cfg.max_grad_norm)
+        self.optimiser.step()
+        return {k: v.item() for k, v in metrics.items()}
+
+    def freeze(self) -> None:
+        """Encoders, decoder and mixer stop learning; the encoders still produce embeddings."""
+        self.frozen = True
+        for p in self.parameters():
+            p.requires_grad_(False)
+
+
+class IndMate(TaskEmbedding):
+    """Independent MATE: one encoder per agent on its own trajectory; shared joint decoder."""
+
+    variant = "ind-mate"
+
+
+class CenMate(TaskEmbedding):
+    """Centralised MATE: one encoder on the joint trajectory; the embedding is shared by all."""
+
+    variant = "cen-mate"
+
+    @property
+    def n_encoders(self) -> int:
+        return 1
+
+    @property
+    def encoder_input_dim(self) -> int:
+        return self.n_agents * (self.obs_dim + self.n_actions + 1)
+
+    def encoder_inputs(self, obs, actions, rewards):
+        b = obs.shape[0]
+        onehot = F.one_hot(actions.long(), self.n_actions).to(obs.dtype)
+        x = torch.cat([obs.reshape(b, -1), onehot.reshape(b, -1), rewards], dim=-1)
+        return x.unsqueeze(0)
+
+    def agent_embedding(self, mu, logvar):
+        e = torch.cat([mu, logvar], dim=-1)[0]  # (B, 2d)
+        return e.unsqueeze(1).expand(-1, self.n_agents, -1).detach().contiguous()
+
+
+class MixMate(TaskEmbedding):
+    """Mixed MATE: per-agent encoders; the decoder sees a sample of the mixture Σ_i w_i(o) q_i."""
+
+    variant = "mix-mate"
+
+    def __init__(self, n_agents, obs_dim, n_actions, cfg: MateConfig, profile: ProfileConfig):
+        super().__init__(n_agents, obs_dim, n_actions, cfg, profile)
+        self.mixer = MixingNetwork(n_agents * obs_dim, n_agents, cfg.mixer_hidden)
+
+    def mixing_weights(self, obs: torch.Tensor) -> torch.Tensor:
+        """obs  # (B, N, D) → w  # (B, N), one weight per agent's embedding."""
+        return self.mixer(obs.reshape(obs.shape[0], -1))
+
+    def decoder_losses(self, z, obs, actions, next_obs, rewards):
+        if self.profile.mixer_training == "expected_loss":
+            w = self.mixing_weights(obs)  # (M, N)
+            obs_err, rew_err = self.reconstruction(z, obs, actions, next_obs, rewards)  # (N, M)
+            return (w.t() * obs_err).sum(0).mean(), (w.t() * rew_err).sum(0).mean()
+        with torch.no_grad():
+            w = self.mixing_weights(obs)
+        k = sample_mixture_component(w)  # (M,)
+        z_k = z.transpose(0, 1)[torch.arange(z.shape[1]), k]  # (M, d)
+        obs_err, rew_err = self.reconstruction(z_k.unsqueeze(0), obs, actions, next_obs, rewards)
+        return obs_err.mean(), rew_err.mean()
+
+
+MATE_VARIANTS: dict[str, type[TaskEmbedding]] = {"ind-mate": IndMate, "cen-mate": CenMate, "mix-mate": MixMate}
+
+
+def make_mate(algorithm: str, n_agents: int, obs_dim: int, n_actions: int, cfg: MateConfig, profile: ProfileConfig) -> TaskEmbedding:
+    if algorithm not in MATE_VARIANTS:
+        raise TrainingError(f"unknown MATE variant {algorithm!r}; valid: {', '.join(MATE_VARIANTS)}")
+    mate = MATE_VARIANTS[algorithm](n_agents, obs_dim, n_actions, cfg, profile)
+    mate.make_optimiser()
+    return mate
+
+
+class EmbeddingRollout:
+    """The task embedding used at every acting step, for one vector of envs.
+
+    Usage per step t: `emb, h = before_act(obs_t, t)`, act with `emb`, step the env, then
+    `after_step(obs_t, a_t, r_t, done_t)`. `h` is the encoder state that precedes transition t,
+    stored for the MATE update.
+
+    `paper` (`encoder_state="carried"`, `embedding_alignment="previous_transition"`): after each
+    step the encoder consumes transition t with the carried GRU state, giving the embedding for
+    `o_{t+1}`. Where the episode ended, the state is reset to zeros and the embedding to the prior.
+    `after_step` also returns the pre-reset embedding, which belongs to `final_obs`.
+
+    `reference`: the released code (spec §2.3, §2.5). Before acting at batch step n the encoder
+    consumes the previous transition; at n = 0 its observation slot holds `o_n` itself. Ind/Mix
+    always start from a zero state; Cen starts from the previous encode's state at n = 0 only (and
+    at every step in evaluation). In evaluation, the released loop encodes after each step instead.
+    """
+
+    def __init__(self, mate: TaskEmbedding | None, num_envs: int, n_agents: int, obs_dim: int, profile: ProfileConfig, evaluation: bool = False):
+        self.mate, self.profile, self.evaluation = mate, profile, evaluation
+        self.num_envs, self.n_agents = num_envs, n_agents
+        self.emb_dim = mate.emb_dim if mate is not None else 0
+        self.reference = profile.embedding_alignment == "reference"
+        self.carried = profile.encoder_state == "carried"
+        # In evaluation the released loop encodes after each step (like the paper mode).
+        self.encode_after_step = not self.reference or evaluation
+        self.state: dict[str, torch.Tensor] = {}
+        self.reset()
+
+    def reset(self) -> None:
+        e, n = self.num_envs, self.n_agents
+        self.state = {"emb": torch.zeros(e, n, self.emb_dim)}
+        if self.mate is not None:
+            self.state["hidden"] = self.mate.initial_hidden(e)
+            self.state["prev_obs"] = torch.zeros(e, n, self.mate.obs_dim)
+            self.state["prev_act"] = torch.zeros(e, n, dtype=torch.long)
+            self.state["prev_rew"] = torch.zeros(e, n)
+
+    def _hidden_in(self, step: int) -> torch.Tensor:
+        assert self.mate is not None
+        h = self.state["hidden"]
+        if self.carried:
+            return h
+        # reference: only Cen carries a state, at batch-first steps (always in evaluation)
+        if isinstance(self.mate, CenMate) and (step == 0 or self.evaluation):
+            return h
+        return torch.zeros_like(h)
+
+    def before_act(self, obs: torch.Tensor, step: int) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The embedding to act with at batch step `step`, and the encoder state for the update."""
+        if self.mate is None:
+            return self.state["emb"], None
+        h_in = self._hidden_in(step)
+        if self.encode_after_step:
+            return self.state["emb"], h_in
+        obs_slot = obs if step == 0 else self.state["prev_obs"]
+        emb, h_new = self.mate.embed(obs_slot, self.state["prev_act"], self.state["prev_rew"], h_in)
+        self.state["emb"] = emb
+        self.state["hidden"] = h_new if isinstance(self.mate, CenMate) else torch.zeros_like(h_new)
+        return emb, h_in
+
+    def after_step(self, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, done: torch.Tensor) -> torch.Tensor | None:
+        """Consume transition t. Returns (paper) the embedding of the trajectory including it."""
+        if self.mate is None:
+            return None
+        done_b = done.bool()
+        final_emb = None
+        if self.encode_after_step:
+            h_in = self._hidden_in(1)
+            emb, h_new = self.mate.embed(obs, actions, rewards, h_in)
+            final_emb = emb
+            if not self.reference:
+                emb = torch.where(done_b[:, None, None], torch.zeros_like(emb), emb)
+            if not self.carried and not isinstance(self.mate, CenMate):
+                h_new = torch.zeros_like(h_new)
+            self.state["emb"] = emb
+            self.state["hidden"] = h_new
+        self.state["prev_obs"] = obs.clone()
+        self.state["prev_act"] = actions.clone()
+        self.state["prev_rew"] = rewards.clone()
+        self.state["hidden"] = torch.where(done_b[None, :, None], torch.zeros_like(self.state["hidden"]), self.state["hidden"])
+        return final_emb
+
+    def bootstrap_embedding(self) -> torch.Tensor:
+        """Embedding for the bootstrap observation o_T: its own (paper) or e_{T−1} (reference)."""
+        return self.state["emb"]
+
+    def state_dict(self) -> dict[str, Any]:
+        return {k: v.clone() for k, v in self.state.items()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.state = {k: v.clone() for k, v in state.items()}

@@ -1,0 +1,305 @@
+"""Python adapters over the Rust environments: PettingZoo ``ParallelEnv`` and a vector env.
+
+No game rules live here: every rule, task definition and observation comes from ``mate._core``
+(the ``mate-envs`` crate). This module only reshapes: dicts keyed by agent name for PettingZoo,
+and preallocated numpy buffers for the batched :class:`VecEnv`.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from os import PathLike
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from mate import _core
+from mate.errors import ConfigError, InvalidActionError
+
+__all__ = [
+    "TaskInfo",
+    "list_tasks",
+    "task_info",
+    "register_task_file",
+    "register_tasks",
+    "make",
+    "MateParallelEnv",
+    "VecEnv",
+    "save_gif",
+]
+
+
+@dataclass(frozen=True)
+class TaskInfo:
+    """What a registered task is: its sizes and its variants."""
+
+    id: str
+    """Stable task id, e.g. ``rware-tiny-2ag``."""
+    family: str
+    """``rware``, ``lbf``, ``bpush`` or ``mpe``."""
+    description: str
+    """One line for people."""
+    n_agents: int
+    """Number of agents N."""
+    obs_dim: int
+    """Observation length D per agent."""
+    n_actions: int
+    """Discrete actions per agent."""
+    episode_limit: int
+    """Maximum steps per episode."""
+    variants: tuple[str, ...]
+    """Variant labels in index order (layouts, column heights...)."""
+    variant_configs: tuple[dict[str, Any], ...]
+    """The full environment configuration of each variant."""
+    source: str
+    """``builtin`` or the task file it came from."""
+    obs_low: float
+    """Lower bound of every observation value."""
+    obs_high: float
+    """Upper bound of every observation value."""
+
+    @property
+    def n_variants(self) -> int:
+        """Number of variants."""
+        return len(self.variants)
+
+    @classmethod
+    def _from_core(cls, d: dict[str, Any]) -> TaskInfo:
+        return cls(
+            id=d["id"],
+            family=d["family"],
+            description=d["description"],
+            n_agents=d["n_agents"],
+            obs_dim=d["obs_dim"],
+            n_actions=d["n_actions"],
+            episode_limit=d["episode_limit"],
+            variants=tuple(d["variants"]),
+            variant_configs=tuple(d["variant_configs"]),
+            source=d["source"],
+            obs_low=d["obs_low"],
+            obs_high=d["obs_high"],
+        )
+
+
+def list_tasks() -> list[TaskInfo]:
+    """Every registered task (built-in and from task files), sorted by id."""
+    return [TaskInfo._from_core(d) for d in _core.list_tasks()]
+
+
+def task_info(task_id: str) -> TaskInfo:
+    """One task; raises :class:`~mate.errors.UnknownTaskError` listing the valid ids."""
+    return TaskInfo._from_core(_core.task_info(task_id))
+
+
+def register_task_file(path: str | PathLike[str]) -> list[str]:
+    """Register the tasks of a ``.toml`` or ``.json`` task file (all or none); returns their ids."""
+    return _core.register_task_file(str(path))
+
+
+def register_tasks(text: str, format: str = "toml") -> list[str]:  # noqa: A002
+    """Register tasks from task-file text (``format`` is ``"toml"`` or ``"json"``)."""
+    return _core.register_tasks(text, format)
+
+
+def save_gif(path: str | PathLike[str], frames: list[np.ndarray], delay_cs: int = 10) -> None:
+    """Write (H, W, 3) uint8 frames as a looping GIF (encoded in Rust)."""
+    _core.save_gif(str(path), [np.ascontiguousarray(f, dtype=np.uint8) for f in frames], delay_cs)
+
+
+def make(task_id: str, seed: int | None = None, render_mode: str | None = None, variant: int | None = None) -> MateParallelEnv:
+    """A PettingZoo ``ParallelEnv`` for ``task_id``.
+
+    ``seed`` fixes the instance's generator (``reset(seed=...)`` re-seeds it); ``variant`` pins
+    every episode to one variant instead of drawing one uniformly; ``render_mode`` is
+    ``"rgb_array"``, ``"ansi"`` or None.
+    """
+    return MateParallelEnv(task_id, seed=seed, render_mode=render_mode, variant=variant)
+
+
+class MateParallelEnv(ParallelEnv):  # type: ignore[misc]
+    """A task as a PettingZoo parallel environment with Gymnasium spaces.
+
+    Agents are named ``agent_0 .. agent_{N-1}``. Rewards are the reference's (float). When an
+    episode ends (terminated or truncated), ``agents`` becomes empty until ``reset``.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "ansi"], "name": "mate_v0", "is_parallelizable": True}
+
+    def __init__(self, task_id: str, seed: int | None = None, render_mode: str | None = None, variant: int | None = None):
+        if render_mode not in (None, "rgb_array", "ansi"):
+            raise ConfigError(f"render_mode {render_mode!r} is not supported; use 'rgb_array', 'ansi' or None")
+        self.info = task_info(task_id)
+        self.task_id = task_id
+        self.render_mode = render_mode
+        self._env = _core.Env(task_id, seed, variant)
+        self.possible_agents = [f"agent_{i}" for i in range(self.info.n_agents)]
+        self.agents: list[str] = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        box = spaces.Box(self.info.obs_low, self.info.obs_high, shape=(self.info.obs_dim,), dtype=np.float32)
+        self.observation_spaces = {a: box for a in self.possible_agents}
+        self.action_spaces = {a: spaces.Discrete(self.info.n_actions) for a in self.possible_agents}
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Discrete:
+        return self.action_spaces[agent]
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        obs = self._env.reset(seed)
+        self.agents = list(self.possible_agents)
+        info = {"variant": self._env.variant}
+        return {a: obs[i] for i, a in enumerate(self.agents)}, {a: dict(info) for a in self.agents}
+
+    def step(self, actions: dict[str, Any]) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]]:
+        missing = [a for a in self.agents if a not in actions]
+        unknown = [a for a in actions if a not in self._index]
+        if missing or unknown:
+            raise InvalidActionError(f"actions must have one entry per live agent {self.agents}; missing {missing}, unknown {unknown}")
+        joint = np.empty(self.info.n_agents, dtype=np.int64)
+        for a, v in actions.items():
+            arr = np.asarray(v)
+            if arr.shape != () or not np.issubdtype(arr.dtype, np.integer):
+                raise InvalidActionError(f"action of {a} must be one integer, got {v!r}")
+            joint[self._index[a]] = int(arr)
+        obs, rewards, terminated, truncated = self._env.step(joint)
+        agents = self.agents
+        info = {"variant": self._env.variant}
+        out = (
+            {a: obs[i] for i, a in enumerate(agents)},
+            {a: float(rewards[i]) for i, a in enumerate(agents)},
+            {a: bool(terminated) for a in agents},
+            {a: bool(truncated) for a in agents},
+            {a: dict(info) for a in agents},
+        )
+        if terminated or truncated:
+            self.agents = []
+        return out
+
+    def render(self) -> np.ndarray | str | None:
+        if self.render_mode == "rgb_array":
+            return self._env.render_rgb()
+        if self.render_mode == "ansi":
+            return self._env.render_text()
+        return None
+
+    def state(self) -> np.ndarray:
+        """The global state for centralised critics: all agents' observations concatenated."""
+        return np.asarray(self._env.obs()).reshape(-1)
+
+    def get_state(self) -> dict[str, Any]:
+        """Everything needed to continue exactly (task, variant, generator, env state)."""
+        return self._env.get_state()
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`get_state` output; raises StateError and changes nothing if invalid."""
+        self._env.set_state(state)
+        phase = state.get("phase")
+        self.agents = list(self.possible_agents) if phase == "running" else []
+
+    def close(self) -> None:
+        self._env.close()
+        self.agents = []
+
+
+class VecEnv:
+    """``num_envs`` instances of one task, stepped in one native call.
+
+    Buffers are allocated once and written in place by Rust with the GIL released:
+    ``obs`` (E, N, D) float32, ``rewards`` (E, N) float32, ``terminated`` / ``truncated`` (E,)
+    bool, ``final_obs`` (E, N, D) float32. :meth:`step` returns these same arrays, so copy what you
+    keep across steps.
+
+    Autoreset (on by default): an env whose episode ends is reset inside the step. Its ``obs`` row
+    is then the first observation of the next episode and its ``final_obs`` row the last
+    observation of the episode that ended (bootstrap truncated episodes from it). With
+    ``autoreset=False`` ended envs must be reset with :meth:`reset_env` before stepping again.
+    Instance ``i`` draws from stream ``i`` of ``seed``: the same seed gives the same rollouts.
+    """
+
+    def __init__(self, task_id: str, num_envs: int, seed: int = 0, autoreset: bool = True):
+        if num_envs < 1:
+            raise ConfigError(f"num_envs must be at least 1, got {num_envs}")
+        self._core = _core.VecEnv(task_id, num_envs, seed, autoreset)
+        self.task_id = task_id
+        self.info = task_info(task_id)
+        self.num_envs = num_envs
+        self.n_agents = self.info.n_agents
+        self.obs_dim = self.info.obs_dim
+        self.n_actions = self.info.n_actions
+        self.episode_limit = self.info.episode_limit
+        self.autoreset = autoreset
+        e, n, d = num_envs, self.n_agents, self.obs_dim
+        self.obs = np.zeros((e, n, d), dtype=np.float32)
+        self.final_obs = np.zeros((e, n, d), dtype=np.float32)
+        self.rewards = np.zeros((e, n), dtype=np.float32)
+        self.terminated = np.zeros(e, dtype=bool)
+        self.truncated = np.zeros(e, dtype=bool)
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Reset every env (re-seeding stream ``i`` of ``seed`` if given); returns ``obs``."""
+        self._core.reset(self.obs, seed)
+        return self.obs
+
+    def reset_env(self, index: int) -> np.ndarray:
+        """Reset env ``index`` alone; returns its (N, D) observation row."""
+        self._core.reset_env(index, self.obs[index])
+        return self.obs[index]
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Step every env with integer ``actions`` (E, N); returns (obs, rewards, terminated, truncated)."""
+        self._core.step(actions, self.obs, self.rewards, self.terminated, self.truncated, self.final_obs)
+        return self.obs, self.rewards, self.terminated, self.truncated
+
+    def variant_indices(self) -> np.ndarray:
+        """Variant index (layout) of each env's current episode, int64 (E,)."""
+        return np.asarray(self._core.variants(), dtype=np.int64)
+
+    def set_fixed_variant(self, variant: int | None) -> None:
+        """Pin all following episodes to one variant (None: draw uniformly again)."""
+        self._core.set_fixed_variant(variant)
+
+    def pop_episodes(self) -> list[dict[str, Any]]:
+        """Episodes finished since the last call: env, return (sum over agents), agent_returns, length, variant, terminated."""
+        return self._core.pop_episodes()
+
+    def get_state(self) -> list[dict[str, Any]]:
+        """Full per-env states (generators included): a resumed run continues bit for bit."""
+        return self._core.get_state()
+
+    def set_state(self, states: list[dict[str, Any]]) -> None:
+        """Restore :meth:`get_state` output (all or nothing) and refresh ``obs``."""
+        self._core.set_state(states)
+        if all(s.get("phase") != "new" for s in states):
+            self._core.write_obs(self.obs)
+
+    def rng_state(self) -> bytes:
+        """The generators of all envs, serialised."""
+        return json.dumps([s["rng"] for s in self.get_state()]).encode()
+
+    def set_rng_state(self, blob: bytes) -> None:
+        """Restore generators saved with :meth:`rng_state`, keeping everything else."""
+        words = json.loads(blob)
+        states = self.get_state()
+        if len(words) != len(states):
+            raise ConfigError(f"rng state holds {len(words)} envs, this VecEnv has {len(states)}")
+        for s, w in zip(states, words):
+            s["rng"] = w
+        self.set_state(states)
+
+    def render(self, index: int = 0) -> np.ndarray:
+        """(H, W, 3) uint8 picture of env ``index``."""
+        return self._core.render_rgb(index)
+
+    def render_text(self, index: int = 0) -> str:
+        """Text picture of env ``index``."""
+        return self._core.render_text(index)
+
+    def close(self) -> None:
+        self._core.close()
+
+    def __repr__(self) -> str:
+        return f"VecEnv({self.task_id!r}, num_envs={self.num_envs}, n_agents={self.n_agents}, obs_dim={self.obs_dim})"

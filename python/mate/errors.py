@@ -1,0 +1,67 @@
+"""The exception classes of the project, declared once.
+
+Every error raised on purpose by ``mate`` derives from :class:`MateError` *and* from the builtin
+that fits it, so callers can catch either (``except KeyError`` works for an unknown task id).
+The compiled module ``mate._core`` raises these classes (mapping in ``rust/mate-py/src/errors.rs``).
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "MateError",
+    "UnknownTaskError",
+    "InvalidActionError",
+    "BufferError",
+    "TaskFileError",
+    "LayoutError",
+    "ConfigError",
+    "StateError",
+    "LifecycleError",
+    "MateIOError",
+]
+
+
+class MateError(Exception):
+    """Base class of every error raised by mate."""
+
+
+class UnknownTaskError(MateError, KeyError):
+    """A task id that is not registered. The message lists the valid ids."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+class InvalidActionError(MateError, ValueError):
+    """An action index out of range, or an actions array of the wrong shape or dtype."""
+
+
+class BufferError(MateError, ValueError):  # noqa: A001 - deliberately namespaced under mate.errors
+    """An output buffer of the wrong shape, dtype or memory layout."""
+
+
+class TaskFileError(MateError, ValueError):
+    """A malformed task file or task definition."""
+
+
+class LayoutError(TaskFileError):
+    """A malformed RWARE layout string; ``line`` and ``column`` (1-based) say where."""
+
+    line: int
+    column: int
+
+
+class ConfigError(MateError, ValueError):
+    """An invalid parameter (environment configuration, variant index, env index...)."""
+
+
+class StateError(MateError, ValueError):
+    """A state that cannot be loaded into an environment."""
+
+
+class LifecycleError(MateError, RuntimeError):
+    """Stepping before ``reset``, after the episode ended, or after ``close``."""
+
+
+class MateIOError(MateError, OSError):
+    """Writing an output file failed."""

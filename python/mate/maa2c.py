@@ -1,0 +1,674 @@
+"""MAA2C with recurrent actors, centralised critics and optional MATE task embeddings.
+
+Read `train()` top to bottom: set up → (collect an n-step rollout → MAA2C update → MATE update →
+log / evaluate / checkpoint) until the step budget is spent. Behaviour that differs between the
+paper and the released code is selected by `cfg.profile_settings` (see `mate.config`).
+
+Tensor layout: rollout tensors are `(steps, envs, agents, ...)`; network inputs carry a leading
+agent axis `(agents, batch, features)` because the per-agent networks are batched (`networks.py`).
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import os
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from mate.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
+from mate.config import Maa2cConfig, ProfileConfig, TrainConfig, TrainingError
+from mate.embeddings import EmbeddingRollout, TaskEmbedding, make_mate
+from mate.networks import Critics, RecurrentActors, soft_update
+
+
+class NonFiniteLossError(TrainingError):
+    """A loss became NaN or Inf; the run stopped and the last good checkpoint was kept."""
+
+
+# ---------------------------------------------------------------------------------------------
+# the maths, as small pure functions (tested against hand-computed values)
+
+
+def standardise_rewards(rewards: torch.Tensor) -> torch.Tensor:
+    """Per-agent z-score over the whole (steps × envs) batch: `(r − mean) / (std + 1e-5)`,
+    with torch's unbiased std, as in the published runs (spec §1.3 step 1)."""
+    flat = rewards.reshape(-1, rewards.shape[-1])
+    if flat.shape[0] < 2:
+        return rewards - flat.mean(0)
+    return (rewards - flat.mean(0)) / (flat.std(0) + 1e-5)
+
+
+def n_step_returns(
+    rewards: torch.Tensor,  # (T, E, N)
+    terminated: torch.Tensor,  # (T, E) bool
+    truncated: torch.Tensor,  # (T, E) bool
+    bootstrap_value: torch.Tensor,  # (E, N) value of the observation after the last step
+    gamma: float,
+    *,
+    truncation_values: torch.Tensor | None = None,  # (T, E, N) value of final_obs where truncated
+    mask_offset: int = 1,
+    prev_done: torch.Tensor | None = None,  # (E,) bool: did the step before this batch end an episode
+) -> torch.Tensor:
+    """n-step returns `R_t` for t = 0..T−1.
+
+    `mask_offset=1` (correct): `R_t = r_t + γ [(1 − done_t) R_{t+1} + trunc_t V(final_obs_t)]`,
+    where the bracket's second term is used only when `truncation_values` is given (otherwise a
+    truncation ends the return like a termination).
+    `mask_offset=0` (released code): `R_t = r_t + γ m_t R_{t+1}` with `m_t = 1 − done_{t−1}`
+    and `m_0 = 1 − prev_done`; every episode end is treated alike.
+    """
+    done = terminated | truncated
+    returns = torch.empty_like(rewards)
+    ret = bootstrap_value
+    if mask_offset == 0:
+        if prev_done is None:
+            prev_done = torch.ones_like(done[0])
+        masks = torch.cat([prev_done[None], done[:-1]], dim=0).logical_not().to(rewards.dtype)
+        for t in reversed(range(rewards.shape[0])):
+            ret = rewards[t] + gamma * ret * masks[t][:, None]
+            returns[t] = ret
+        return returns
+    cont = done.logical_not().to(rewards.dtype)
+    trunc_only = (truncated & terminated.logical_not()).to(rewards.dtype)
+    for t in reversed(range(rewards.shape[0])):
+        tail = cont[t][:, None] * ret
+        if truncation_values is not None:
+            tail = tail + trunc_only[t][:, None] * truncation_values[t]
+        ret = rewards[t] + gamma * tail
+        returns[t] = ret
+    return returns
+
+
+def a2c_losses(
+    logits: torch.Tensor,  # (N, B, K)
+    actions: torch.Tensor,  # (N, B) long
+    values: torch.Tensor,  # (N, B)
+    returns: torch.Tensor,  # (N, B)
+    value_coef: float,
+    entropy_coef: float,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Per-agent means over the batch, summed over agents (spec §1.3 step 4)."""
+    logp_all = F.log_softmax(logits, dim=-1)
+    logp = logp_all.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+    entropy = -(logp_all.exp() * logp_all).sum(-1).mean(-1)  # (N,)
+    advantages = returns - values
+    value_loss = advantages.pow(2).mean(-1)
+    actor_loss = -(advantages.detach() * logp).mean(-1)
+    per_agent = actor_loss + value_coef * value_loss - entropy_coef * entropy
+    return per_agent.sum(), {"actor_loss": actor_loss, "value_loss": value_loss, "entropy": entropy}
+
+
+# ---------------------------------------------------------------------------------------------
+# the agents
+
+
+class Maa2c(nn.Module):
+    """Actors, critics, target critics and the one Adam optimiser over actors and critics."""
+
+    def __init__(self, n_agents: int, obs_dim: int, n_actions: int, emb_dim: int, cfg: Maa2cConfig, profile: ProfileConfig):
+        super().__init__()
+        self.n_agents, self.obs_dim, self.n_actions, self.emb_dim = n_agents, obs_dim, n_actions, emb_dim
+        self.cfg, self.profile = cfg, profile
+        self.actors = RecurrentActors(n_agents, obs_dim + emb_dim, n_actions, cfg.actor_hidden)
+        self.critics = Critics(n_agents, n_agents * obs_dim + emb_dim, cfg.critic_hidden)
+        self.target_critics = copy.deepcopy(self.critics)
+        self.target_critics.requires_grad_(False)
+        params = list(self.actors.parameters()) + list(self.critics.parameters())
+        self.optimiser = torch.optim.Adam(params, lr=cfg.lr, eps=profile.adam_eps, foreach=True)
+
+    def initial_hidden(self, batch: int) -> torch.Tensor:
+        return torch.zeros(self.n_agents, batch, self.cfg.actor_hidden)
+
+    @staticmethod
+    def actor_inputs(obs: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
+        """obs  # (B, N, D), emb  # (B, N, 2d) → (N, B, D + 2d)."""
+        return torch.cat([obs, emb], dim=-1).transpose(0, 1)
+
+    def critic_inputs(self, obs: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
+        """Joint observation plus the agent's own embedding → (N, B, N·D + 2d)."""
+        b = obs.shape[0]
+        joint = obs.reshape(1, b, -1).expand(self.n_agents, b, -1)
+        return torch.cat([joint, emb.transpose(0, 1)], dim=-1)
+
+    @torch.no_grad()
+    def act(self, obs, emb, hidden, greedy: bool = False, generator: torch.Generator | None = None):
+        """Sampled (or greedy) actions  # (B, N) and the new actor hidden state."""
+        logits, h_new = self.actors(self.actor_inputs(obs, emb), hidden)
+        if greedy:
+            actions = logits.argmax(-1)
+        else:
+            probs = torch.softmax(logits, dim=-1).reshape(-1, self.n_actions)
+            try:
+                actions = torch.multinomial(probs, 1, generator=generator).reshape(self.n_agents, -1)
+            except RuntimeError as err:  # NaN/Inf policy output after a diverged update
+                raise FloatingPointError(f"non-finite policy output ({err})") from err
+        return actions.transpose(0, 1), h_new
+
+    @torch.no_grad()
+    def target_values(self, obs: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
+        """Target-critic values  # (B, N)."""
+        return self.target_critics(self.critic_inputs(obs, emb)).transpose(0, 1)
+
+
+@dataclass
+class Rollout:
+    """Preallocated buffers of one n-step rollout (T steps × E envs × N agents)."""
+
+    obs: torch.Tensor  # (T+1, E, N, D) obs[t] is the input of step t; obs[T] the bootstrap obs
+    next_obs: torch.Tensor  # (T, E, N, D) true next observation (final_obs where the episode ended)
+    emb: torch.Tensor  # (T, E, N, 2d) embedding used at step t
+    final_emb: torch.Tensor  # (T, E, N, 2d) embedding of the trajectory including step t (paper)
+    actions: torch.Tensor  # (T, E, N) long
+    rewards: torch.Tensor  # (T, E, N) raw rewards
+    terminated: torch.Tensor  # (T, E) bool
+    truncated: torch.Tensor  # (T, E) bool
+    actor_hidden: torch.Tensor  # (T, N, E, H) actor state fed into step t
+    encoder_hidden: torch.Tensor  # (T, encoders, E, He) encoder state before transition t
+
+    @classmethod
+    def allocate(cls, t: int, e: int, n: int, d: int, emb_dim: int, h: int, n_enc: int, he: int) -> Rollout:
+        return cls(
+            obs=torch.zeros(t + 1, e, n, d),
+            next_obs=torch.zeros(t, e, n, d),
+            emb=torch.zeros(t, e, n, emb_dim),
+            final_emb=torch.zeros(t, e, n, emb_dim),
+            actions=torch.zeros(t, e, n, dtype=torch.long),
+            rewards=torch.zeros(t, e, n),
+            terminated=torch.zeros(t, e, dtype=torch.bool),
+            truncated=torch.zeros(t, e, dtype=torch.bool),
+            actor_hidden=torch.zeros(t, n, e, h),
+            encoder_hidden=torch.zeros(t, n_enc, e, he),
+        )
+
+
+def maa2c_update(agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor, prev_done: torch.Tensor) -> dict[str, Any]:
+    """One MAA2C optimiser step on a rollout, then the soft update of the target critics."""
+    cfg, profile = agent.cfg, agent.profile
+    t_len, e, n = batch.rewards.shape
+    rewards = standardise_rewards(batch.rewards) if cfg.standardise_rewards else batch.rewards
+    bootstrap_value = agent.target_values(batch.obs[t_len], bootstrap_emb)  # (E, N)
+    truncation_values = None
+    if profile.bootstrap_truncation and profile.returns_mask_offset == 1:
+        truncation_values = torch.zeros_like(rewards)
+        if batch.truncated.any():
+            flat_obs = batch.next_obs.reshape(t_len * e, n, -1)
+            flat_emb = batch.final_emb.reshape(t_len * e, n, -1)
+            truncation_values = agent.target_values(flat_obs, flat_emb).reshape(t_len, e, n)
+    returns = n_step_returns(
+        rewards,
+        batch.terminated,
+        batch.truncated,
+        bootstrap_value,
+        cfg.gamma,
+        truncation_values=truncation_values,
+        mask_offset=profile.returns_mask_offset,
+        prev_done=prev_done,
+    )
+    b = t_len * e
+    obs = batch.obs[:t_len].reshape(b, n, -1)
+    emb = batch.emb.reshape(b, n, -1)
+    hidden = batch.actor_hidden.transpose(1, 2).reshape(b, n, -1).transpose(0, 1)  # (N, B, H)
+    logits, _ = agent.actors(agent.actor_inputs(obs, emb), hidden.contiguous())
+    values = agent.critics(agent.critic_inputs(obs, emb))
+    loss, parts = a2c_losses(
+        logits,
+        batch.actions.reshape(b, n).t(),
+        values,
+        returns.reshape(b, n).t(),
+        cfg.value_coef,
+        cfg.entropy_coef,
+    )
+    if not torch.isfinite(loss):
+        raise NonFiniteLossError(f"non-finite MAA2C loss {loss.item()}")
+    agent.optimiser.zero_grad(set_to_none=True)
+    loss.backward()
+    if cfg.max_grad_norm:
+        nn.utils.clip_grad_norm_(list(agent.actors.parameters()) + list(agent.critics.parameters()), cfg.max_grad_norm)
+    agent.optimiser.step()
+    soft_update(agent.target_critics, agent.critics, cfg.tau)
+    metrics: dict[str, Any] = {"loss": loss.item()}
+    for key, per_agent in parts.items():
+        for i, v in enumerate(per_agent.detach().tolist()):
+            metrics[f"agent_{i}/{key}"] = v
+    return metrics
+
+
+# ---------------------------------------------------------------------------------------------
+# evaluation on separate env instances
+
+
+@torch.no_grad()
+def evaluate(
+    agent: Maa2c,
+    mate: TaskEmbedding | None,
+    env: Any,
+    profile: ProfileConfig,
+    *,
+    greedy: bool,
+    seed: int,
+) -> list[dict]:
+    """Exactly `env.num_envs` episodes, the first one of each env instance.
+
+    The env is reset with `seed` and actions are sampled from a generator seeded with `seed`, so
+    evaluation neither reads nor advances the training RNG streams.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    e = env.num_envs
+    obs = torch.from_numpy(np.array(env.reset(seed=seed), dtype=np.float32))
+    env.pop_episodes()
+    hidden = agent.initial_hidden(e)
+    embed = EmbeddingRollout(mate, e, agent.n_agents, agent.obs_dim, profile, evaluation=True)
+    finished: dict[int, dict] = {}
+    for step in range(10 * env.episode_limit + 10):
+        emb, _ = embed.before_act(obs, step)
+        actions, hidden = agent.act(obs, emb, hidden, greedy=greedy, generator=gen)
+        next_obs, rewards, term, trunc = env.step(actions.numpy())
+        done = torch.from_numpy(np.logical_or(term, trunc))
+        embed.after_step(obs, actions, torch.from_numpy(np.array(rewards, dtype=np.float32)), done)
+        obs = torch.from_numpy(np.array(next_obs, dtype=np.float32))
+        hidden = torch.where(done[None, :, None], torch.zeros_like(hidden), hidden)
+        for ep in env.pop_episodes():
+            finished.setdefault(ep["env"], ep)
+        if len(finished) == e:
+            break
+    return [finished[i] for i in sorted(finished)]
+
+
+# ---------------------------------------------------------------------------------------------
+# run folder
+
+
+class RunLog:
+    """CSV logs of a run folder plus TensorBoard. Files are appended; on resume they are cut back
+    to the sizes recorded in the checkpoint so that a resumed run's logs equal an uninterrupted one."""
+
+    FILES = ("episodes.csv", "eval.csv", "metrics.csv")
+
+    def __init__(self, run_dir: Path, n_agents: int, tensorboard: bool, offsets: dict[str, int] | None = None):
+        self.run_dir = run_dir
+        headers = {
+            "episodes.csv": ["step", "env", "variant", "length", "return"] + [f"return_agent_{i}" for i in range(n_agents)],
+            "eval.csv": ["step", "mode", "episodes", "mean_return", "std_return", "mean_length", "returns"],
+            "metrics.csv": ["step", "update", "key", "value"],
+        }
+        self.files = {}
+        for name in self.FILES:
+            path = run_dir / name
+            if offsets is not None and path.exists():
+                with open(path, "r+b") as f:
+                    f.truncate(offsets.get(name, 0))
+            fresh = not path.exists() or path.stat().st_size == 0
+            self.files[name] = open(path, "a", newline="")
+            if fresh:
+                csv.writer(self.files[name]).writerow(headers[name])
+        self.writer = None
+        if tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self.writer = SummaryWriter(str(run_dir / "tb"))
+            except Exception:  # tensorboard not installed: CSV logs are still written
+                self.writer = None
+
+    def row(self, name: str, values: list[Any]) -> None:
+        csv.writer(self.files[name]).writerow(values)
+
+    def scalar(self, key: str, value: float, step: int) -> None:
+        if self.writer is not None:
+            self.writer.add_scalar(key, value, step)
+
+    def offsets(self) -> dict[str, int]:
+        for f in self.files.values():
+            f.flush()
+        return {name: os.path.getsize(self.run_dir / name) for name in self.FILES}
+
+    def close(self) -> None:
+        for f in self.files.values():
+            f.close()
+        if self.writer is not None:
+            self.writer.close()
+
+
+@dataclass
+class TrainResult:
+    """What `train()` returns: the run folder and summary figures."""
+
+    run_dir: Path
+    global_step: int
+    updates: int
+    episodes: int
+    wall_time: float
+    steps_per_second: float
+    recent_return: float | None
+    final_eval: dict[str, float] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------------
+# setup helpers
+
+
+def _env_module(env_module: Any | None) -> Any:
+    if env_module is not None:
+        return env_module
+    import mate.envs as me
+
+    return me
+
+
+def task_info(env_module: Any, task: str) -> Any:
+    tasks = {t.id: t for t in env_module.list_tasks()}
+    if task not in tasks:
+        raise TrainingError(f"unknown task {task!r}; valid tasks: {', '.join(sorted(tasks))}")
+    return tasks[task]
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def rng_states() -> dict[str, Any]:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+
+def set_rng_states(states: dict[str, Any]) -> None:
+    torch.set_rng_state(states["torch"])
+    np.random.set_state(states["numpy"])
+    random.setstate(states["python"])
+
+
+def build_models(cfg: TrainConfig, n_agents: int, obs_dim: int, n_actions: int) -> tuple[Maa2c, TaskEmbedding | None]:
+    mate = None
+    if cfg.uses_mate:
+        mate = make_mate(cfg.algorithm, n_agents, obs_dim, n_actions, cfg.mate, cfg.profile_settings)
+    emb_dim = mate.emb_dim if mate is not None else 0
+    agent = Maa2c(n_agents, obs_dim, n_actions, emb_dim, cfg.maa2c, cfg.profile_settings)
+    return agent, mate
+
+
+def load_source(agent: Maa2c, mate: TaskEmbedding | None, cfg: TrainConfig, source: str) -> None:
+    """Fine-tuning: load actors and critics (targets, optimiser per profile) and, for MATE, the
+    encoders, decoder and mixer, which are then frozen when `cfg.mate.frozen`."""
+    ckpt = load_checkpoint(source)
+    src_cfg = ckpt["config"]
+    spec = ckpt["env_spec"]
+    mine = {"n_agents": agent.n_agents, "obs_dim": agent.obs_dim, "n_actions": agent.n_actions}
+    if any(spec[k] != v for k, v in mine.items()):
+        raise TrainingError(
+            f"fine-tune source {source} was trained on {src_cfg['task']} with {spec}, "
+            f"which does not fit {cfg.task} with {mine}"
+        )
+    if src_cfg["algorithm"] != cfg.algorithm:
+        raise TrainingError(
+            f"fine-tune source {source} used algorithm {src_cfg['algorithm']!r}, this run uses {cfg.algorithm!r}; "
+            "a fine-tune must keep the algorithm (MATE variant) of its source"
+        )
+    if cfg.uses_mate and src_cfg["mate"]["latent_dim"] != cfg.mate.latent_dim:
+        raise TrainingError(f"fine-tune source latent_dim {src_cfg['mate']['latent_dim']} != {cfg.mate.latent_dim}")
+    state = ckpt["agent"]
+    agent.actors.load_state_dict(_prefixed(state, "actors."))
+    agent.critics.load_state_dict(_prefixed(state, "critics."))
+    if cfg.profile_settings.finetune_load_targets:
+        agent.target_critics.load_state_dict(_prefixed(state, "target_critics."))
+    if cfg.profile_settings.finetune_load_optimiser:
+        agent.optimiser.load_state_dict(ckpt["optimiser"])
+        for group in agent.optimiser.param_groups:  # keep the configured lr and eps
+            group["lr"], group["eps"] = cfg.maa2c.lr, cfg.profile_settings.adam_eps
+    if mate is not None:
+        mate.load_state_dict(ckpt["mate"])
+        if cfg.mate.frozen:
+            mate.freeze()
+
+
+def _prefixed(state: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
+    return {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
+
+
+# ---------------------------------------------------------------------------------------------
+# the training loop
+
+
+def train(
+    cfg: TrainConfig,
+    run_dir: str | Path,
+    *,
+    resume: bool = False,
+    env_module: Any | None = None,
+    progress: bool = False,
+    _interrupt_at_step: int | None = None,
+) -> TrainResult:
+    """Train `cfg` into `run_dir` (or continue the run there with `resume=True`)."""
+    cfg.validate()
+    run_dir = Path(run_dir)
+    ckpt_path = run_dir / CHECKPOINT_NAME
+    ckpt = None
+    if resume:
+        if not ckpt_path.exists():
+            raise TrainingError(f"cannot resume {run_dir}: no checkpoint {ckpt_path.name} there")
+        ckpt = load_checkpoint(ckpt_path)
+        total_steps = cfg.total_steps
+        cfg = TrainConfig.from_dict(ckpt["config"])
+        cfg.total_steps = max(total_steps, cfg.total_steps)
+    elif run_dir.exists() and any(run_dir.iterdir()):
+        raise TrainingError(f"run folder {run_dir} already exists and is not empty; pass --resume to continue it or choose another folder")
+
+    torch.set_num_threads(cfg.torch_threads)
+    envs = _env_module(env_module)
+    info = task_info(envs, cfg.task)
+    seed_everything(cfg.seed)
+    env = envs.VecEnv(cfg.task, cfg.maa2c.num_envs, seed=cfg.seed)
+    eval_env = envs.VecEnv(cfg.task, cfg.eval_episodes, seed=cfg.seed + 1_000_003) if cfg.eval_episodes > 0 else None
+    n, d, k = env.n_agents, env.obs_dim, env.n_actions
+    agent, mate = build_models(cfg, n, d, k)
+    if cfg.init_from and ckpt is None:
+        load_source(agent, mate, cfg, cfg.init_from)
+    elif cfg.uses_mate and cfg.mate.frozen and mate is not None:
+        mate.freeze()
+
+    p = cfg.maa2c
+    t_len, e = p.n_steps, p.num_envs
+    n_enc = mate.n_encoders if mate is not None else 0
+    enc_hidden = mate.cfg.encoder_hidden if mate is not None else 0
+    batch = Rollout.allocate(t_len, e, n, d, agent.emb_dim, p.actor_hidden, n_enc, enc_hidden)
+    embed = EmbeddingRollout(mate, e, n, d, cfg.profile_settings)
+
+    # state carried between rollouts
+    obs = torch.from_numpy(np.array(env.reset(seed=cfg.seed), dtype=np.float32))
+    env.pop_episodes()
+    actor_hidden = agent.initial_hidden(e)
+    prev_done = torch.ones(e, dtype=torch.bool)  # reference mask offset: m_0 = 0 at the first update
+    global_step, updates, episodes, eval_count = 0, 0, 0, 0
+    next_log = next_eval = next_save = 0
+    recent: list[float] = []
+
+    if ckpt is not None:
+        agent.load_state_dict(ckpt["agent"])
+        agent.optimiser.load_state_dict(ckpt["optimiser"])
+        if mate is not None:
+            mate.load_state_dict(ckpt["mate"])
+            if ckpt["mate_frozen"]:
+                mate.freeze()
+            elif ckpt["mate_optimiser"] is not None:
+                assert mate.optimiser is not None
+                mate.optimiser.load_state_dict(ckpt["mate_optimiser"])
+        env.set_state(ckpt["env"]["train"])
+        env.set_rng_state(ckpt["env"]["rng"])
+        roll = ckpt["rollout"]
+        obs, actor_hidden, prev_done = roll["obs"], roll["actor_hidden"], roll["prev_done"]
+        embed.load_state_dict(roll["embedding"])
+        c = ckpt["counters"]
+        global_step, updates, episodes, eval_count = c["global_step"], c["updates"], c["episodes"], c["eval_count"]
+        next_log, next_eval, next_save, recent = c["next_log"], c["next_eval"], c["next_save"], list(c["recent"])
+        set_rng_states(ckpt["rng"])
+    else:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.json").write_text(cfg.to_json() + "\n")
+        next_log, next_eval, next_save = cfg.log_interval, cfg.eval_interval, cfg.save_interval
+
+    log = RunLog(run_dir, n, cfg.tensorboard, offsets=ckpt["log_offsets"] if ckpt else None)
+
+    def checkpoint() -> None:
+        payload = {
+            "format": 1,
+            "config": cfg.to_dict(),
+            "env_spec": {"task": cfg.task, "n_agents": n, "obs_dim": d, "n_actions": k},
+            "agent": agent.state_dict(),
+            "optimiser": agent.optimiser.state_dict(),
+            "mate": mate.state_dict() if mate is not None else None,
+            "mate_optimiser": mate.optimiser.state_dict() if mate is not None and mate.optimiser is not None else None,
+            "mate_frozen": bool(mate is not None and mate.frozen),
+            "rng": rng_states(),
+            "env": {"train": env.get_state(), "rng": env.rng_state()},
+            "rollout": {"obs": obs, "actor_hidden": actor_hidden, "prev_done": prev_done, "embedding": embed.state_dict()},
+            "counters": {
+                "global_step": global_step,
+                "updates": updates,
+                "episodes": episodes,
+                "eval_count": eval_count,
+                "next_log": next_log,
+                "next_eval": next_eval,
+                "next_save": next_save,
+                "recent": list(recent),
+            },
+            "log_offsets": log.offsets(),
+        }
+        save_checkpoint(ckpt_path, payload)
+
+    def run_evaluation() -> dict[str, float]:
+        nonlocal eval_count
+        out: dict[str, float] = {}
+        if eval_env is None:
+            return out
+        for mode, greedy in (("stochastic", False), ("greedy", True)):
+            eps = evaluate(agent, mate, eval_env, cfg.profile_settings, greedy=greedy, seed=cfg.seed * 7919 + eval_count)
+            rets = np.array([ep["return"] for ep in eps], dtype=np.float64)
+            lens = np.array([ep["length"] for ep in eps], dtype=np.float64)
+            mean = float(rets.mean()) if len(rets) else float("nan")
+            log.row("eval.csv", [global_step, mode, len(eps), mean, float(rets.std()) if len(rets) else float("nan"),
+                                 float(lens.mean()) if len(lens) else float("nan"), ";".join(f"{r:.6g}" for r in rets)])
+            log.scalar(f"eval/{mode}_return", mean, global_step)
+            out[mode] = mean
+        eval_count += 1
+        return out
+
+    bar = None
+    if progress:
+        try:
+            from tqdm import tqdm
+
+            bar = tqdm(total=cfg.total_steps, initial=global_step, unit="step", dynamic_ncols=True)
+        except ImportError:
+            bar = None
+
+    start_time, start_step = time.perf_counter(), global_step
+    final_eval: dict[str, float] = {}
+    steps_per_update = t_len * e
+    try:
+        while global_step + steps_per_update <= cfg.total_steps:
+            # ---- collect an n-step rollout -------------------------------------------------
+            batch.obs[0] = obs
+            for t in range(t_len):
+                emb, enc_h = embed.before_act(batch.obs[t], t)
+                batch.emb[t] = emb
+                if enc_h is not None:
+                    batch.encoder_hidden[t] = enc_h
+                batch.actor_hidden[t] = actor_hidden
+                actions, actor_hidden = agent.act(batch.obs[t], emb, actor_hidden)
+                next_obs, rewards, term, trunc = env.step(actions.numpy())
+                batch.actions[t] = actions
+                batch.rewards[t] = torch.from_numpy(rewards)
+                batch.terminated[t] = torch.from_numpy(term)
+                batch.truncated[t] = torch.from_numpy(trunc)
+                batch.obs[t + 1] = torch.from_numpy(next_obs)
+                done = batch.terminated[t] | batch.truncated[t]
+                batch.next_obs[t] = batch.obs[t + 1]
+                if done.any():
+                    final = torch.from_numpy(np.asarray(env.final_obs))
+                    batch.next_obs[t][done] = final[done]
+                    actor_hidden = torch.where(done[None, :, None], torch.zeros_like(actor_hidden), actor_hidden)
+                final_emb = embed.after_step(batch.obs[t], actions, batch.rewards[t], done)
+                if final_emb is not None:
+                    batch.final_emb[t] = final_emb
+                global_step += e
+                for ep in env.pop_episodes():
+                    episodes += 1
+                    recent = (recent + [ep["return"]])[-100:]
+                    log.row("episodes.csv", [global_step, ep["env"], ep["variant"], ep["length"], ep["return"], *ep["agent_returns"]])
+            obs = batch.obs[t_len].clone()
+
+            # ---- MAA2C update, then the MATE update on the same batch ----------------------
+            metrics = maa2c_update(agent, batch, embed.bootstrap_embedding(), prev_done)
+            if mate is not None and not mate.frozen:
+                done_all = batch.terminated | batch.truncated
+                if cfg.profile_settings.mate_terminal_transitions == "include":
+                    valid = torch.ones_like(done_all)
+                else:
+                    valid = done_all.logical_not()
+                metrics.update(mate.update(batch.obs[:t_len], batch.actions, batch.rewards, batch.next_obs, batch.encoder_hidden, valid))
+            prev_done = batch.terminated[-1] | batch.truncated[-1]
+            updates += 1
+
+            # ---- logging, evaluation, checkpoints -----------------------------------------
+            if global_step >= next_log:
+                next_log += max(cfg.log_interval, 1)
+                for key, value in metrics.items():
+                    log.row("metrics.csv", [global_step, updates, key, repr(value)])
+                    log.scalar(f"train/{key}", value, global_step)
+                if recent:
+                    log.scalar("train/episode_return", float(np.mean(recent[-10:])), global_step)
+                sps = (global_step - start_step) / max(time.perf_counter() - start_time, 1e-9)
+                log.scalar("perf/steps_per_second", sps, global_step)
+            if cfg.eval_interval and global_step >= next_eval:
+                next_eval += cfg.eval_interval
+                run_evaluation()
+            if cfg.save_interval and global_step >= next_save:
+                next_save += cfg.save_interval
+                checkpoint()
+            if bar is not None:
+                bar.update(steps_per_update)
+                if recent:
+                    bar.set_postfix(ret=f"{np.mean(recent[-10:]):.3g}", refresh=False)
+            if _interrupt_at_step is not None and global_step >= _interrupt_at_step:
+                raise KeyboardInterrupt("test interruption")
+
+        final_eval = run_evaluation()
+        checkpoint()
+    except FloatingPointError as err:
+        raise NonFiniteLossError(
+            f"training stopped at step {global_step}: {err}. The last good checkpoint "
+            f"({ckpt_path if ckpt_path.exists() else 'none yet'}) was kept."
+        ) from err
+    except NonFiniteLossError as err:
+        raise NonFiniteLossError(
+            f"training stopped at step {global_step}: {err}. The last good checkpoint "
+            f"({ckpt_path if ckpt_path.exists() else 'none yet'}) was kept."
+        ) from err
+    finally:
+        if bar is not None:
+            bar.close()
+        log.close()
+
+    wall = time.perf_counter() - start_time
+    result = TrainResult(
+        run_dir=run_dir,
+        global_step=global_step,
+        updates=updates,
+        episodes=episodes,
+        wall_time=wall,
+        steps_per_second=(global_step - start_step) / max(wall, 1e-9),
+        recent_return=float(np.mean(recent[-20:])) if recent else None,
+        final_eval=final_eval,
+    )
+    (run_dir / "summary.json").write_text(json.dumps({k: (str(v) if isinstance(v, Path) else v) for k, v in result.__dict__.items()}, indent=2) + "\n")
+    return result

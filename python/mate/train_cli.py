@@ -1,0 +1,210 @@
+"""Training subcommands of the `mate` CLI: `train`, `fine-tune`, `table1-row`, `presets`.
+
+`mate.cli.build_parser` calls `register(subparsers)`; each subcommand sets `func(args) -> int`.
+Options are turned into a validated `TrainConfig` here and nowhere else. Errors are
+`TrainingError` (a `MateError`), which the CLI prints as `mate: error: ...` with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+from mate.config import (
+    ALGORITHMS,
+    FAMILY_PRESETS,
+    METHODS,
+    PROFILE_PRESETS,
+    PROFILES,
+    TABLE1_ROWS,
+    ProfileConfig,
+    TrainConfig,
+    format_steps,
+    make_config,
+    make_profile,
+    parse_steps,
+)
+
+PROFILE_FIELDS = [f.name for f in dataclasses.fields(ProfileConfig)]
+
+
+def _steps(text: str) -> int:
+    try:
+        return parse_steps(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from err
+
+
+def _add_common(p: argparse.ArgumentParser, *, task_default: str | None = "lbf-8x8-2p-2f") -> None:
+    p.add_argument("--seed", type=int, default=0, help="seed of torch, numpy, random and the envs (default 0)")
+    p.add_argument("--profile", choices=PROFILES, default=None,
+                   help="behaviour profile: 'paper' (the method as described, default) or 'reference' (the released code)")
+    g = p.add_argument_group("profile settings (each overrides the chosen profile)")
+    g.add_argument("--returns-mask-offset", type=int, choices=(0, 1), default=None,
+                   help="1: returns cut by the step's own done flag; 0: the released code's off-by-one")
+    g.add_argument("--bootstrap-truncation", action=argparse.BooleanOptionalAction, default=None,
+                   help="bootstrap time-limit truncations from final_obs (paper) instead of treating them as terminal")
+    g.add_argument("--adam-eps", type=float, default=None, help="Adam epsilon of both optimisers (paper 1e-3, reference 1e-8)")
+    g.add_argument("--encoder-state", choices=("carried", "reference"), default=None,
+                   help="MATE encoder GRU state carried through the episode, or as released")
+    g.add_argument("--embedding-alignment", choices=("previous_transition", "reference"), default=None,
+                   help="embedding at t from the trajectory up to t-1, or the released alignment")
+    g.add_argument("--kl-reduction", choices=("mean", "sum"), default=None, help="KL averaged over samples (paper) or summed")
+    g.add_argument("--mixer-training", choices=("expected_loss", "none"), default=None,
+                   help="Mix-MATE mixer trained through the expected reconstruction loss, or untrained")
+    g.add_argument("--mate-terminal-transitions", choices=("include", "drop"), default=None,
+                   help="use episode-ending transitions as decoder targets (with final_obs) or drop them")
+    g.add_argument("--finetune-load-targets", action=argparse.BooleanOptionalAction, default=None,
+                   help="fine-tuning restores the target critics (paper) or leaves them random (reference)")
+    g.add_argument("--finetune-load-optimiser", action=argparse.BooleanOptionalAction, default=None,
+                   help="fine-tuning restores the MAA2C Adam state (reference) or starts it fresh (paper)")
+    h = p.add_argument_group("hyperparameters (defaults: the task family's published values)")
+    h.add_argument("--lr", type=float, default=None, help="MAA2C learning rate (RWARE 5e-4, others 3e-4)")
+    h.add_argument("--entropy-coef", type=float, default=None, help="entropy coefficient (default 0.01)")
+    h.add_argument("--num-envs", type=int, default=None, help="parallel training envs (default 10)")
+    h.add_argument("--n-steps", type=int, default=None, help="rollout length / n of n-step returns (default 5)")
+    h.add_argument("--gamma", type=float, default=None, help="discount (default 0.99)")
+    h.add_argument("--mate-lr", type=float, default=None, help="MATE learning rate (default 1e-4)")
+    h.add_argument("--latent-dim", type=int, default=None, help="MATE embedding size d (default 3)")
+    r = p.add_argument_group("logging")
+    r.add_argument("--eval-interval", type=_steps, default=None, help="evaluate every N env steps (default: only at the end)")
+    r.add_argument("--eval-episodes", type=int, default=None, help="episodes per evaluation, stochastic and greedy each (default 8)")
+    r.add_argument("--save-interval", type=_steps, default=None, help="checkpoint every N env steps (default: only at the end)")
+    r.add_argument("--log-interval", type=_steps, default=None, help="write losses every N env steps (default 10k)")
+    r.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard event files")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _profile_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    return {k: getattr(args, k) for k in PROFILE_FIELDS if getattr(args, k, None) is not None}
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    keys = ["lr", "entropy_coef", "num_envs", "n_steps", "gamma", "mate_lr", "latent_dim",
+            "eval_interval", "eval_episodes", "save_interval", "log_interval"]
+    out = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
+    if getattr(args, "no_tensorboard", False):
+        out["tensorboard"] = False
+    return out
+
+
+def _print_result(result: Any) -> None:
+    ret = "n/a" if result.recent_return is None else f"{result.recent_return:.4g}"
+    print(f"run {result.run_dir}: {result.global_step} steps, {result.episodes} episodes, "
+          f"{result.steps_per_second:.0f} steps/s, recent return {ret}, final eval {result.final_eval}")
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from mate.maa2c import train
+
+    if args.resume:
+        run_dir = Path(args.resume)
+        cfg = TrainConfig(total_steps=args.steps or 0)
+        result = train(cfg, run_dir, resume=True, progress=not args.no_progress)
+    else:
+        cfg = make_config(args.task, args.algorithm, profile=args.profile or "paper",
+                          profile_overrides=_profile_overrides(args), total_steps=args.steps or 100_000,
+                          seed=args.seed, **_overrides(args))
+        run_dir = Path(args.run_dir or f"runs/{cfg.task}-{cfg.algorithm}-{cfg.profile}-s{cfg.seed}")
+        result = train(cfg, run_dir, progress=not args.no_progress)
+    _print_result(result)
+    return 0
+
+
+def cmd_fine_tune(args: argparse.Namespace) -> int:
+    from mate.experiments import fine_tune_config
+    from mate.maa2c import train
+
+    cfg = fine_tune_config(args.source, args.task, total_steps=args.steps, seed=args.seed, profile=args.profile,
+                           profile_overrides=_profile_overrides(args), **_overrides(args))
+    run_dir = Path(args.run_dir or f"runs/{cfg.task}-{cfg.algorithm}-finetune-s{cfg.seed}")
+    result = train(cfg, run_dir, progress=not args.no_progress)
+    _print_result(result)
+    return 0
+
+
+def cmd_table1(args: argparse.Namespace) -> int:
+    from mate.experiments import run_table1
+
+    phases = run_table1(args.row, args.method, args.seed, args.out, train_steps=args.train_steps,
+                        test_steps=args.test_steps, profile=args.profile or "paper",
+                        profile_overrides=_profile_overrides(args), progress=not args.no_progress, **_overrides(args))
+    for name, phase in phases.items():
+        state = "reused" if phase.reused else "done"
+        print(f"{name}: {phase.run_dir} ({state})")
+        if phase.result is not None:
+            _print_result(phase.result)
+    return 0
+
+
+def cmd_presets(args: argparse.Namespace) -> int:
+    if args.json:
+        out = {
+            "profiles": {name: dataclasses.asdict(make_profile(name)) for name in PROFILE_PRESETS},
+            "families": FAMILY_PRESETS,
+            "algorithms": list(ALGORITHMS),
+            "methods": list(METHODS),
+            "table1": [
+                {"name": r.name, "train_task": r.train_task, "test_task": r.test_task, "n_train": r.n_train,
+                 "n_test": r.n_test, "test": {m: dataclasses.asdict(s) for m, s in r.test.items()}}
+                for r in TABLE1_ROWS
+            ],
+        }
+        print(json.dumps(out, indent=2))
+        return 0
+    print("profiles:")
+    for name in PROFILE_PRESETS:
+        prof = dataclasses.asdict(make_profile(name))
+        print(f"  {name}: " + ", ".join(f"{k}={v}" for k, v in prof.items()))
+    print("task families (MAA2C lr, entropy):")
+    for fam, vals in FAMILY_PRESETS.items():
+        print(f"  {fam}: lr={vals['lr']:g} entropy_coef={vals['entropy_coef']:g}")
+    print(f"algorithms: {', '.join(ALGORITHMS)}")
+    print(f"Table-1 methods: {', '.join(METHODS)}")
+    print("Table-1 rows (mate table1-row --row NAME --method METHOD --seed K):")
+    for r in TABLE1_ROWS:
+        ent = {m: s.entropy_coef for m, s in r.test.items() if s.entropy_coef != 0.01}
+        extra = f" test entropy {ent}" if ent else ""
+        print(f"  {r.describe()} lr={r.test['scratch'].lr:g}{extra}")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the training subcommands to the `mate` CLI's subparsers."""
+    t = subparsers.add_parser("train", help="train MAA2C (optionally with Ind/Cen/Mix-MATE) on a task")
+    t.add_argument("--task", default="lbf-8x8-2p-2f", help="task id (see `mate tasks`; default lbf-8x8-2p-2f)")
+    t.add_argument("--algorithm", choices=ALGORITHMS, default="maa2c", help="maa2c (no MATE) or a MATE variant (default maa2c)")
+    t.add_argument("--steps", type=_steps, default=None, help="env steps summed over envs, e.g. 100k, 5M (default 100k)")
+    t.add_argument("--run-dir", default=None, help="run folder (default runs/<task>-<algorithm>-<profile>-s<seed>)")
+    t.add_argument("--resume", metavar="RUN_DIR", default=None,
+                   help="continue the run in RUN_DIR from its checkpoint (other options ignored; --steps may extend it)")
+    _add_common(t)
+    t.set_defaults(func=cmd_train)
+
+    f = subparsers.add_parser("fine-tune", help="fine-tune a trained run on a testing task (MATE modules frozen)")
+    f.add_argument("--from", dest="source", required=True, help="finished training run folder (or checkpoint file)")
+    f.add_argument("--task", required=True, help="testing task id")
+    f.add_argument("--steps", type=_steps, default=100_000, help="fine-tuning env steps (default 100k)")
+    f.add_argument("--run-dir", default=None, help="run folder (default runs/<task>-<algorithm>-finetune-s<seed>)")
+    _add_common(f)
+    f.set_defaults(func=cmd_fine_tune)
+
+    r = subparsers.add_parser("table1-row", help="run one Table-1 row for one method and seed (train, then fine-tune)")
+    r.add_argument("--row", required=True, help="row name TRAIN/TEST or its testing task (see `mate presets`)")
+    r.add_argument("--method", choices=METHODS, required=True, help="scratch, fine-tune or a MATE variant")
+    r.add_argument("--out", default="runs/table1", help="output root (default runs/table1)")
+    r.add_argument("--train-steps", type=_steps, default=None, help="override N_train (default: the paper's)")
+    r.add_argument("--test-steps", type=_steps, default=None, help="override N_test (default: the paper's)")
+    _add_common(r)
+    r.set_defaults(func=cmd_table1)
+
+    p = subparsers.add_parser("presets", help="list profiles, family presets and Table-1 rows")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_presets)
+
+
+def _format(n: int) -> str:  # kept for callers that print step counts
+    return format_steps(n)
