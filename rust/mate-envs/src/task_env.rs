@@ -278,6 +278,17 @@ impl TaskEnv {
         })
     }
 
+    /// Put the current variant's domain env into an explicit state (the golden-fixture schema)
+    /// and mark the episode running. On error nothing changes.
+    pub fn set_env_state(&mut self, state: &Value) -> Result<()> {
+        self.check_open()?;
+        let mut env = self.envs[self.current].clone();
+        env.set_state(state)?;
+        self.envs[self.current] = env;
+        self.phase = Phase::Running;
+        Ok(())
+    }
+
     /// Restore a state produced by [`TaskEnv::state`] (of the same task). On error nothing
     /// changes.
     pub fn set_state(&mut self, state: &Value) -> Result<()> {

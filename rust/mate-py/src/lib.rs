@@ -235,6 +235,38 @@ impl PyEnv {
         Ok((obs, Array1::from_vec(self.rewards.clone()).into_pyarray(py), status.terminated, status.truncated))
     }
 
+    /// Like `step`, but the in-step random decisions are scripted: `picks` are the shelves that
+    /// become new RWARE requests (in delivery order), `orders` the BPUSH agent orders. Raises
+    /// StateError if the script does not fit what the env asked for.
+    #[allow(clippy::type_complexity)]
+    #[pyo3(signature = (actions, picks = Vec::new(), orders = Vec::new()))]
+    fn step_scripted<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: &Bound<'py, PyAny>,
+        picks: Vec<u32>,
+        orders: Vec<Vec<usize>>,
+    ) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<f64>>, bool, bool)> {
+        let acts = actions_from(actions, &[self.inner.dims().n_agents])?;
+        let mut chance = mate_envs::ScriptedChance::new(picks, orders);
+        let status = self.inner.step_with_chance(&acts, &mut chance, &mut self.rewards).py()?;
+        if let Some(e) = chance.error {
+            return Err(py_error("StateError", format!("scripted step: {e}")));
+        }
+        if !chance.picks.is_empty() || !chance.orders.is_empty() {
+            return Err(py_error("StateError", format!("scripted step left {} picks and {} orders unused", chance.picks.len(), chance.orders.len())));
+        }
+        let obs = self.obs(py)?;
+        Ok((obs, Array1::from_vec(self.rewards.clone()).into_pyarray(py), status.terminated, status.truncated))
+    }
+
+    /// Put the env into an explicit domain state (the golden-fixture schema of
+    /// `shared/golden/README.md`) and mark the episode running.
+    fn set_env_state(&mut self, py: Python<'_>, state: &Bound<'_, PyAny>) -> PyResult<()> {
+        let v = py_to_json(py, state)?;
+        self.inner.set_env_state(&v).py()
+    }
+
     /// (H, W, 3) uint8 picture of the current state.
     fn render_rgb<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray3<u8>>> {
         Ok(frame_to_numpy(py, self.inner.render_rgb().py()?))
