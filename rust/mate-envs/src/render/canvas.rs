@@ -58,9 +58,9 @@ impl Frame {
     pub fn blend(&mut self, x: i64, y: i64, c: Color, alpha: f32) {
         if x >= 0 && y >= 0 && (x as usize) < self.width && (y as usize) < self.height {
             let i = (y as usize * self.width + x as usize) * 3;
-            for k in 0..3 {
-                let old = self.data[i + k] as f32;
-                self.data[i + k] = (old + (c[k] as f32 - old) * alpha).round().clamp(0.0, 255.0) as u8;
+            for (px, &ck) in self.data[i..i + 3].iter_mut().zip(&c) {
+                let old = *px as f32;
+                *px = (old + (ck as f32 - old) * alpha).round().clamp(0.0, 255.0) as u8;
             }
         }
     }
