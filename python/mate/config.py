@@ -39,7 +39,7 @@ def parse_steps(value: str | int | float) -> int:
     """Parse a step count such as `5M`, `100k`, `2.5m`, `1e6` or `5000` into an int."""
     if isinstance(value, bool):
         raise TrainingError(f"invalid step count {value!r}")
-    if isinstance(value, (int, float)):
+    if isinstance(value, int | float):
         if value < 0 or value != int(value):
             raise TrainingError(f"invalid step count {value!r}: must be a non-negative integer")
         return int(value)
@@ -76,7 +76,8 @@ class ProfileConfig:
     `R_t = r_t + γ m_t R_{t+1}` with `m_t = 1 − done_{t−1}` (spec §1.3 step 3, §7.9)."""
     bootstrap_truncation: bool = True
     """True: a time-limit truncation bootstraps from the target critic on `final_obs`; true
-    termination does not. False: every episode end is terminal (spec §5.2, §8.12)."""
+    termination does not. False: every episode end is terminal (spec §5.2, §8.12). Only applies
+    with `returns_mask_offset = 1` (the released recursion has no notion of truncation)."""
     adam_eps: float = 1e-3
     """Adam epsilon of both optimisers: 1e-3 as the paper states, 1e-8 as the code runs (§7.1)."""
     encoder_state: Literal["carried", "reference"] = "carried"
@@ -389,10 +390,7 @@ class Table1Row:
     """How long the published scratch baseline actually ran (it is plotted over N_test, §7.14)."""
 
     def describe(self) -> str:
-        return (
-            f"{self.name}: train {self.train_task} ({format_steps(self.n_train)}) -> "
-            f"test {self.test_task} ({format_steps(self.n_test)})"
-        )
+        return f"{self.name}: train {self.train_task} ({format_steps(self.n_train)}) -> test {self.test_task} ({format_steps(self.n_test)})"
 
 
 def _row(

@@ -259,7 +259,9 @@ class EmbeddingRollout:
     at every step in evaluation). In evaluation, the released loop encodes after each step instead.
     """
 
-    def __init__(self, mate: TaskEmbedding | None, num_envs: int, n_agents: int, obs_dim: int, profile: ProfileConfig, evaluation: bool = False):
+    def __init__(
+        self, mate: TaskEmbedding | None, num_envs: int, n_agents: int, obs_dim: int, profile: ProfileConfig, evaluation: bool = False
+    ):
         self.mate, self.profile, self.evaluation = mate, profile, evaluation
         self.num_envs, self.n_agents = num_envs, n_agents
         self.emb_dim = mate.emb_dim if mate is not None else 0

@@ -406,8 +406,7 @@ def load_source(agent: Maa2c, mate: TaskEmbedding | None, cfg: TrainConfig, sour
     mine = {"n_agents": agent.n_agents, "obs_dim": agent.obs_dim, "n_actions": agent.n_actions}
     if any(spec[k] != v for k, v in mine.items()):
         raise TrainingError(
-            f"fine-tune source {source} was trained on {src_cfg['task']} with {spec}, "
-            f"which does not fit {cfg.task} with {mine}"
+            f"fine-tune source {source} was trained on {src_cfg['task']} with {spec}, which does not fit {cfg.task} with {mine}"
         )
     if src_cfg["algorithm"] != cfg.algorithm:
         raise TrainingError(
@@ -465,7 +464,7 @@ def train(
 
     torch.set_num_threads(cfg.torch_threads)
     envs = _env_module(env_module)
-    info = task_info(envs, cfg.task)
+    task_info(envs, cfg.task)  # unknown task: a clear error listing the valid ones
     seed_everything(cfg.seed)
     env = envs.VecEnv(cfg.task, cfg.maa2c.num_envs, seed=cfg.seed)
     eval_env = envs.VecEnv(cfg.task, cfg.eval_episodes, seed=cfg.seed + 1_000_003) if cfg.eval_episodes > 0 else None
@@ -555,8 +554,18 @@ def train(
             rets = np.array([ep["return"] for ep in eps], dtype=np.float64)
             lens = np.array([ep["length"] for ep in eps], dtype=np.float64)
             mean = float(rets.mean()) if len(rets) else float("nan")
-            log.row("eval.csv", [global_step, mode, len(eps), mean, float(rets.std()) if len(rets) else float("nan"),
-                                 float(lens.mean()) if len(lens) else float("nan"), ";".join(f"{r:.6g}" for r in rets)])
+            log.row(
+                "eval.csv",
+                [
+                    global_step,
+                    mode,
+                    len(eps),
+                    mean,
+                    float(rets.std()) if len(rets) else float("nan"),
+                    float(lens.mean()) if len(lens) else float("nan"),
+                    ";".join(f"{r:.6g}" for r in rets),
+                ],
+            )
             log.scalar(f"eval/{mode}_return", mean, global_step)
             out[mode] = mean
         eval_count += 1
@@ -670,5 +679,6 @@ def train(
         recent_return=float(np.mean(recent[-20:])) if recent else None,
         final_eval=final_eval,
     )
-    (run_dir / "summary.json").write_text(json.dumps({k: (str(v) if isinstance(v, Path) else v) for k, v in result.__dict__.items()}, indent=2) + "\n")
+    summary = {k: (str(v) if isinstance(v, Path) else v) for k, v in result.__dict__.items()}
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return result

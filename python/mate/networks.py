@@ -33,7 +33,7 @@ def init_linear(layer: nn.Linear, gain: float = GAIN) -> nn.Linear:
 def mlp(sizes: list[int]) -> nn.Sequential:
     """Linear layers of the given sizes with ReLU between them (none after the last)."""
     layers: list[nn.Module] = []
-    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=False)):
         if i > 0:
             layers.append(nn.ReLU())
         layers.append(init_linear(nn.Linear(a, b)))

@@ -40,27 +40,64 @@ def _steps(text: str) -> int:
 
 def _add_common(p: argparse.ArgumentParser, *, task_default: str | None = "lbf-8x8-2p-2f") -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of torch, numpy, random and the envs (default 0)")
-    p.add_argument("--profile", choices=PROFILES, default=None,
-                   help="behaviour profile: 'paper' (the method as described, default) or 'reference' (the released code)")
+    p.add_argument(
+        "--profile",
+        choices=PROFILES,
+        default=None,
+        help="behaviour profile: 'paper' (the method as described, default) or 'reference' (the released code)",
+    )
     g = p.add_argument_group("profile settings (each overrides the chosen profile)")
-    g.add_argument("--returns-mask-offset", type=int, choices=(0, 1), default=None,
-                   help="1: returns cut by the step's own done flag; 0: the released code's off-by-one")
-    g.add_argument("--bootstrap-truncation", action=argparse.BooleanOptionalAction, default=None,
-                   help="bootstrap time-limit truncations from final_obs (paper) instead of treating them as terminal")
+    g.add_argument(
+        "--returns-mask-offset",
+        type=int,
+        choices=(0, 1),
+        default=None,
+        help="1: returns cut by the step's own done flag; 0: the released code's off-by-one",
+    )
+    g.add_argument(
+        "--bootstrap-truncation",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="bootstrap time-limit truncations from final_obs (paper) instead of treating them as terminal",
+    )
     g.add_argument("--adam-eps", type=float, default=None, help="Adam epsilon of both optimisers (paper 1e-3, reference 1e-8)")
-    g.add_argument("--encoder-state", choices=("carried", "reference"), default=None,
-                   help="MATE encoder GRU state carried through the episode, or as released")
-    g.add_argument("--embedding-alignment", choices=("previous_transition", "reference"), default=None,
-                   help="embedding at t from the trajectory up to t-1, or the released alignment")
+    g.add_argument(
+        "--encoder-state",
+        choices=("carried", "reference"),
+        default=None,
+        help="MATE encoder GRU state carried through the episode, or as released",
+    )
+    g.add_argument(
+        "--embedding-alignment",
+        choices=("previous_transition", "reference"),
+        default=None,
+        help="embedding at t from the trajectory up to t-1, or the released alignment",
+    )
     g.add_argument("--kl-reduction", choices=("mean", "sum"), default=None, help="KL averaged over samples (paper) or summed")
-    g.add_argument("--mixer-training", choices=("expected_loss", "none"), default=None,
-                   help="Mix-MATE mixer trained through the expected reconstruction loss, or untrained")
-    g.add_argument("--mate-terminal-transitions", choices=("include", "drop"), default=None,
-                   help="use episode-ending transitions as decoder targets (with final_obs) or drop them")
-    g.add_argument("--finetune-load-targets", action=argparse.BooleanOptionalAction, default=None,
-                   help="fine-tuning restores the target critics (paper) or leaves them random (reference)")
-    g.add_argument("--finetune-load-optimiser", action=argparse.BooleanOptionalAction, default=None,
-                   help="fine-tuning restores the MAA2C Adam state (reference) or starts it fresh (paper)")
+    g.add_argument(
+        "--mixer-training",
+        choices=("expected_loss", "none"),
+        default=None,
+        help="Mix-MATE mixer trained through the expected reconstruction loss, or untrained",
+    )
+    g.add_argument(
+        "--mate-terminal-transitions",
+        choices=("include", "drop"),
+        default=None,
+        help="use episode-ending transitions as decoder targets (with final_obs) or drop them",
+    )
+    g.add_argument(
+        "--finetune-load-targets",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="fine-tuning restores the target critics (paper) or leaves them random (reference)",
+    )
+    g.add_argument(
+        "--finetune-load-optimiser",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="fine-tuning restores the MAA2C Adam state (reference) or starts it fresh (paper)",
+    )
     h = p.add_argument_group("hyperparameters (defaults: the task family's published values)")
     h.add_argument("--lr", type=float, default=None, help="MAA2C learning rate (RWARE 5e-4, others 3e-4)")
     h.add_argument("--entropy-coef", type=float, default=None, help="entropy coefficient (default 0.01)")
@@ -83,8 +120,19 @@ def _profile_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
-    keys = ["lr", "entropy_coef", "num_envs", "n_steps", "gamma", "mate_lr", "latent_dim",
-            "eval_interval", "eval_episodes", "save_interval", "log_interval"]
+    keys = [
+        "lr",
+        "entropy_coef",
+        "num_envs",
+        "n_steps",
+        "gamma",
+        "mate_lr",
+        "latent_dim",
+        "eval_interval",
+        "eval_episodes",
+        "save_interval",
+        "log_interval",
+    ]
     out = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
     if getattr(args, "no_tensorboard", False):
         out["tensorboard"] = False
@@ -93,8 +141,10 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def _print_result(result: Any) -> None:
     ret = "n/a" if result.recent_return is None else f"{result.recent_return:.4g}"
-    print(f"run {result.run_dir}: {result.global_step} steps, {result.episodes} episodes, "
-          f"{result.steps_per_second:.0f} steps/s, recent return {ret}, final eval {result.final_eval}")
+    print(
+        f"run {result.run_dir}: {result.global_step} steps, {result.episodes} episodes, "
+        f"{result.steps_per_second:.0f} steps/s, recent return {ret}, final eval {result.final_eval}"
+    )
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -105,9 +155,15 @@ def cmd_train(args: argparse.Namespace) -> int:
         cfg = TrainConfig(total_steps=args.steps or 0)
         result = train(cfg, run_dir, resume=True, progress=not args.no_progress)
     else:
-        cfg = make_config(args.task, args.algorithm, profile=args.profile or "paper",
-                          profile_overrides=_profile_overrides(args), total_steps=args.steps or 100_000,
-                          seed=args.seed, **_overrides(args))
+        cfg = make_config(
+            args.task,
+            args.algorithm,
+            profile=args.profile or "paper",
+            profile_overrides=_profile_overrides(args),
+            total_steps=args.steps or 100_000,
+            seed=args.seed,
+            **_overrides(args),
+        )
         run_dir = Path(args.run_dir or f"runs/{cfg.task}-{cfg.algorithm}-{cfg.profile}-s{cfg.seed}")
         result = train(cfg, run_dir, progress=not args.no_progress)
     _print_result(result)
@@ -118,8 +174,15 @@ def cmd_fine_tune(args: argparse.Namespace) -> int:
     from mate.experiments import fine_tune_config
     from mate.maa2c import train
 
-    cfg = fine_tune_config(args.source, args.task, total_steps=args.steps, seed=args.seed, profile=args.profile,
-                           profile_overrides=_profile_overrides(args), **_overrides(args))
+    cfg = fine_tune_config(
+        args.source,
+        args.task,
+        total_steps=args.steps,
+        seed=args.seed,
+        profile=args.profile,
+        profile_overrides=_profile_overrides(args),
+        **_overrides(args),
+    )
     run_dir = Path(args.run_dir or f"runs/{cfg.task}-{cfg.algorithm}-finetune-s{cfg.seed}")
     result = train(cfg, run_dir, progress=not args.no_progress)
     _print_result(result)
@@ -129,9 +192,18 @@ def cmd_fine_tune(args: argparse.Namespace) -> int:
 def cmd_table1(args: argparse.Namespace) -> int:
     from mate.experiments import run_table1
 
-    phases = run_table1(args.row, args.method, args.seed, args.out, train_steps=args.train_steps,
-                        test_steps=args.test_steps, profile=args.profile or "paper",
-                        profile_overrides=_profile_overrides(args), progress=not args.no_progress, **_overrides(args))
+    phases = run_table1(
+        args.row,
+        args.method,
+        args.seed,
+        args.out,
+        train_steps=args.train_steps,
+        test_steps=args.test_steps,
+        profile=args.profile or "paper",
+        profile_overrides=_profile_overrides(args),
+        progress=not args.no_progress,
+        **_overrides(args),
+    )
     for name, phase in phases.items():
         state = "reused" if phase.reused else "done"
         print(f"{name}: {phase.run_dir} ({state})")
@@ -148,8 +220,14 @@ def cmd_presets(args: argparse.Namespace) -> int:
             "algorithms": list(ALGORITHMS),
             "methods": list(METHODS),
             "table1": [
-                {"name": r.name, "train_task": r.train_task, "test_task": r.test_task, "n_train": r.n_train,
-                 "n_test": r.n_test, "test": {m: dataclasses.asdict(s) for m, s in r.test.items()}}
+                {
+                    "name": r.name,
+                    "train_task": r.train_task,
+                    "test_task": r.test_task,
+                    "n_train": r.n_train,
+                    "n_test": r.n_test,
+                    "test": {m: dataclasses.asdict(s) for m, s in r.test.items()},
+                }
                 for r in TABLE1_ROWS
             ],
         }
@@ -172,6 +250,19 @@ def cmd_presets(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    from mate.experiments import benchmark
+
+    rows = benchmark(tuple(args.tasks), args.steps, tuple(args.algorithms), args.num_envs, args.out)
+    print(f"{'task':<18} {'algorithm':<9} {'envs':>4} {'steps':>8} {'wall s':>8} {'steps/s':>9} {'overhead':>9}")
+    for r in rows:
+        over = "" if r["overhead_pct"] is None else f"{r['overhead_pct']:+.1f}%"
+        print(
+            f"{r['task']:<18} {r['algorithm']:<9} {r['num_envs']:>4} {r['steps']:>8} {r['wall_s']:>8.1f} {r['steps_per_s']:>9.0f} {over:>9}"
+        )
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the training subcommands to the `mate` CLI's subparsers."""
     t = subparsers.add_parser("train", help="train MAA2C (optionally with Ind/Cen/Mix-MATE) on a task")
@@ -179,8 +270,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument("--algorithm", choices=ALGORITHMS, default="maa2c", help="maa2c (no MATE) or a MATE variant (default maa2c)")
     t.add_argument("--steps", type=_steps, default=None, help="env steps summed over envs, e.g. 100k, 5M (default 100k)")
     t.add_argument("--run-dir", default=None, help="run folder (default runs/<task>-<algorithm>-<profile>-s<seed>)")
-    t.add_argument("--resume", metavar="RUN_DIR", default=None,
-                   help="continue the run in RUN_DIR from its checkpoint (other options ignored; --steps may extend it)")
+    t.add_argument(
+        "--resume",
+        metavar="RUN_DIR",
+        default=None,
+        help="continue the run in RUN_DIR from its checkpoint (other options ignored; --steps may extend it)",
+    )
     _add_common(t)
     t.set_defaults(func=cmd_train)
 
@@ -200,6 +295,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument("--test-steps", type=_steps, default=None, help="override N_test (default: the paper's)")
     _add_common(r)
     r.set_defaults(func=cmd_table1)
+
+    b = subparsers.add_parser("train-bench", help="training throughput: wall time, steps/s and MATE overhead")
+    b.add_argument("--tasks", nargs="+", default=["rware-tiny-2ag", "rware-tiny-4ag"], help="tasks (default rware tiny 2ag and 4ag)")
+    b.add_argument("--steps", type=_steps, default=100_000, help="env steps per run (default 100k)")
+    b.add_argument("--algorithms", nargs="+", choices=ALGORITHMS, default=list(ALGORITHMS), help="algorithms (default all)")
+    b.add_argument("--num-envs", type=int, default=10, help="parallel envs (default 10; more for the throughput setting)")
+    b.add_argument("--out", default=None, help="folder for the runs (default a temp folder)")
+    b.set_defaults(func=cmd_bench)
 
     p = subparsers.add_parser("presets", help="list profiles, family presets and Table-1 rows")
     p.add_argument("--json", action="store_true", help="machine-readable output")
