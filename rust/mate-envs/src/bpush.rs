@@ -289,12 +289,7 @@ fn validate(cfg: &BpushConfig) -> Result<()> {
 impl Env for Bpush {
     fn dims(&self) -> Dims {
         let side = 2 * self.cfg.sensor_range + 1;
-        Dims {
-            n_agents: self.cfg.n_agents,
-            obs_dim: 4 + 2 * side * side,
-            n_actions: 4,
-            episode_limit: self.cfg.max_steps,
-        }
+        Dims { n_agents: self.cfg.n_agents, obs_dim: 4 + 2 * side * side, n_actions: 4, episode_limit: self.cfg.max_steps }
     }
 
     /// §4.3: orientation, boulder position (never on its goal edge), then agents on cells with
@@ -469,12 +464,8 @@ impl Env for Bpush {
 
         let n = self.agents.len();
         let boulder_v = obj.get("boulder").ok_or_else(|| err("missing field \"boulder\"".into()))?;
-        let pos = parse_xy(
-            boulder_v.get("pos").ok_or_else(|| err("boulder: missing field \"pos\"".into()))?,
-            "boulder.pos",
-            s,
-        )
-        .map_err(err)?;
+        let pos =
+            parse_xy(boulder_v.get("pos").ok_or_else(|| err("boulder: missing field \"pos\"".into()))?, "boulder.pos", s).map_err(err)?;
         let (ax, ay) = Self::along(dir);
         let (lx, ly) = (pos.0 + ax * (n as i32 - 1), pos.1 + ay * (n as i32 - 1));
         if lx >= s as i32 || ly >= s as i32 {
@@ -535,8 +526,7 @@ impl Env for Bpush {
         cand.planes.fill(0.0);
         for (i, a) in agents_v.iter().enumerate() {
             let what = format!("agents[{i}]");
-            let p = parse_xy(a.get("pos").ok_or_else(|| err(format!("{what}: missing field \"pos\"")))?, &what, s)
-                .map_err(err)?;
+            let p = parse_xy(a.get("pos").ok_or_else(|| err(format!("{what}: missing field \"pos\"")))?, &what, s).map_err(err)?;
             if cand.is_boulder(p.0, p.1) {
                 return Err(err(format!("{what} at {p:?} stands on the boulder")));
             }
@@ -579,11 +569,7 @@ impl Env for Bpush {
             let (fx, fy) = (dx as f64, dy as f64);
             let (px, py) = (-fy, fx);
             let h = CELL as f64 * 0.35;
-            let tri = [
-                (cx + fx * h, cy + fy * h),
-                (cx + px * h * 0.8, cy + py * h * 0.8),
-                (cx - px * h * 0.8, cy - py * h * 0.8),
-            ];
+            let tri = [(cx + fx * h, cy + fy * h), (cx + px * h * 0.8, cy + py * h * 0.8), (cx - px * h * 0.8, cy - py * h * 0.8)];
             f.fill_convex_polygon(&tri, [150, 150, 150]);
             f.line((cx, cy), (cx - fx * h, cy - fy * h), 5.0, [150, 150, 150]);
         }
@@ -605,10 +591,8 @@ impl Env for Bpush {
     fn render_text(&self) -> String {
         let s = self.size;
         let arrow = ['^', 'v', '<', '>'][self.dir as usize];
-        let mut out = format!(
-            "BPUSH {s}x{s}  step {}/{}  push {} ({arrow})\n",
-            self.step, self.cfg.max_steps, DIR_NAMES[self.dir as usize]
-        );
+        let mut out =
+            format!("BPUSH {s}x{s}  step {}/{}  push {} ({arrow})\n", self.step, self.cfg.max_steps, DIR_NAMES[self.dir as usize]);
         let n = self.agents.len();
         for y in 0..s as i32 {
             for x in 0..s as i32 {
@@ -632,8 +616,7 @@ impl Env for Bpush {
     }
 }
 
-const AGENT_COLORS: [Color; 6] =
-    [[230, 120, 20], [40, 110, 220], [150, 40, 170], [0, 160, 150], [220, 50, 90], [110, 160, 40]];
+const AGENT_COLORS: [Color; 6] = [[230, 120, 20], [40, 110, 220], [150, 40, 170], [0, 160, 150], [220, 50, 90], [110, 160, 40]];
 
 /// `[x, y]` inside an S×S grid.
 fn parse_xy(v: &Value, what: &str, s: usize) -> std::result::Result<(i32, i32), String> {

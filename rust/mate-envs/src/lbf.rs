@@ -271,13 +271,7 @@ fn validate(cfg: &LbfConfig) -> Result<()> {
         return err("players must be at least 1".into());
     }
     if cfg.players > cfg.size * cfg.size {
-        return err(format!(
-            "{} players do not fit on a {}×{} field ({} cells)",
-            cfg.players,
-            cfg.size,
-            cfg.size,
-            cfg.size * cfg.size
-        ));
+        return err(format!("{} players do not fit on a {}×{} field ({} cells)", cfg.players, cfg.size, cfg.size, cfg.size * cfg.size));
     }
     let interior = (cfg.size - 2) * (cfg.size - 2);
     if cfg.max_food == 0 || cfg.max_food > interior {
@@ -302,12 +296,7 @@ fn validate(cfg: &LbfConfig) -> Result<()> {
 impl Env for Lbf {
     fn dims(&self) -> Dims {
         let side = 2 * self.cfg.sight + 1;
-        Dims {
-            n_agents: self.cfg.players,
-            obs_dim: 3 * side * side,
-            n_actions: 6,
-            episode_limit: self.cfg.max_episode_steps,
-        }
+        Dims { n_agents: self.cfg.players, obs_dim: 3 * side * side, n_actions: 6, episode_limit: self.cfg.max_episode_steps }
     }
 
     /// §3.3: players in index order (avoiding food — none yet — and every player's *current*
@@ -368,11 +357,7 @@ impl Env for Lbf {
                 continue;
             }
             // randint(min_level, max_level) has an exclusive upper bound: [1, max_level − 1].
-            let level = if min_level == max_level {
-                min_level
-            } else {
-                rng.range_inclusive(min_level as i64, max_level as i64 - 1) as u64
-            };
+            let level = if min_level == max_level { min_level } else { rng.range_inclusive(min_level as i64, max_level as i64 - 1) as u64 };
             let i = self.idx(x, y);
             self.food[i] = level as u32;
             self.n_food += 1;
@@ -445,11 +430,7 @@ impl Env for Lbf {
             for (j, r) in rewards.iter_mut().enumerate().take(n).skip(i) {
                 if self.loading[j] && adjacent(&self.players[j]) {
                     self.loading[j] = false;
-                    *r = if success {
-                        (self.players[j].level as u64 * food_level) as f64 / denom
-                    } else {
-                        *r - self.cfg.penalty
-                    };
+                    *r = if success { (self.players[j].level as u64 * food_level) as f64 / denom } else { *r - self.cfg.penalty };
                 }
             }
             if success {
@@ -591,9 +572,7 @@ impl Env for Lbf {
             f.fill_rect(k * CELL, 0, 1, s * CELL + 1, [255, 255, 255]);
             f.fill_rect(0, k * CELL, s * CELL + 1, 1, [255, 255, 255]);
         }
-        let centre = |x: i32, y: i32| {
-            ((x as i64 * CELL) as f64 + CELL as f64 / 2.0, (y as i64 * CELL) as f64 + CELL as f64 / 2.0)
-        };
+        let centre = |x: i32, y: i32| ((x as i64 * CELL) as f64 + CELL as f64 / 2.0, (y as i64 * CELL) as f64 + CELL as f64 / 2.0);
         for (c, &lvl) in self.food.iter().enumerate() {
             if lvl == 0 {
                 continue;
@@ -629,8 +608,7 @@ impl Env for Lbf {
                     out.push(' ');
                 }
                 let c = y * s + x;
-                let here: Vec<usize> =
-                    (0..self.players.len()).filter(|&i| self.idx(self.players[i].x, self.players[i].y) == c).collect();
+                let here: Vec<usize> = (0..self.players.len()).filter(|&i| self.idx(self.players[i].x, self.players[i].y) == c).collect();
                 match (here.as_slice(), self.food[c]) {
                     ([], 0) => out.push_str(".."),
                     ([], f) => {
@@ -653,8 +631,7 @@ impl Env for Lbf {
     }
 }
 
-const PLAYER_COLORS: [Color; 6] =
-    [[66, 133, 244], [255, 160, 0], [156, 39, 176], [0, 172, 193], [240, 98, 146], [124, 179, 66]];
+const PLAYER_COLORS: [Color; 6] = [[66, 133, 244], [255, 160, 0], [156, 39, 176], [0, 172, 193], [240, 98, 146], [124, 179, 66]];
 
 /// Draw `text` centred at (cx, cy) with the 3×5 font at scale 2.
 fn draw_label(f: &mut Frame, cx: f64, cy: f64, text: &str, c: Color) {
@@ -675,10 +652,7 @@ fn level_char(l: u32) -> char {
 }
 
 fn get_array<'a>(obj: &'a Map<String, Value>, key: &str) -> std::result::Result<&'a Vec<Value>, String> {
-    obj.get(key)
-        .ok_or_else(|| format!("missing field {key:?}"))?
-        .as_array()
-        .ok_or_else(|| format!("{key} must be a list"))
+    obj.get(key).ok_or_else(|| format!("missing field {key:?}"))?.as_array().ok_or_else(|| format!("{key} must be a list"))
 }
 
 /// `{"pos": [x, y], ...}` with the position inside an S×S field.

@@ -88,8 +88,7 @@ pub const MAX_AGENTS: usize = 1024;
 pub const RENDER_SIZE: usize = 700;
 
 /// Unit force direction of each action, in the reference's index order (spec §5.4).
-const ACTION_U: [[f64; 2]; N_ACTIONS] =
-    [[0.0, 0.0], [-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]];
+const ACTION_U: [[f64; 2]; N_ACTIONS] = [[0.0, 0.0], [-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]];
 
 /// Below this softplus argument `exp(z)` is exactly 0.0 (the smallest subnormal is e^−744.4), so
 /// the contact force is an exact zero and may be skipped.
@@ -144,28 +143,16 @@ impl MpeConfig {
     pub fn validate(&self) -> Result<()> {
         let err = |m: String| Err(EnvError::config("mpe", m));
         if self.n_agents == 0 || self.n_agents > MAX_AGENTS {
-            return err(format!(
-                "n_agents must be between 1 and {MAX_AGENTS}, got {}",
-                self.n_agents
-            ));
+            return err(format!("n_agents must be between 1 and {MAX_AGENTS}, got {}", self.n_agents));
         }
         if !(self.collision_pen.is_finite() && self.collision_pen >= 0.0) {
-            return err(format!(
-                "collision_pen must be a finite number >= 0, got {}",
-                self.collision_pen
-            ));
+            return err(format!("collision_pen must be a finite number >= 0, got {}", self.collision_pen));
         }
         if !(0.0..=1.0).contains(&self.local_ratio) {
-            return err(format!(
-                "local_ratio must be in [0, 1], got {}",
-                self.local_ratio
-            ));
+            return err(format!("local_ratio must be in [0, 1], got {}", self.local_ratio));
         }
         if !(self.landmark_range.is_finite() && self.landmark_range > 0.0) {
-            return err(format!(
-                "landmark_range must be a finite number > 0, got {}",
-                self.landmark_range
-            ));
+            return err(format!("landmark_range must be a finite number > 0, got {}", self.landmark_range));
         }
         if self.max_steps == 0 {
             return err("max_steps must be at least 1".into());
@@ -242,14 +229,7 @@ impl Mpe {
     pub fn new(cfg: &MpeConfig) -> Result<Self> {
         cfg.validate()?;
         let n = cfg.n_agents;
-        Ok(Mpe {
-            cfg: cfg.clone(),
-            agents: vec![Agent::default(); n],
-            landmarks: vec![[0.0; 2]; n],
-            step: 0,
-            env_steps: 0,
-            cam_range: 1.0,
-        })
+        Ok(Mpe { cfg: cfg.clone(), agents: vec![Agent::default(); n], landmarks: vec![[0.0; 2]; n], step: 0, env_steps: 0, cam_range: 1.0 })
     }
 
     /// The configuration.
@@ -340,21 +320,9 @@ impl Mpe {
             let (x, y) = to_px(a.pos);
             let label = i.to_string();
             let w = Frame::text_width(&label, text_scale);
-            f.text(
-                x as i64 - w / 2,
-                y as i64 - 5 * text_scale / 2,
-                &label,
-                text_scale,
-                [20, 20, 90],
-            );
+            f.text(x as i64 - w / 2, y as i64 - 5 * text_scale / 2, &label, text_scale, [20, 20, 90]);
         }
-        f.text(
-            4 * text_scale,
-            4 * text_scale,
-            &self.step.to_string(),
-            2 * text_scale,
-            [120, 120, 120],
-        );
+        f.text(4 * text_scale, 4 * text_scale, &self.step.to_string(), 2 * text_scale, [120, 120, 120]);
         f
     }
 }
@@ -362,19 +330,11 @@ impl Mpe {
 /// Read `v[key]` as a finite 2-vector.
 fn parse_vec2(obj: &Map<String, Value>, key: &str, at: &str) -> Result<[f64; 2]> {
     let bad = |m: String| EnvError::state("mpe", m);
-    let v = obj
-        .get(key)
-        .ok_or_else(|| bad(format!("{at}.{key} is missing (expected [x, y])")))?;
-    let arr = v
-        .as_array()
-        .filter(|a| a.len() == 2)
-        .ok_or_else(|| bad(format!("{at}.{key} must be a list of 2 numbers, got {v}")))?;
+    let v = obj.get(key).ok_or_else(|| bad(format!("{at}.{key} is missing (expected [x, y])")))?;
+    let arr = v.as_array().filter(|a| a.len() == 2).ok_or_else(|| bad(format!("{at}.{key} must be a list of 2 numbers, got {v}")))?;
     let mut out = [0.0; 2];
     for (k, x) in arr.iter().enumerate() {
-        out[k] = x
-            .as_f64()
-            .filter(|f| f.is_finite())
-            .ok_or_else(|| bad(format!("{at}.{key}[{k}] must be a finite number, got {x}")))?;
+        out[k] = x.as_f64().filter(|f| f.is_finite()).ok_or_else(|| bad(format!("{at}.{key}[{k}] must be a finite number, got {x}")))?;
     }
     Ok(out)
 }
@@ -386,57 +346,37 @@ fn parse_counter(v: &Value, at: &str) -> Result<u64> {
     }
     match v.as_f64() {
         Some(f) if f >= 0.0 && f.fract() == 0.0 && f < 9.0e15 => Ok(f as u64),
-        _ => Err(EnvError::state(
-            "mpe",
-            format!("{at} must be a non-negative integer, got {v}"),
-        )),
+        _ => Err(EnvError::state("mpe", format!("{at} must be a non-negative integer, got {v}"))),
     }
 }
 
 fn parse_bodies<'a>(state: &'a Map<String, Value>, key: &str, n: usize) -> Result<&'a Vec<Value>> {
     let list = state
         .get(key)
-        .ok_or_else(|| {
-            EnvError::state(
-                "mpe",
-                format!("`{key}` is missing (expected a list of {n} objects)"),
-            )
-        })?
+        .ok_or_else(|| EnvError::state("mpe", format!("`{key}` is missing (expected a list of {n} objects)")))?
         .as_array()
         .ok_or_else(|| EnvError::state("mpe", format!("`{key}` must be a list of {n} objects")))?;
     if list.len() != n {
-        return Err(EnvError::state(
-            "mpe",
-            format!("`{key}` has {} entries, but this env has {n}", list.len()),
-        ));
+        return Err(EnvError::state("mpe", format!("`{key}` has {} entries, but this env has {n}", list.len())));
     }
     Ok(list)
 }
 
 fn as_object<'a>(v: &'a Value, at: &str) -> Result<&'a Map<String, Value>> {
-    v.as_object()
-        .ok_or_else(|| EnvError::state("mpe", format!("{at} must be an object, got {v}")))
+    v.as_object().ok_or_else(|| EnvError::state("mpe", format!("{at} must be an object, got {v}")))
 }
 
 impl Env for Mpe {
     fn dims(&self) -> Dims {
         let n = self.cfg.n_agents;
-        Dims {
-            n_agents: n,
-            obs_dim: 4 + 2 * n + 2 * (n - 1),
-            n_actions: N_ACTIONS,
-            episode_limit: self.cfg.max_steps,
-        }
+        Dims { n_agents: n, obs_dim: 4 + 2 * n + 2 * (n - 1), n_actions: N_ACTIONS, episode_limit: self.cfg.max_steps }
     }
 
     fn reset(&mut self, rng: &mut Rng) {
         for a in self.agents.iter_mut() {
             let x = rng.uniform_range(-AGENT_RANGE, AGENT_RANGE);
             let y = rng.uniform_range(-AGENT_RANGE, AGENT_RANGE);
-            *a = Agent {
-                pos: [x, y],
-                ..Agent::default()
-            };
+            *a = Agent { pos: [x, y], ..Agent::default() };
         }
         let r = self.cfg.landmark_range;
         for l in self.landmarks.iter_mut() {
@@ -451,22 +391,14 @@ impl Env for Mpe {
 
     /// One step, in the reference's exact float64 evaluation order (module docs, spec §5.5).
     /// Actions `>= 5` (which the task layer rejects before they get here) act as no-ops.
-    fn step(
-        &mut self,
-        actions: &[u32],
-        _chance: &mut dyn StepChance,
-        rewards: &mut [f64],
-    ) -> StepStatus {
+    fn step(&mut self, actions: &[u32], _chance: &mut dyn StepChance, rewards: &mut [f64]) -> StepStatus {
         debug_assert_eq!(actions.len(), self.agents.len());
         debug_assert_eq!(rewards.len(), self.agents.len());
         let n = self.agents.len();
 
         // 1. Action forces: u·sensitivity + 0.0 (no motor noise).
         for (i, a) in self.agents.iter_mut().enumerate() {
-            let u = actions
-                .get(i)
-                .and_then(|&k| ACTION_U.get(k as usize))
-                .unwrap_or(&ACTION_U[0]);
+            let u = actions.get(i).and_then(|&k| ACTION_U.get(k as usize)).unwrap_or(&ACTION_U[0]);
             a.force = [u[0] * SENSITIVITY + 0.0, u[1] * SENSITIVITY + 0.0];
         }
 
@@ -537,10 +469,7 @@ impl Env for Mpe {
             *r = global_part + local * lr;
         }
 
-        StepStatus {
-            terminated: false,
-            truncated: self.step >= self.cfg.max_steps,
-        }
+        StepStatus { terminated: false, truncated: self.step >= self.cfg.max_steps }
     }
 
     fn write_obs(&self, out: &mut [f32]) {
@@ -556,10 +485,7 @@ impl Env for Mpe {
                 o.copy_from_slice(&[(l[0] - p[0]) as f32, (l[1] - p[1]) as f32]);
             }
             let (before, after) = self.agents.split_at(i);
-            for (o, a) in others
-                .chunks_exact_mut(2)
-                .zip(before.iter().chain(&after[1..]))
-            {
+            for (o, a) in others.chunks_exact_mut(2).zip(before.iter().chain(&after[1..])) {
                 o.copy_from_slice(&[(a.pos[0] - p[0]) as f32, (a.pos[1] - p[1]) as f32]);
             }
         }
@@ -570,11 +496,7 @@ impl Env for Mpe {
     }
 
     fn state(&self) -> Value {
-        let agents: Vec<Value> = self
-            .agents
-            .iter()
-            .map(|a| json!({ "pos": a.pos, "vel": a.vel }))
-            .collect();
+        let agents: Vec<Value> = self.agents.iter().map(|a| json!({ "pos": a.pos, "vel": a.vel })).collect();
         let landmarks: Vec<Value> = self.landmarks.iter().map(|l| json!({ "pos": l })).collect();
         json!({ "step": self.step, "env_steps": self.env_steps, "agents": agents, "landmarks": landmarks })
     }
@@ -585,19 +507,9 @@ impl Env for Mpe {
     fn set_state(&mut self, state: &Value) -> Result<()> {
         let n = self.cfg.n_agents;
         let obj = as_object(state, "the state")?;
-        let step = parse_counter(
-            obj.get("step")
-                .ok_or_else(|| EnvError::state("mpe", "`step` is missing"))?,
-            "`step`",
-        )?;
+        let step = parse_counter(obj.get("step").ok_or_else(|| EnvError::state("mpe", "`step` is missing"))?, "`step`")?;
         if step > u64::from(self.cfg.max_steps) {
-            return Err(EnvError::state(
-                "mpe",
-                format!(
-                    "`step` is {step}, beyond the episode limit {}",
-                    self.cfg.max_steps
-                ),
-            ));
+            return Err(EnvError::state("mpe", format!("`step` is {step}, beyond the episode limit {}", self.cfg.max_steps)));
         }
         let env_steps = match obj.get("env_steps") {
             Some(v) => parse_counter(v, "`env_steps`")?,
@@ -607,11 +519,7 @@ impl Env for Mpe {
         for (i, v) in parse_bodies(obj, "agents", n)?.iter().enumerate() {
             let at = format!("agents[{i}]");
             let o = as_object(v, &at)?;
-            agents.push(Agent {
-                pos: parse_vec2(o, "pos", &at)?,
-                vel: parse_vec2(o, "vel", &at)?,
-                ..Agent::default()
-            });
+            agents.push(Agent { pos: parse_vec2(o, "pos", &at)?, vel: parse_vec2(o, "vel", &at)?, ..Agent::default() });
         }
         let mut landmarks = Vec::with_capacity(n);
         for (k, v) in parse_bodies(obj, "landmarks", n)?.iter().enumerate() {
@@ -644,8 +552,7 @@ impl Env for Mpe {
         let cell = |p: [f64; 2]| -> Option<(usize, usize)> {
             let c = ((p[0] + cam) / (2.0 * cam) * (W - 1) as f64).round();
             let r = ((cam - p[1]) / (2.0 * cam) * (H - 1) as f64).round();
-            (c >= 0.0 && r >= 0.0 && c < W as f64 && r < H as f64)
-                .then_some((r as usize, c as usize))
+            (c >= 0.0 && r >= 0.0 && c < W as f64 && r < H as f64).then_some((r as usize, c as usize))
         };
         for l in &self.landmarks {
             if let Some((r, c)) = cell(*l) {
@@ -662,11 +569,7 @@ impl Env for Mpe {
             }
         }
         let mut s = String::new();
-        let _ = writeln!(
-            s,
-            "MPE step {}/{}  (view ±{:.2}, y up)",
-            self.step, self.cfg.max_steps, cam
-        );
+        let _ = writeln!(s, "MPE step {}/{}  (view ±{:.2}, y up)", self.step, self.cfg.max_steps, cam);
         let border = "-".repeat(W);
         let _ = writeln!(s, "+{border}+");
         for row in &grid {
@@ -704,14 +607,6 @@ mod tests {
     #[test]
     fn dims_of_the_paper_task() {
         let env = Mpe::new(&MpeConfig::default()).unwrap();
-        assert_eq!(
-            env.dims(),
-            Dims {
-                n_agents: 3,
-                obs_dim: 14,
-                n_actions: 5,
-                episode_limit: 25
-            }
-        );
+        assert_eq!(env.dims(), Dims { n_agents: 3, obs_dim: 14, n_actions: 5, episode_limit: 25 });
     }
 }

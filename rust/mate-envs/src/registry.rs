@@ -56,9 +56,8 @@ impl TaskSpec {
                 message: format!("task id {id:?} must be non-empty and use only letters, digits, '-', '_' and '.'"),
             });
         }
-        let first = variants
-            .first()
-            .ok_or_else(|| EnvError::TaskFile { location: loc(), message: "a task needs at least one variant".into() })?;
+        let first =
+            variants.first().ok_or_else(|| EnvError::TaskFile { location: loc(), message: "a task needs at least one variant".into() })?;
         let family = first.config.family();
         // Building each variant validates it; say which variant a layout problem is in.
         let build = |k: usize, v: &Variant| {
@@ -85,14 +84,7 @@ impl TaskSpec {
                 });
             }
         }
-        Ok(TaskSpec {
-            id: id.to_string(),
-            family,
-            description: description.to_string(),
-            variants,
-            dims,
-            source: source.to_string(),
-        })
+        Ok(TaskSpec { id: id.to_string(), family, description: description.to_string(), variants, dims, source: source.to_string() })
     }
 }
 
@@ -332,7 +324,12 @@ fn entry_to_spec(entry: TaskEntry, source: &str) -> Result<TaskSpec> {
                         })
                         .collect()
                 }
-                _ => return Err(task_err(&id, "give exactly one of `layouts` (layout strings) or `column_heights` (generated layouts)".into())),
+                _ => {
+                    return Err(task_err(
+                        &id,
+                        "give exactly one of `layouts` (layout strings) or `column_heights` (generated layouts)".into(),
+                    ))
+                }
             };
             (id, description, variants)
         }
@@ -391,9 +388,7 @@ pub fn corridor_layout(k: usize) -> String {
 
 /// The 20-wide layouts with shelf columns of height `h`: `left`, `right` or both sides.
 pub fn wide_layout(h: usize, left: bool, right: bool) -> String {
-    let row: String = (0..20)
-        .map(|x| if (left && (x == 1 || x == 2)) || (right && (x == 17 || x == 18)) { 'x' } else { '.' })
-        .collect();
+    let row: String = (0..20).map(|x| if (left && (x == 1 || x == 2)) || (right && (x == 17 || x == 18)) { 'x' } else { '.' }).collect();
     let mut rows = vec![".".repeat(20)];
     rows.extend(std::iter::repeat_n(row, h));
     rows.push(".".repeat(20));
@@ -426,7 +421,11 @@ fn builtin_tasks() -> Vec<BuiltinTask> {
     for n in [2, 4] {
         let variants =
             (1..=8).map(|k| Variant { label: format!("k{k}"), config: rware(n, RwareLayout::Text(corridor_layout(k))) }).collect();
-        tasks.push((format!("rware-corridor-{n}ag"), format!("RWARE corridor warehouses, {n} agents, 1..8 inner rows (8 layouts)"), variants));
+        tasks.push((
+            format!("rware-corridor-{n}ag"),
+            format!("RWARE corridor warehouses, {n} agents, 1..8 inner rows (8 layouts)"),
+            variants,
+        ));
     }
     let mut onesided = Vec::new();
     for (side, left) in [("left", true), ("right", false)] {
@@ -439,8 +438,13 @@ fn builtin_tasks() -> Vec<BuiltinTask> {
         "RWARE 20-wide warehouse, shelves on one side (left or right), heights 3..10 (16 layouts), 2 agents".into(),
         onesided,
     ));
-    let both = (3..=10).map(|h| Variant { label: format!("h{h}"), config: rware(2, RwareLayout::Text(wide_layout(h, true, true))) }).collect();
-    tasks.push(("rware-wide-both".into(), "RWARE 20-wide warehouse, shelves on both sides, heights 3..10 (8 layouts), 2 agents".into(), both));
+    let both =
+        (3..=10).map(|h| Variant { label: format!("h{h}"), config: rware(2, RwareLayout::Text(wide_layout(h, true, true))) }).collect();
+    tasks.push((
+        "rware-wide-both".into(),
+        "RWARE 20-wide warehouse, shelves on both sides, heights 3..10 (8 layouts), 2 agents".into(),
+        both,
+    ));
 
     for (s, p, f, coop, pen) in [
         (8, 2, 2, false, false),
@@ -452,7 +456,13 @@ fn builtin_tasks() -> Vec<BuiltinTask> {
         (15, 4, 6, false, false),
         (15, 4, 4, false, true),
     ] {
-        let suffix = if coop { "-coop" } else if pen { "-pen" } else { "" };
+        let suffix = if coop {
+            "-coop"
+        } else if pen {
+            "-pen"
+        } else {
+            ""
+        };
         let config = EnvConfig::Lbf(LbfConfig {
             size: s,
             players: p,
@@ -462,14 +472,22 @@ fn builtin_tasks() -> Vec<BuiltinTask> {
             penalty: if pen { 0.1 } else { 0.0 },
             max_episode_steps: 50,
         });
-        let what = if coop { ", cooperative food" } else if pen { ", penalty 0.1 for failed loads" } else { "" };
+        let what = if coop {
+            ", cooperative food"
+        } else if pen {
+            ", penalty 0.1 for failed loads"
+        } else {
+            ""
+        };
         tasks.push((
             format!("lbf-{s}x{s}-{p}p-{f}f{suffix}"),
             format!("LBF {s}x{s} field, {p} players, {f} foods{what}"),
             vec![Variant { label: "default".into(), config }],
         ));
     }
-    for (name, s, pen) in [("small", 8, false), ("small-pen", 8, true), ("medium", 12, false), ("medium-pen", 12, true), ("large", 20, false)] {
+    for (name, s, pen) in
+        [("small", 8, false), ("small-pen", 8, true), ("medium", 12, false), ("medium-pen", 12, true), ("large", 20, false)]
+    {
         let config = EnvConfig::Bpush(BpushConfig {
             size: s,
             n_agents: 2,
@@ -480,10 +498,15 @@ fn builtin_tasks() -> Vec<BuiltinTask> {
             max_steps: 50,
         });
         let what = if pen { ", penalty 0.01 for bumping the boulder" } else { "" };
-        tasks.push((format!("bpush-{name}-2ag"), format!("BPUSH {s}x{s} grid, 2 agents{what}"), vec![Variant { label: "default".into(), config }]));
+        tasks.push((
+            format!("bpush-{name}-2ag"),
+            format!("BPUSH {s}x{s} grid, 2 agents{what}"),
+            vec![Variant { label: "default".into(), config }],
+        ));
     }
     for pen in [1u32, 5, 50] {
-        let config = EnvConfig::Mpe(MpeConfig { n_agents: 3, collision_pen: pen as f64, local_ratio: 0.5, landmark_range: 2.0, max_steps: 25 });
+        let config =
+            EnvConfig::Mpe(MpeConfig { n_agents: 3, collision_pen: pen as f64, local_ratio: 0.5, landmark_range: 2.0, max_steps: 25 });
         tasks.push((
             format!("mpe-navigation-pen{pen}"),
             format!("MPE cooperative navigation, 3 agents, collision penalty {pen}"),

@@ -304,7 +304,9 @@ impl TaskEnv {
         }
         let fixed_variant = match state.get("fixed_variant") {
             None | Some(Value::Null) => None,
-            Some(v) => Some(v.as_u64().filter(|&v| (v as usize) < self.envs.len()).ok_or_else(|| bad("bad \"fixed_variant\"".into()))? as usize),
+            Some(v) => {
+                Some(v.as_u64().filter(|&v| (v as usize) < self.envs.len()).ok_or_else(|| bad("bad \"fixed_variant\"".into()))? as usize)
+            }
         };
         let words = state.get("rng").and_then(Value::as_array).ok_or_else(|| bad("missing list field \"rng\"".into()))?;
         if words.len() != 4 {

@@ -181,7 +181,9 @@ impl VecEnv {
                 Phase::Closed => return Err(EnvError::Lifecycle("the vector env is closed; create a new one".into())),
             }
             env.validate_actions(&actions[i * n..(i + 1) * n]).map_err(|e| match e {
-                EnvError::InvalidAction { agent, action, n_actions, .. } => EnvError::InvalidAction { env: Some(i), agent, action, n_actions },
+                EnvError::InvalidAction { agent, action, n_actions, .. } => {
+                    EnvError::InvalidAction { env: Some(i), agent, action, n_actions }
+                }
                 other => other,
             })?;
         }

@@ -60,12 +60,7 @@ fn step(e: &mut Bpush, actions: &[u32]) -> (Vec<f64>, StepStatus, usize) {
 }
 
 fn agents(e: &Bpush) -> Vec<(i64, i64)> {
-    e.state()["agents"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|a| (a["pos"][0].as_i64().unwrap(), a["pos"][1].as_i64().unwrap()))
-        .collect()
+    e.state()["agents"].as_array().unwrap().iter().map(|a| (a["pos"][0].as_i64().unwrap(), a["pos"][1].as_i64().unwrap())).collect()
 }
 
 fn boulder(e: &Bpush) -> (i64, i64) {
@@ -227,18 +222,10 @@ fn reset_distributions_follow_the_reference() {
             } else {
                 assert!((1..=6).contains(&bx) && (0..=6).contains(&by));
             }
-            let cells: Vec<(i64, i64)> = st["boulder"]["cells"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|c| (c[0].as_i64().unwrap(), c[1].as_i64().unwrap()))
-                .collect();
-            let goal: Vec<(i64, i64)> = st["goal"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|c| (c[0].as_i64().unwrap(), c[1].as_i64().unwrap()))
-                .collect();
+            let cells: Vec<(i64, i64)> =
+                st["boulder"]["cells"].as_array().unwrap().iter().map(|c| (c[0].as_i64().unwrap(), c[1].as_i64().unwrap())).collect();
+            let goal: Vec<(i64, i64)> =
+                st["goal"].as_array().unwrap().iter().map(|c| (c[0].as_i64().unwrap(), c[1].as_i64().unwrap())).collect();
             assert_eq!(goal.len(), 2);
             assert!(goal.iter().all(|g| !cells.contains(g)), "boulder starts on its goal");
             let a = agents(&e);

@@ -127,8 +127,7 @@ fn bpush_golden_replays_match() {
                         continue;
                     }
                     if let Err(e) = check_obs(&fresh, &steps[k - 1]["obs"]) {
-                        failures
-                            .push(format!("{name} episode {id} step {}: obs of loaded pre-step state: {e}", rec["t"]));
+                        failures.push(format!("{name} episode {id} step {}: obs of loaded pre-step state: {e}", rec["t"]));
                     }
                 }
                 if let Err(e) = check_step(&mut fresh, rec) {
@@ -141,10 +140,5 @@ fn bpush_golden_replays_match() {
         "BPUSH golden: {n_files} files, {n_episodes} episodes, {n_steps} steps ({n_order_matters} order-sensitive), {} mismatches",
         failures.len()
     );
-    assert!(
-        failures.is_empty(),
-        "{} mismatches:\n{}",
-        failures.len(),
-        failures.iter().take(20).cloned().collect::<Vec<_>>().join("\n")
-    );
+    assert!(failures.is_empty(), "{} mismatches:\n{}", failures.len(), failures.iter().take(20).cloned().collect::<Vec<_>>().join("\n"));
 }

@@ -69,9 +69,7 @@ fn check_step(env: &mut Lbf, rec: &Value) -> Result<(), String> {
     let rec_rewards = f64s(&rec["rewards"]);
     for (i, (a, b)) in rewards.iter().zip(&rec_rewards).enumerate() {
         if a.to_bits() != b.to_bits() {
-            return Err(format!(
-                "reward of agent {i}: ours {a:?}, recorded {b:?} (all: ours {rewards:?}, recorded {rec_rewards:?})"
-            ));
+            return Err(format!("reward of agent {i}: ours {a:?}, recorded {b:?} (all: ours {rewards:?}, recorded {rec_rewards:?})"));
         }
     }
     let dones = bools(&rec["dones"]);
@@ -132,8 +130,7 @@ fn lbf_golden_replays_match() {
                         continue;
                     }
                     if let Err(e) = check_obs(&fresh, &steps[k - 1]["obs"]) {
-                        failures
-                            .push(format!("{name} episode {id} step {}: obs of loaded pre-step state: {e}", rec["t"]));
+                        failures.push(format!("{name} episode {id} step {}: obs of loaded pre-step state: {e}", rec["t"]));
                     }
                 }
                 if let Err(e) = check_step(&mut fresh, rec) {
@@ -143,10 +140,5 @@ fn lbf_golden_replays_match() {
         }
     }
     println!("LBF golden: {n_files} files, {n_episodes} episodes, {n_steps} steps, {} mismatches", failures.len());
-    assert!(
-        failures.is_empty(),
-        "{} mismatches:\n{}",
-        failures.len(),
-        failures.iter().take(20).cloned().collect::<Vec<_>>().join("\n")
-    );
+    assert!(failures.is_empty(), "{} mismatches:\n{}", failures.len(), failures.iter().take(20).cloned().collect::<Vec<_>>().join("\n"));
 }

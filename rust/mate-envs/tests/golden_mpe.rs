@@ -17,11 +17,7 @@ use serde_json::Value;
 /// The configuration a golden file describes; panics if the file's physics differ from ours.
 fn config_of(file: &str, g: &Value) -> MpeConfig {
     let st = &g["static"];
-    let num = |k: &str| {
-        st[k]
-            .as_f64()
-            .unwrap_or_else(|| panic!("{file}: static.{k} missing"))
-    };
+    let num = |k: &str| st[k].as_f64().unwrap_or_else(|| panic!("{file}: static.{k} missing"));
     for (k, ours) in [
         ("dt", mpe::DT),
         ("damping", mpe::DAMPING),
@@ -32,25 +28,15 @@ fn config_of(file: &str, g: &Value) -> MpeConfig {
         ("agent_mass", mpe::AGENT_MASS),
         ("sensitivity", mpe::SENSITIVITY),
     ] {
-        assert_eq!(
-            num(k).to_bits(),
-            ours.to_bits(),
-            "{file}: static.{k} = {} but the port uses {ours}",
-            num(k)
-        );
+        assert_eq!(num(k).to_bits(), ours.to_bits(), "{file}: static.{k} = {} but the port uses {ours}", num(k));
     }
     let kw = &g["reference"]["constructor_kwargs"];
     let range = |k: &str| -> [f64; 2] {
-        let r = kw[k]
-            .as_array()
-            .unwrap_or_else(|| panic!("{file}: constructor_kwargs.{k} missing"));
+        let r = kw[k].as_array().unwrap_or_else(|| panic!("{file}: constructor_kwargs.{k} missing"));
         [r[0].as_f64().unwrap(), r[1].as_f64().unwrap()]
     };
     let (xr, yr) = (range("landmark_x_range"), range("landmark_y_range"));
-    assert!(
-        xr == yr && xr[0] == -xr[1],
-        "{file}: only symmetric square landmark ranges are supported, got {xr:?} {yr:?}"
-    );
+    assert!(xr == yr && xr[0] == -xr[1], "{file}: only symmetric square landmark ranges are supported, got {xr:?} {yr:?}");
     let cfg = MpeConfig {
         n_agents: g["n_agents"].as_u64().expect("n_agents") as usize,
         collision_pen: num("collision_pen"),
@@ -60,16 +46,8 @@ fn config_of(file: &str, g: &Value) -> MpeConfig {
     };
     let env = Mpe::new(&cfg).unwrap_or_else(|e| panic!("{file}: {e}"));
     let d = env.dims();
-    assert_eq!(
-        d.obs_dim as u64,
-        g["obs_dim"].as_u64().unwrap(),
-        "{file}: obs_dim"
-    );
-    assert_eq!(
-        d.n_actions as u64,
-        g["n_actions"].as_u64().unwrap(),
-        "{file}: n_actions"
-    );
+    assert_eq!(d.obs_dim as u64, g["obs_dim"].as_u64().unwrap(), "{file}: obs_dim");
+    assert_eq!(d.n_actions as u64, g["n_actions"].as_u64().unwrap(), "{file}: n_actions");
     cfg
 }
 
@@ -109,17 +87,12 @@ fn check_step(env: &mut Mpe, step: &Value, buf: &mut [f32]) -> Result<(), String
     }
     let trunc = step["truncated"].as_bool().unwrap_or(false);
     if trunc != status.truncated || status.terminated {
-        errs.push(format!(
-            "status: ours {status:?}, recorded truncated {trunc}"
-        ));
+        errs.push(format!("status: ours {status:?}, recorded truncated {trunc}"));
     }
     if let Some(c) = step.get("collisions").and_then(Value::as_array) {
         for (i, c) in c.iter().enumerate() {
             if c.as_u64() != Some(env.collision_count(i) as u64) {
-                errs.push(format!(
-                    "collisions[{i}]: ours {}, recorded {c}",
-                    env.collision_count(i)
-                ));
+                errs.push(format!("collisions[{i}]: ours {}, recorded {c}", env.collision_count(i)));
             }
         }
     }
@@ -160,46 +133,25 @@ fn golden_mpe_replay() {
             for st in steps {
                 chained += 1;
                 if let Err(e) = check_step(&mut env, st, &mut buf) {
-                    failures.push(format!(
-                        "{file} episode {id} step {} (chained): {e}",
-                        st["t"]
-                    ));
+                    failures.push(format!("{file} episode {id} step {} (chained): {e}", st["t"]));
                 }
             }
             // Per-step replay from the previous recorded state.
             for (k, st) in steps.iter().enumerate() {
-                let prev = if k == 0 {
-                    &ep["initial"]["state"]
-                } else {
-                    &steps[k - 1]["state"]
-                };
+                let prev = if k == 0 { &ep["initial"]["state"] } else { &steps[k - 1]["state"] };
                 let mut fresh = Mpe::new(&cfg).unwrap();
                 if let Err(e) = fresh.set_state(prev) {
-                    failures.push(format!(
-                        "{file} episode {id} step {}: set_state(previous): {e}",
-                        st["t"]
-                    ));
+                    failures.push(format!("{file} episode {id} step {}: set_state(previous): {e}", st["t"]));
                     continue;
                 }
                 single += 1;
                 if let Err(e) = check_step(&mut fresh, st, &mut buf) {
-                    failures.push(format!(
-                        "{file} episode {id} step {} (single): {e}",
-                        st["t"]
-                    ));
+                    failures.push(format!("{file} episode {id} step {} (single): {e}", st["t"]));
                 }
             }
         }
     }
-    println!(
-        "MPE golden: {chained} chained and {single} single steps replayed, {} mismatches",
-        failures.len()
-    );
+    println!("MPE golden: {chained} chained and {single} single steps replayed, {} mismatches", failures.len());
     assert!(chained > 0, "no MPE golden steps found");
-    assert!(
-        failures.is_empty(),
-        "{} MPE golden mismatches:\n{}",
-        failures.len(),
-        failures.join("\n")
-    );
+    assert!(failures.is_empty(), "{} MPE golden mismatches:\n{}", failures.len(), failures.join("\n"));
 }

@@ -44,12 +44,7 @@ fn step(e: &mut Lbf, actions: &[u32]) -> (Vec<f64>, StepStatus) {
 }
 
 fn positions(e: &Lbf) -> Vec<(i64, i64)> {
-    e.state()["players"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|p| (p["pos"][0].as_i64().unwrap(), p["pos"][1].as_i64().unwrap()))
-        .collect()
+    e.state()["players"].as_array().unwrap().iter().map(|p| (p["pos"][0].as_i64().unwrap(), p["pos"][1].as_i64().unwrap())).collect()
 }
 
 fn foods(e: &Lbf) -> Vec<(i64, i64, u64)> {
@@ -229,8 +224,7 @@ fn reset_distributions_follow_the_reference() {
             e.reset(&mut rng);
             assert_eq!(e.step_count(), 0);
             let st = e.state();
-            let mut lv: Vec<u64> =
-                st["players"].as_array().unwrap().iter().map(|p| p["level"].as_u64().unwrap()).collect();
+            let mut lv: Vec<u64> = st["players"].as_array().unwrap().iter().map(|p| p["level"].as_u64().unwrap()).collect();
             for &l in &lv {
                 assert!((1..=2).contains(&l), "player level {l}");
                 levels_seen[l as usize] = true;
@@ -302,12 +296,12 @@ fn set_state_rejects_bad_input_and_keeps_the_state() {
     let before_obs = obs(&e);
     let mut bad: Vec<Value> = vec![
         json!(5),
-        state(0, &[(1, 1, 1)], &[(3, 3, 1)]),            // wrong player count
-        state(0, &[(1, 1, 1), (8, 1, 1)], &[(3, 3, 1)]), // out of bounds
-        state(0, &[(1, 1, 0), (2, 1, 1)], &[(3, 3, 1)]), // level 0
-        state(0, &[(1, 1, 1), (2, 1, 1)], &[(3, 3, 0)]), // food level 0
+        state(0, &[(1, 1, 1)], &[(3, 3, 1)]),                       // wrong player count
+        state(0, &[(1, 1, 1), (8, 1, 1)], &[(3, 3, 1)]),            // out of bounds
+        state(0, &[(1, 1, 0), (2, 1, 1)], &[(3, 3, 1)]),            // level 0
+        state(0, &[(1, 1, 1), (2, 1, 1)], &[(3, 3, 0)]),            // food level 0
         state(0, &[(1, 1, 1), (2, 1, 1)], &[(3, 3, 1), (3, 3, 2)]), // overlapping foods
-        state(0, &[(1, 1, 1), (3, 3, 1)], &[(3, 3, 1)]), // food under a player
+        state(0, &[(1, 1, 1), (3, 3, 1)], &[(3, 3, 1)]),            // food under a player
     ];
     let mut wrong_size = good.clone();
     wrong_size["width"] = json!(9);

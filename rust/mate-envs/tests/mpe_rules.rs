@@ -9,13 +9,7 @@ use serde_json::{json, Value};
 use std::time::Instant;
 
 fn cfg(n: usize, pen: f64) -> MpeConfig {
-    MpeConfig {
-        n_agents: n,
-        collision_pen: pen,
-        local_ratio: 0.5,
-        landmark_range: 2.0,
-        max_steps: 25,
-    }
+    MpeConfig { n_agents: n, collision_pen: pen, local_ratio: 0.5, landmark_range: 2.0, max_steps: 25 }
 }
 
 fn env_with(c: &MpeConfig, agents: &[[f64; 2]], landmarks: &[[f64; 2]]) -> Mpe {
@@ -46,61 +40,25 @@ fn obs(env: &Mpe) -> Vec<f32> {
 fn config_validation() {
     assert!(Mpe::new(&cfg(3, 50.0)).is_ok());
     let bad = [
-        MpeConfig {
-            n_agents: 0,
-            ..cfg(3, 1.0)
-        },
-        MpeConfig {
-            collision_pen: -1.0,
-            ..cfg(3, 1.0)
-        },
-        MpeConfig {
-            collision_pen: f64::NAN,
-            ..cfg(3, 1.0)
-        },
-        MpeConfig {
-            collision_pen: f64::INFINITY,
-            ..cfg(3, 1.0)
-        },
-        MpeConfig {
-            local_ratio: 1.5,
-            ..cfg(3, 1.0)
-        },
-        MpeConfig {
-            local_ratio: f64::NAN,
-            ..cfg(3, 1.0)
-        },
-        MpeConfig {
-            landmark_range: 0.0,
-            ..cfg(3, 1.0)
-        },
-        MpeConfig {
-            landmark_range: f64::INFINITY,
-            ..cfg(3, 1.0)
-        },
-        MpeConfig {
-            max_steps: 0,
-            ..cfg(3, 1.0)
-        },
+        MpeConfig { n_agents: 0, ..cfg(3, 1.0) },
+        MpeConfig { collision_pen: -1.0, ..cfg(3, 1.0) },
+        MpeConfig { collision_pen: f64::NAN, ..cfg(3, 1.0) },
+        MpeConfig { collision_pen: f64::INFINITY, ..cfg(3, 1.0) },
+        MpeConfig { local_ratio: 1.5, ..cfg(3, 1.0) },
+        MpeConfig { local_ratio: f64::NAN, ..cfg(3, 1.0) },
+        MpeConfig { landmark_range: 0.0, ..cfg(3, 1.0) },
+        MpeConfig { landmark_range: f64::INFINITY, ..cfg(3, 1.0) },
+        MpeConfig { max_steps: 0, ..cfg(3, 1.0) },
     ];
     for c in bad {
         match Mpe::new(&c) {
-            Err(EnvError::Config {
-                env: "mpe",
-                message,
-            }) => assert!(!message.is_empty()),
+            Err(EnvError::Config { env: "mpe", message }) => assert!(!message.is_empty()),
             other => panic!("{c:?} should be rejected, got {other:?}"),
         }
     }
     // Serde defaults: only the penalty is required.
     let c: MpeConfig = serde_json::from_value(json!({"collision_pen": 5.0})).unwrap();
-    assert_eq!(
-        c,
-        MpeConfig {
-            collision_pen: 5.0,
-            ..MpeConfig::default()
-        }
-    );
+    assert_eq!(c, MpeConfig { collision_pen: 5.0, ..MpeConfig::default() });
 }
 
 #[test]
@@ -128,14 +86,7 @@ fn collision_penalty_counts_self_and_scales_with_pen() {
             }))
             .unwrap();
         let (r, _) = step(&mut close, &[2, 1, 0]);
-        assert_eq!(
-            [
-                close.collision_count(0),
-                close.collision_count(1),
-                close.collision_count(2)
-            ],
-            [2, 2, 1]
-        );
+        assert_eq!([close.collision_count(0), close.collision_count(1), close.collision_count(2)], [2, 2, 1]);
         let g = r[2] + 0.5 * pen; // the shared global part
         assert_eq!(r[0], g - pen, "pen {pen}");
         assert_eq!(r[1], g - pen, "pen {pen}");
@@ -150,25 +101,11 @@ fn local_ratio_mixes_the_terms() {
     let lms = [[0.0, 1.0], [0.0, 2.0], [0.0, 3.0]];
     let agents = [[0.0, 0.0], [5.0, 0.0], [-5.0, 0.0]];
     // Global only: everybody gets the same reward, no penalty.
-    let mut e = env_with(
-        &MpeConfig {
-            local_ratio: 0.0,
-            ..cfg(3, 50.0)
-        },
-        &agents,
-        &lms,
-    );
+    let mut e = env_with(&MpeConfig { local_ratio: 0.0, ..cfg(3, 50.0) }, &agents, &lms);
     let (r, _) = step(&mut e, &[0, 0, 0]);
     assert!(r[0] < 0.0 && r[0] == r[1] && r[1] == r[2]);
     // Local only: −pen per agent.
-    let mut e = env_with(
-        &MpeConfig {
-            local_ratio: 1.0,
-            ..cfg(3, 50.0)
-        },
-        &agents,
-        &lms,
-    );
+    let mut e = env_with(&MpeConfig { local_ratio: 1.0, ..cfg(3, 50.0) }, &agents, &lms);
     let (r, _) = step(&mut e, &[0, 0, 0]);
     assert_eq!(r, vec![-50.0; 3]);
 }
@@ -184,10 +121,7 @@ fn noop_keeps_a_resting_agent_at_rest() {
     // The contact softplus is ~1e-300 or exactly 0 at these distances: nothing moves visibly.
     for (i, p) in start.iter().enumerate() {
         let q = e.agent_pos(i);
-        assert!(
-            (q[0] - p[0]).abs() < 1e-100 && (q[1] - p[1]).abs() < 1e-100,
-            "agent {i} moved to {q:?}"
-        );
+        assert!((q[0] - p[0]).abs() < 1e-100 && (q[1] - p[1]).abs() < 1e-100, "agent {i} moved to {q:?}");
     }
     // A lone agent is exactly at rest.
     let mut solo = env_with(&cfg(1, 1.0), &[[0.3, -0.2]], &[[1.0, 1.0]]);
@@ -206,28 +140,16 @@ fn action_index_to_direction() {
         let mut e = env_with(&cfg(1, 1.0), &[[0.0, 0.0]], &[[1.0, 1.0]]);
         step(&mut e, &[a as u32]);
         assert_eq!(e.agent_vel(0), *v, "action {a}");
-        assert_eq!(
-            e.agent_pos(0),
-            [v[0] * 0.1, v[1] * 0.1],
-            "action {a}: velocity-first integration"
-        );
+        assert_eq!(e.agent_pos(0), [v[0] * 0.1, v[1] * 0.1], "action {a}: velocity-first integration");
         // Second step: damping then force: v = 0.5·0.75 + 0.5.
         step(&mut e, &[a as u32]);
-        assert_eq!(
-            e.agent_vel(0),
-            [v[0] * 0.75 + v[0], v[1] * 0.75 + v[1]],
-            "action {a}"
-        );
+        assert_eq!(e.agent_vel(0), [v[0] * 0.75 + v[0], v[1] * 0.75 + v[1]], "action {a}");
     }
 }
 
 #[test]
 fn observation_layout() {
-    let mut e = env_with(
-        &cfg(3, 1.0),
-        &[[0.5, 0.25], [-1.0, 0.0], [0.0, -1.0]],
-        &[[1.0, 1.0], [2.0, 0.0], [0.0, 2.0]],
-    );
+    let mut e = env_with(&cfg(3, 1.0), &[[0.5, 0.25], [-1.0, 0.0], [0.0, -1.0]], &[[1.0, 1.0], [2.0, 0.0], [0.0, 2.0]]);
     step(&mut e, &[2, 0, 0]);
     let o = obs(&e);
     assert_eq!(o.len(), 3 * 14);
@@ -279,10 +201,7 @@ fn truncation_at_max_steps() {
 
 #[test]
 fn reset_ranges_and_determinism() {
-    let c = MpeConfig {
-        landmark_range: 2.0,
-        ..cfg(4, 1.0)
-    };
+    let c = MpeConfig { landmark_range: 2.0, ..cfg(4, 1.0) };
     let (mut a, mut b) = (Mpe::new(&c).unwrap(), Mpe::new(&c).unwrap());
     let (mut ra, mut rb) = (Rng::new(42), Rng::new(42));
     let mut lm_outside_unit = false;
@@ -326,52 +245,20 @@ fn bad_set_state_is_rejected_and_leaves_the_env_unchanged() {
         s
     };
     cases.push((json!(5), "object"));
-    cases.push((
-        edit(&|s| s["agents"].as_array_mut().unwrap().truncate(2)),
-        "agents",
-    ));
-    cases.push((
-        edit(&|s| {
-            s["landmarks"]
-                .as_array_mut()
-                .unwrap()
-                .push(json!({"pos": [0, 0]}))
-        }),
-        "landmarks",
-    ));
-    cases.push((
-        edit(&|s| s["agents"][1]["pos"] = json!([0.0])),
-        "agents[1].pos",
-    ));
-    cases.push((
-        edit(&|s| s["agents"][2]["vel"][1] = json!("fast")),
-        "agents[2].vel[1]",
-    ));
-    cases.push((
-        edit(&|s| s["landmarks"][0]["pos"][0] = json!(null)),
-        "landmarks[0].pos[0]",
-    ));
+    cases.push((edit(&|s| s["agents"].as_array_mut().unwrap().truncate(2)), "agents"));
+    cases.push((edit(&|s| s["landmarks"].as_array_mut().unwrap().push(json!({"pos": [0, 0]}))), "landmarks"));
+    cases.push((edit(&|s| s["agents"][1]["pos"] = json!([0.0])), "agents[1].pos"));
+    cases.push((edit(&|s| s["agents"][2]["vel"][1] = json!("fast")), "agents[2].vel[1]"));
+    cases.push((edit(&|s| s["landmarks"][0]["pos"][0] = json!(null)), "landmarks[0].pos[0]"));
     cases.push((edit(&|s| s["step"] = json!(-1)), "step"));
     cases.push((edit(&|s| s["step"] = json!(26)), "step"));
     cases.push((edit(&|s| s["env_steps"] = json!(1.5)), "env_steps"));
-    cases.push((
-        edit(&|s| drop(s.as_object_mut().unwrap().remove("step"))),
-        "step",
-    ));
-    cases.push((
-        edit(&|s| drop(s["agents"][0].as_object_mut().unwrap().remove("vel"))),
-        "agents[0].vel",
-    ));
+    cases.push((edit(&|s| drop(s.as_object_mut().unwrap().remove("step"))), "step"));
+    cases.push((edit(&|s| drop(s["agents"][0].as_object_mut().unwrap().remove("vel"))), "agents[0].vel"));
     for (bad, needle) in cases {
         match e.set_state(&bad) {
-            Err(EnvError::State {
-                env: "mpe",
-                message,
-            }) => {
-                assert!(
-                    message.contains(needle),
-                    "message {message:?} should mention {needle:?}"
-                )
+            Err(EnvError::State { env: "mpe", message }) => {
+                assert!(message.contains(needle), "message {message:?} should mention {needle:?}")
             }
             other => panic!("{bad} should be rejected, got {other:?}"),
         }
@@ -388,10 +275,7 @@ fn bad_set_state_is_rejected_and_leaves_the_env_unchanged() {
     let text = serde_json::to_string(&e.state()).unwrap();
     let mut f = Mpe::new(&cfg(3, 1.0)).unwrap();
     f.set_state(&serde_json::from_str(&text).unwrap()).unwrap();
-    assert_eq!(
-        obs(&f).iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
-        obs(&e).iter().map(|x| x.to_bits()).collect::<Vec<_>>()
-    );
+    assert_eq!(obs(&f).iter().map(|x| x.to_bits()).collect::<Vec<_>>(), obs(&e).iter().map(|x| x.to_bits()).collect::<Vec<_>>());
     assert_eq!(f.agent_vel(0)[0].to_bits(), (-0.0f64).to_bits());
 }
 
@@ -403,29 +287,16 @@ fn rendering() {
     let f = e.render_rgb();
     assert_eq!((f.width, f.height, f.data.len()), (700, 700, 700 * 700 * 3));
     // Agent 0's centre pixel is blue-ish (blended over white), not white.
-    let cam = (0..3)
-        .flat_map(|i| [e.agent_pos(i), e.landmark_pos(i)])
-        .flat_map(|p| [p[0].abs(), p[1].abs()])
-        .fold(0.0, f64::max)
-        + 1.0;
+    let cam = (0..3).flat_map(|i| [e.agent_pos(i), e.landmark_pos(i)]).flat_map(|p| [p[0].abs(), p[1].abs()]).fold(0.0, f64::max) + 1.0;
     let p = e.agent_pos(0);
-    let (x, y) = (
-        ((p[0] + cam) / (2.0 * cam) * 700.0) as usize,
-        ((cam - p[1]) / (2.0 * cam) * 700.0) as usize,
-    );
+    let (x, y) = (((p[0] + cam) / (2.0 * cam) * 700.0) as usize, ((cam - p[1]) / (2.0 * cam) * 700.0) as usize);
     // Sample a little off-centre to avoid the index label.
     let c = f.get(x + 10, y).unwrap();
     assert!(c[2] > c[0] && c[0] < 255, "agent pixel {c:?}");
     let t = e.render_text();
-    assert!(
-        t.contains("MPE step 1/25") && t.contains("agent 2:") && t.contains("landmark 2:"),
-        "{t}"
-    );
+    assert!(t.contains("MPE step 1/25") && t.contains("agent 2:") && t.contains("landmark 2:"), "{t}");
     for d in ['0', '1', '2', '*'] {
-        assert!(
-            t.lines().skip(2).take(21).any(|l| l.contains(d)),
-            "plot lacks {d:?}:\n{t}"
-        );
+        assert!(t.lines().skip(2).take(21).any(|l| l.contains(d)), "plot lacks {d:?}:\n{t}");
     }
 }
 
@@ -476,10 +347,7 @@ fn throughput_report() {
         }
     }
     let wall = t0.elapsed().as_secs_f64();
-    let cpu = c0
-        .zip(thread_cpu_s())
-        .map(|(a, b)| b - a)
-        .filter(|&d| d > 0.0);
+    let cpu = c0.zip(thread_cpu_s()).map(|(a, b)| b - a).filter(|&d| d > 0.0);
     println!(
         "MPE throughput (3 agents, step + write_obs + resets, one thread): {:.2} M steps/s wall-clock{} (sink {sink:.1})",
         n_steps as f64 / wall / 1e6,

@@ -78,8 +78,7 @@ fn layout_families_match_the_golden_layouts() {
         ("rware-wide-both-h4.json", "rware-wide-both", 1),
     ] {
         let g = common::load(file);
-        let recorded: Vec<String> =
-            g["static"]["layout"].as_array().unwrap().iter().map(|r| r.as_str().unwrap().to_string()).collect();
+        let recorded: Vec<String> = g["static"]["layout"].as_array().unwrap().iter().map(|r| r.as_str().unwrap().to_string()).collect();
         let ours: Vec<String> = text_layout(task, variant).lines().map(str::to_string).collect();
         assert_eq!(ours, recorded, "{file}");
     }
@@ -217,8 +216,11 @@ fn run(vec: &mut VecEnv, steps: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {
     let mut all_rew = Vec::new();
     for _ in 0..steps {
         let acts: Vec<i64> = (0..e * d.n_agents).map(|_| rng.below(d.n_actions) as i64).collect();
-        vec.step(&acts, StepBuffers { obs: &mut obs, rewards: &mut rew, terminated: &mut term, truncated: &mut trunc, final_obs: &mut fin })
-            .unwrap();
+        vec.step(
+            &acts,
+            StepBuffers { obs: &mut obs, rewards: &mut rew, terminated: &mut term, truncated: &mut trunc, final_obs: &mut fin },
+        )
+        .unwrap();
         all_obs.extend_from_slice(&obs);
         all_rew.extend_from_slice(&rew);
     }
@@ -260,8 +262,11 @@ fn same_step_autoreset_keeps_final_obs_and_records_episodes() {
     let mut prev = obs.clone();
     let mut sum = [0.0f64; 2];
     for t in 1..=25 {
-        vec.step(&acts, StepBuffers { obs: &mut obs, rewards: &mut rew, terminated: &mut term, truncated: &mut trunc, final_obs: &mut fin })
-            .unwrap();
+        vec.step(
+            &acts,
+            StepBuffers { obs: &mut obs, rewards: &mut rew, terminated: &mut term, truncated: &mut trunc, final_obs: &mut fin },
+        )
+        .unwrap();
         for (i, s) in sum.iter_mut().enumerate() {
             *s += rew[i * d.n_agents..(i + 1) * d.n_agents].iter().map(|&r| r as f64).sum::<f64>();
         }
@@ -306,12 +311,18 @@ fn disabled_autoreset_requires_an_explicit_reset_and_bad_calls_change_nothing() 
     assert_eq!(vec.state(), before);
     let mut short = vec![0.0; 3];
     let err = vec
-        .step(&[0; 6], StepBuffers { obs: &mut short, rewards: &mut rew, terminated: &mut term, truncated: &mut trunc, final_obs: &mut fin })
+        .step(
+            &[0; 6],
+            StepBuffers { obs: &mut short, rewards: &mut rew, terminated: &mut term, truncated: &mut trunc, final_obs: &mut fin },
+        )
         .unwrap_err();
     assert!(matches!(err, EnvError::BufferShape { name: "obs", .. }));
     for _ in 0..25 {
-        vec.step(&[0; 6], StepBuffers { obs: &mut obs, rewards: &mut rew, terminated: &mut term, truncated: &mut trunc, final_obs: &mut fin })
-            .unwrap();
+        vec.step(
+            &[0; 6],
+            StepBuffers { obs: &mut obs, rewards: &mut rew, terminated: &mut term, truncated: &mut trunc, final_obs: &mut fin },
+        )
+        .unwrap();
     }
     assert!(trunc[0]);
     let err = vec

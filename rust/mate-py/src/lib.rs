@@ -12,7 +12,10 @@ use mate_envs::registry::TaskFileFormat;
 use mate_envs::vector::StepBuffers;
 use mate_envs::{AutoReset, Frame, Registry, Rng, TaskEnv, TaskSpec, VecEnv};
 use numpy::ndarray::{Array1, Array2, Array3};
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArrayDyn, PyReadwriteArray1, PyReadwriteArray2, PyReadwriteArray3, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArrayDyn, PyReadwriteArray1, PyReadwriteArray2, PyReadwriteArray3,
+    PyUntypedArrayMethods,
+};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 use std::path::PathBuf;
@@ -92,7 +95,10 @@ fn task_dict<'py>(py: Python<'py>, t: &TaskSpec) -> PyResult<Bound<'py, PyDict>>
     d.set_item("n_actions", t.dims.n_actions)?;
     d.set_item("episode_limit", t.dims.episode_limit)?;
     d.set_item("variants", t.variants.iter().map(|v| v.label.clone()).collect::<Vec<_>>())?;
-    d.set_item("variant_configs", json_to_py(py, &serde_json::to_value(t.variants.iter().map(|v| &v.config).collect::<Vec<_>>()).expect("json"))?)?;
+    d.set_item(
+        "variant_configs",
+        json_to_py(py, &serde_json::to_value(t.variants.iter().map(|v| &v.config).collect::<Vec<_>>()).expect("json"))?,
+    )?;
     d.set_item("source", &t.source)?;
     let (lo, hi) = t.obs_bounds();
     d.set_item("obs_low", lo)?;
@@ -254,7 +260,10 @@ impl PyEnv {
             return Err(py_error("StateError", format!("scripted step: {e}")));
         }
         if !chance.picks.is_empty() || !chance.orders.is_empty() {
-            return Err(py_error("StateError", format!("scripted step left {} picks and {} orders unused", chance.picks.len(), chance.orders.len())));
+            return Err(py_error(
+                "StateError",
+                format!("scripted step left {} picks and {} orders unused", chance.picks.len(), chance.orders.len()),
+            ));
         }
         let obs = self.obs(py)?;
         Ok((obs, Array1::from_vec(self.rewards.clone()).into_pyarray(py), status.terminated, status.truncated))
