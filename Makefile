@@ -6,6 +6,8 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 export VIRTUAL_ENV := $(abspath $(VENV))
+# The ONNX Runtime library the Rust runtime loads (from the onnxruntime wheel); empty -> its own search.
+export ORT_DYLIB_PATH ?= $(shell $(PY) -c "import onnxruntime, pathlib; print(next((pathlib.Path(onnxruntime.__file__).parent / 'capi').glob('libonnxruntime.so*')))" 2>/dev/null)
 DEPS_STAMP := $(VENV)/.deps-installed
 BUILD_STAMP := $(VENV)/.core-built
 RUST_SOURCES := $(shell find rust -name '*.rs' -o -name Cargo.toml) Cargo.toml Cargo.lock pyproject.toml
@@ -16,9 +18,9 @@ RUST_SOURCES := $(shell find rust -name '*.rs' -o -name Cargo.toml) Cargo.toml C
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk -F':.*?## ' '{printf "  make %-12s %s\n", $$1, $$2}'
 
-$(DEPS_STAMP): requirements/dev.txt requirements/train.txt requirements/reference.txt
+$(DEPS_STAMP): requirements/dev.txt requirements/train.txt requirements/export.txt requirements/reference.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --disable-pip-version-check -r requirements/dev.txt -r requirements/train.txt
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements/dev.txt -r requirements/train.txt -r requirements/export.txt
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements/reference.txt || echo "warning: reference envs not installed; differential tests will skip"
 	touch $@
 
@@ -39,7 +41,7 @@ test-rust: ## Rust tests (golden replays, rules, properties)
 	cargo test --workspace --exclude mate-py --quiet
 
 test-python: setup ## Python tests and the stub check
-	$(PY) -m pytest
+	$(PY) -m pytest tests/python tests/e2e
 	$(PY) -m mypy.stubtest mate._core --ignore-missing-stub
 
 lint: setup ## rustfmt, clippy -D warnings, ruff
@@ -56,6 +58,7 @@ fmt: setup ## format Rust and Python
 bench: setup ## environment benchmark vs the PyPI reference envs (prints figures)
 	cargo run --release -q -p mate-envs --example bench
 	$(PY) benchmarks/bench_envs.py
+	$(PY) benchmarks/bench_runtime.py
 
 clean: ## remove build outputs and the venv
 	cargo clean

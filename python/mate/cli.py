@@ -119,6 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
         pass
     else:
         train_cli.register(sub)
+        from mate import export_cli
+
+        export_cli.register(sub)
     return p
 
 

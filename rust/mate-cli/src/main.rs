@@ -1,14 +1,22 @@
-//! `mate-rt`: the Rust-side command line. Options are parsed by clap into a validated command,
-//! `run` does the work, and errors become one message on stderr and exit code 2.
+//! `mate-rt`: the Rust-side command line. Options are parsed by clap into a command, `run` does
+//! the work, and errors become one message on stderr and exit code 2 (never a panic).
 //!
-//! Today it lists tasks and renders random play to a GIF; the ONNX runtime will add `eval`,
-//! `embed` and trained-team rendering on the same episode loop.
+//! `tasks` and `render` work on the environments alone; `eval`, `embed`, `render --bundle`,
+//! `inspect` and `bench` run a trained team bundle (`mate export`) through `mate-runtime`.
+
+mod play;
+mod stats;
 
 use anyhow::{bail, Context, Result};
-use clap::{Parser, Subcommand};
-use mate_envs::{Frame, Registry, Rng, TaskEnv};
-use std::path::PathBuf;
+use clap::{Parser, Subcommand, ValueEnum};
+use mate_envs::{Frame, Registry, Rng, TaskEnv, TaskSpec};
+use mate_runtime::{ActionSelection, Bundle, Team};
+use serde_json::json;
+use std::io::Write;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::Instant;
 
 /// MATE-RL runtime tools.
 #[derive(Debug, Parser)]
@@ -21,19 +29,50 @@ struct Cli {
     command: Command,
 }
 
+/// Options shared by the commands that play episodes with a team.
+#[derive(Debug, clap::Args)]
+struct PlayArgs {
+    /// Team bundle folder (written by `mate export`).
+    bundle: PathBuf,
+    /// Task id (default: the task the team was trained on).
+    #[arg(long)]
+    task: Option<String>,
+    /// Episodes (one env instance each, run in one batch).
+    #[arg(long, default_value_t = 8)]
+    episodes: usize,
+    /// Seed of the envs (stream i for env i) and of the action sampling.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Greedy actions (argmax of the logits) instead of sampling.
+    #[arg(long)]
+    greedy: bool,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum EmbedFormat {
+    Csv,
+    Jsonl,
+}
+
 #[derive(Debug, Subcommand)]
 enum Command {
     /// List the registered tasks.
     Tasks,
-    /// Write a GIF (and optionally the text frames) of one episode of random play.
+    /// Write a GIF of one episode: random play, or a trained team with --bundle.
     Render {
-        /// Task id (see `mate-rt tasks`).
-        #[arg(long, default_value = "rware-tiny-2ag")]
-        task: String,
+        /// Task id (default rware-tiny-2ag, or the bundle's task).
+        #[arg(long)]
+        task: Option<String>,
+        /// A team bundle to play with instead of random actions.
+        #[arg(long)]
+        bundle: Option<PathBuf>,
+        /// Greedy team actions (with --bundle).
+        #[arg(long)]
+        greedy: bool,
         /// Maximum steps (stops earlier at the episode's end).
         #[arg(long, default_value_t = 100)]
         steps: u32,
-        /// Seed of the env and of the random policy.
+        /// Seed of the env and of the policy.
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Pin one variant (layout) instead of drawing one.
@@ -49,6 +88,387 @@ enum Command {
         #[arg(long)]
         text: bool,
     },
+    /// Evaluate a team: returns of N episodes with mean, IQM and a bootstrap 95% CI.
+    Eval {
+        #[command(flatten)]
+        play: PlayArgs,
+        /// Print JSON (per-episode returns included) instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write every agent's task embedding at every step (and Mix-MATE mixing weights).
+    Embed {
+        #[command(flatten)]
+        play: PlayArgs,
+        /// Output file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Output format (default: from the extension, .jsonl or else CSV).
+        #[arg(long, value_enum)]
+        format: Option<EmbedFormat>,
+    },
+    /// Show a bundle's manifest and check it: hashes, contract, and (unless --no-load) the models.
+    Inspect {
+        /// Team bundle folder.
+        bundle: PathBuf,
+        /// Check the manifest and hashes only; do not load ONNX Runtime.
+        #[arg(long)]
+        no_load: bool,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Inference latency (batch 1) and throughput (batched) of a team on real observations.
+    Bench {
+        /// Team bundle folder.
+        bundle: PathBuf,
+        /// Task id (default: the bundle's task).
+        #[arg(long)]
+        task: Option<String>,
+        /// Timed steps per measurement.
+        #[arg(long, default_value_t = 2000)]
+        steps: usize,
+        /// Envs of the batched measurement.
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn open_team_task(reg: &Registry, bundle_dir: &Path, task: Option<&str>) -> Result<(Bundle, Arc<TaskSpec>)> {
+    let bundle = Bundle::open(bundle_dir)?;
+    let task_id = task.unwrap_or(&bundle.manifest().task).to_string();
+    let spec = reg.get(&task_id)?;
+    let d = spec.dims;
+    bundle.check_fits(&format!("task {task_id}"), d.n_agents, d.obs_dim, d.n_actions)?;
+    Ok((bundle, spec))
+}
+
+fn selection(greedy: bool, seed: u64) -> ActionSelection {
+    if greedy {
+        ActionSelection::Greedy
+    } else {
+        ActionSelection::Sample { seed }
+    }
+}
+
+fn create_parent(path: &Path) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    Ok(())
+}
+
+fn check_episodes(n: usize) -> Result<()> {
+    if n == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    Ok(())
+}
+
+fn cmd_eval(reg: &Registry, p: PlayArgs, as_json: bool) -> Result<()> {
+    check_episodes(p.episodes)?;
+    let (bundle, spec) = open_team_task(reg, &p.bundle, p.task.as_deref())?;
+    let mut team = Team::load(&bundle, p.episodes, selection(p.greedy, p.seed))?;
+    let bar = play::progress(p.episodes as u64, "episodes");
+    let start = Instant::now();
+    let eps = play::first_episodes(&mut team, &spec, p.episodes, p.seed, &bar, |_, _| Ok(()))?;
+    let wall = start.elapsed().as_secs_f64();
+    let returns: Vec<f64> = eps.iter().map(|e| e.agent_returns.iter().sum()).collect();
+    let lengths: Vec<u32> = eps.iter().map(|e| e.length).collect();
+    let (mean, iqm) = (stats::mean(&returns), stats::iqm(&returns));
+    let (lo, hi) = stats::bootstrap_ci(&returns, 0.95, 10_000, p.seed);
+    let m = bundle.manifest();
+    if as_json {
+        let out = json!({
+            "bundle": p.bundle, "task": spec.id, "variant": m.variant.to_string(), "episodes": returns.len(), "seed": p.seed,
+            "greedy": p.greedy, "mean": mean, "iqm": iqm, "ci95": [lo, hi], "returns": returns, "lengths": lengths,
+            "agent_returns": eps.iter().map(|e| e.agent_returns.clone()).collect::<Vec<_>>(),
+            "variants": eps.iter().map(|e| e.variant).collect::<Vec<_>>(), "wall_s": wall,
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        let mode = if p.greedy { "greedy" } else { "sampled" };
+        println!("{} team ({}) on {}: {} episodes, seed {}, {mode} actions", m.variant, p.bundle.display(), spec.id, returns.len(), p.seed);
+        println!(
+            "  return mean {mean:.4}  IQM {iqm:.4}  95% CI [{lo:.4}, {hi:.4}]  mean length {:.1}",
+            lengths.iter().map(|&l| f64::from(l)).sum::<f64>() / lengths.len() as f64
+        );
+        let shown: Vec<String> = returns.iter().take(16).map(|r| format!("{r:.3}")).collect();
+        println!("  returns [{}{}]", shown.join(", "), if returns.len() > 16 { ", ..." } else { "" });
+    }
+    Ok(())
+}
+
+fn cmd_embed(reg: &Registry, p: PlayArgs, out: PathBuf, format: Option<EmbedFormat>) -> Result<()> {
+    check_episodes(p.episodes)?;
+    let (bundle, spec) = open_team_task(reg, &p.bundle, p.task.as_deref())?;
+    let m = bundle.manifest().clone();
+    if m.embedding_dim == 0 {
+        bail!("bundle {} is a {} team without task embeddings; nothing to embed", p.bundle.display(), m.variant);
+    }
+    let format = format.unwrap_or(if out.extension().is_some_and(|e| e == "jsonl") { EmbedFormat::Jsonl } else { EmbedFormat::Csv });
+    let mut team = Team::load(&bundle, p.episodes, selection(p.greedy, p.seed))?;
+    create_parent(&out)?;
+    let file = std::fs::File::create(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut w = std::io::BufWriter::new(file);
+    let (n, l, e) = (m.n_agents, m.latent_dim, m.embedding_dim);
+    let mix = team.has_mixer();
+    if let EmbedFormat::Csv = format {
+        let mut cols: Vec<String> = ["episode", "step", "agent", "variant", "action"].iter().map(|s| s.to_string()).collect();
+        cols.extend((0..l).map(|j| format!("mu_{j}")));
+        cols.extend((0..l).map(|j| format!("logvar_{j}")));
+        if mix {
+            cols.push("mixing_weight".into());
+        }
+        writeln!(w, "{}", cols.join(","))?;
+    }
+    let mut emb = vec![0f32; p.episodes * n * e];
+    let mut weights = vec![0f32; p.episodes * n];
+    let mut rows = 0usize;
+    let bar = play::progress(p.episodes as u64, "episodes");
+    play::first_episodes(&mut team, &spec, p.episodes, p.seed, &bar, |team, v| {
+        team.embeddings(&mut emb)?;
+        if mix {
+            team.mixing_weights(v.obs, &mut weights)?;
+        }
+        for env in (0..v.counting.len()).filter(|&i| v.counting[i]) {
+            for agent in 0..n {
+                let x = &emb[(env * n + agent) * e..(env * n + agent + 1) * e];
+                let (step, variant, action) = (v.episode_step[env], v.variants[env], v.actions[env * n + agent]);
+                match format {
+                    EmbedFormat::Csv => {
+                        let mut line = format!("{env},{step},{agent},{variant},{action}");
+                        for val in x {
+                            line.push_str(&format!(",{val}"));
+                        }
+                        if mix {
+                            line.push_str(&format!(",{}", weights[env * n + agent]));
+                        }
+                        writeln!(w, "{line}")?;
+                    }
+                    EmbedFormat::Jsonl => {
+                        let mut rec = json!({"episode": env, "step": step, "agent": agent, "variant": variant, "action": action, "mu": &x[..l], "logvar": &x[l..]});
+                        if mix {
+                            rec["mixing_weight"] = json!(weights[env * n + agent]);
+                        }
+                        writeln!(w, "{rec}")?;
+                    }
+                }
+                rows += 1;
+            }
+        }
+        Ok(())
+    })?;
+    w.flush().with_context(|| format!("cannot write {}", out.display()))?;
+    println!(
+        "wrote {}: {rows} rows ({} episodes × steps × {n} agents) of {} embeddings on {}",
+        out.display(),
+        p.episodes,
+        m.variant,
+        spec.id
+    );
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn cmd_render(
+    reg: &Registry,
+    task: Option<String>,
+    bundle: Option<PathBuf>,
+    greedy: bool,
+    steps: u32,
+    seed: u64,
+    variant: Option<usize>,
+    out: PathBuf,
+    delay: u16,
+    text: bool,
+) -> Result<()> {
+    if steps == 0 {
+        bail!("--steps must be at least 1");
+    }
+    let (mut team, spec, who) = match &bundle {
+        Some(dir) => {
+            let (b, spec) = open_team_task(reg, dir, task.as_deref())?;
+            let who = format!("the {} team {}", b.manifest().variant, dir.display());
+            (Some(Team::load(&b, 1, selection(greedy, seed))?), spec, who)
+        }
+        None => (None, reg.get(task.as_deref().unwrap_or("rware-tiny-2ag"))?, "random play".to_string()),
+    };
+    let d = spec.dims;
+    let mut env = TaskEnv::new(spec.clone(), Rng::new(seed))?;
+    env.set_fixed_variant(variant)?;
+    env.reset()?;
+    let mut policy = Rng::for_stream(seed, u64::MAX);
+    let mut frames: Vec<Frame> = vec![env.render_rgb()?];
+    let mut rewards = vec![0.0; d.n_agents];
+    let mut rewards_f32 = vec![0f32; d.n_agents];
+    let mut actions = vec![0i64; d.n_agents];
+    let mut obs = vec![0f32; d.n_agents * d.obs_dim];
+    for _ in 0..steps {
+        match team.as_mut() {
+            Some(team) => {
+                env.write_obs(&mut obs)?;
+                team.act(&obs, &mut actions)?;
+            }
+            None => actions.iter_mut().for_each(|a| *a = policy.below(d.n_actions) as i64),
+        }
+        let status = env.step(&actions, &mut rewards)?;
+        if let Some(team) = team.as_mut() {
+            rewards_f32.iter_mut().zip(&rewards).for_each(|(o, r)| *o = *r as f32);
+            team.observe(&obs, &actions, &rewards_f32, &[status.done()])?;
+        }
+        frames.push(env.render_rgb()?);
+        if status.done() {
+            break;
+        }
+    }
+    create_parent(&out)?;
+    mate_envs::render::write_gif(&out, &frames, delay)?;
+    if text {
+        println!("{}", env.render_text()?);
+    }
+    let returns: Vec<String> = env.episode_returns().iter().map(|r| format!("{r:.3}")).collect();
+    let label = env.task().variants[env.variant()].label.clone();
+    println!(
+        "wrote {}: {} steps of {who} on {} (variant {label}), returns [{}]",
+        out.display(),
+        env.episode_length(),
+        spec.id,
+        returns.join(", ")
+    );
+    Ok(())
+}
+
+fn cmd_inspect(dir: PathBuf, no_load: bool, as_json: bool) -> Result<()> {
+    let bundle = Bundle::open(&dir)?;
+    let loaded = if no_load {
+        None
+    } else {
+        Team::load(&bundle, 2, ActionSelection::Greedy)?;
+        Some(mate_runtime::loaded_library().map(|p| p.display().to_string()).unwrap_or_default())
+    };
+    let m = bundle.manifest();
+    if as_json {
+        let out = json!({"bundle": dir, "manifest": m, "checks": {"manifest": "ok", "sha256": "ok", "models": if loaded.is_some() { "ok" } else { "not loaded" }}, "onnxruntime": loaded});
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    println!("bundle {}: {} team (algorithm {}) for {}", dir.display(), m.variant, m.algorithm, m.task);
+    println!(
+        "  agents {}, obs {}, actions {}, actor hidden {}, encoder hidden {}, latent {}, embedding {}, opset {}",
+        m.n_agents, m.obs_dim, m.n_actions, m.actor_hidden, m.encoder_hidden, m.latent_dim, m.embedding_dim, m.opset
+    );
+    println!(
+        "  {}; encoder state {:?}, embedding after an episode ends {:?}",
+        if m.decentralised {
+            "decentralised: every agent runs on its own observation, action and reward"
+        } else {
+            "NOT decentralised: one team-level encoder reads every agent's transition"
+        },
+        m.runtime.encoder_state,
+        m.runtime.embedding_after_done
+    );
+    let p = &m.provenance;
+    println!("  provenance: run {}, step {}, profile {}", p["run"], p["step"], p["profile"]);
+    for e in &m.models {
+        let who = e.agent.map(|a| format!(" agent {a}")).unwrap_or_default();
+        println!(
+            "  {:<16} {:?}{who}: ({}) -> ({})  sha256 {}",
+            e.file,
+            e.role,
+            mate_runtime::describe(&e.inputs),
+            mate_runtime::describe(&e.outputs),
+            &e.sha256[..16]
+        );
+    }
+    match loaded {
+        Some(lib) => println!("checks: manifest ok, sha256 ok, every model loads and matches the manifest (ONNX Runtime {lib})"),
+        None => println!("checks: manifest ok, sha256 ok (models not loaded: --no-load)"),
+    }
+    Ok(())
+}
+
+/// Time `steps` calls of act + observe on real observations of `task`, batch `batch`.
+fn bench_inference(bundle: &Bundle, spec: &Arc<TaskSpec>, batch: usize, steps: usize, seed: u64) -> Result<Vec<f64>> {
+    let d = spec.dims;
+    let mut team = Team::load(bundle, batch, ActionSelection::Sample { seed })?;
+    let mut env = mate_envs::VecEnv::new(spec.clone(), batch, seed, mate_envs::AutoReset::SameStep)?;
+    let (n, row) = (d.n_agents, d.n_agents * d.obs_dim);
+    let mut obs = vec![0f32; batch * row];
+    let mut next = vec![0f32; batch * row];
+    let mut fin = vec![0f32; batch * row];
+    let mut rew = vec![0f32; batch * n];
+    let (mut term, mut trunc, mut done) = (vec![false; batch], vec![false; batch], vec![false; batch]);
+    let mut actions = vec![0i64; batch * n];
+    env.reset(Some(seed), &mut obs)?;
+    let warmup = (steps / 10).max(10);
+    let mut times = Vec::with_capacity(steps);
+    for t in 0..warmup + steps {
+        let start = Instant::now();
+        team.act(&obs, &mut actions)?;
+        let acted = start.elapsed();
+        env.step(
+            &actions,
+            mate_envs::vector::StepBuffers {
+                obs: &mut next,
+                rewards: &mut rew,
+                terminated: &mut term,
+                truncated: &mut trunc,
+                final_obs: &mut fin,
+            },
+        )?;
+        for i in 0..batch {
+            done[i] = term[i] || trunc[i];
+        }
+        let start = Instant::now();
+        team.observe(&obs, &actions, &rew, &done)?;
+        let observed = start.elapsed();
+        std::mem::swap(&mut obs, &mut next);
+        if t >= warmup {
+            times.push((acted + observed).as_secs_f64());
+        }
+    }
+    Ok(times)
+}
+
+fn cmd_bench(reg: &Registry, dir: PathBuf, task: Option<String>, steps: usize, batch: usize, seed: u64, as_json: bool) -> Result<()> {
+    if steps == 0 || batch == 0 {
+        bail!("--steps and --batch must be at least 1");
+    }
+    let (bundle, spec) = open_team_task(reg, &dir, task.as_deref())?;
+    let n = spec.dims.n_agents as f64;
+    let single = bench_inference(&bundle, &spec, 1, steps, seed)?;
+    let per_agent_us: Vec<f64> = single.iter().map(|t| t * 1e6 / n).collect();
+    let batched = bench_inference(&bundle, &spec, batch, (steps / 4).max(10), seed)?;
+    let batched_total: f64 = batched.iter().sum();
+    let batched_rate = batched.len() as f64 * batch as f64 * n / batched_total;
+    let single_rate = single.len() as f64 * n / single.iter().sum::<f64>();
+    let (p50, p90, p99) =
+        (stats::percentile(&per_agent_us, 50.0), stats::percentile(&per_agent_us, 90.0), stats::percentile(&per_agent_us, 99.0));
+    let m = bundle.manifest();
+    if as_json {
+        let out = json!({
+            "bundle": dir, "task": spec.id, "variant": m.variant.to_string(), "n_agents": m.n_agents,
+            "batch1": {"steps": single.len(), "per_agent_step_us": {"mean": stats::mean(&per_agent_us), "p50": p50, "p90": p90, "p99": p99}, "agent_steps_per_s": single_rate},
+            "batched": {"envs": batch, "steps": batched.len(), "agent_steps_per_s": batched_rate, "per_step_ms": stats::mean(&batched) * 1e3},
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        println!("{} team on {} ({} agents), encoder + policy inference per step (env stepping not timed)", m.variant, spec.id, m.n_agents);
+        println!("  batch 1: per agent-step mean {:.2} µs, p50 {p50:.2}, p90 {p90:.2}, p99 {p99:.2} µs ({single_rate:.0} agent-steps/s, {} steps)", stats::mean(&per_agent_us), single.len());
+        println!(
+            "  batch {batch}: {batched_rate:.0} agent-steps/s ({:.3} ms per step of {batch} envs, {} steps)",
+            stats::mean(&batched) * 1e3,
+            batched.len()
+        );
+    }
+    Ok(())
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -61,52 +481,26 @@ fn run(cli: Cli) -> Result<()> {
             println!("{:28} {:>6} {:>5} {:>4} {:>5} {:>8}", "id", "agents", "obs", "acts", "limit", "variants");
             for t in reg.tasks() {
                 let d = t.dims;
-                println!("{:28} {:>6} {:>5} {:>4} {:>5} {:>8}", t.id, d.n_agents, d.obs_dim, d.n_actions, d.episode_limit, t.variants.len());
+                println!(
+                    "{:28} {:>6} {:>5} {:>4} {:>5} {:>8}",
+                    t.id,
+                    d.n_agents,
+                    d.obs_dim,
+                    d.n_actions,
+                    d.episode_limit,
+                    t.variants.len()
+                );
             }
+            Ok(())
         }
-        Command::Render { task, steps, seed, variant, out, delay, text } => {
-            if steps == 0 {
-                bail!("--steps must be at least 1");
-            }
-            let spec = reg.get(&task)?;
-            let d = spec.dims;
-            let mut env = TaskEnv::new(spec, Rng::new(seed))?;
-            env.set_fixed_variant(variant)?;
-            env.reset()?;
-            let mut policy = Rng::for_stream(seed, u64::MAX);
-            let mut frames: Vec<Frame> = vec![env.render_rgb()?];
-            let mut rewards = vec![0.0; d.n_agents];
-            let mut actions = vec![0i64; d.n_agents];
-            for _ in 0..steps {
-                actions.iter_mut().for_each(|a| *a = policy.below(d.n_actions) as i64);
-                let status = env.step(&actions, &mut rewards)?;
-                frames.push(env.render_rgb()?);
-                if status.done() {
-                    break;
-                }
-            }
-            if let Some(dir) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-            }
-            mate_envs::render::write_gif(&out, &frames, delay)?;
-            if text {
-                println!("{}", env.render_text()?);
-            }
-            let returns: Vec<String> = env.episode_returns().iter().map(|r| format!("{r:.3}")).collect();
-            println!(
-                "wrote {}: {} steps of random play on {task} (variant {}), returns [{}]",
-                out.display(),
-                env.episode_length(),
-                spec_label(&env),
-                returns.join(", ")
-            );
+        Command::Render { task, bundle, greedy, steps, seed, variant, out, delay, text } => {
+            cmd_render(&reg, task, bundle, greedy, steps, seed, variant, out, delay, text)
         }
+        Command::Eval { play, json } => cmd_eval(&reg, play, json),
+        Command::Embed { play, out, format } => cmd_embed(&reg, play, out, format),
+        Command::Inspect { bundle, no_load, json } => cmd_inspect(bundle, no_load, json),
+        Command::Bench { bundle, task, steps, batch, seed, json } => cmd_bench(&reg, bundle, task, steps, batch, seed, json),
     }
-    Ok(())
-}
-
-fn spec_label(env: &TaskEnv) -> String {
-    env.task().variants[env.variant()].label.clone()
 }
 
 fn main() -> ExitCode {

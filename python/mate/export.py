@@ -1,0 +1,554 @@
+"""ONNX export of a trained team, and the torch-vs-onnxruntime parity check.
+
+A *team bundle* is a folder with one ONNX model per agent policy, one per agent task encoder
+(Ind/Mix-MATE) or a single joint encoder (Cen-MATE), the Mix-MATE mixing network, and
+`manifest.json`. The contract (file names, tensor names and shapes, the acting loop, manifest
+fields) is written down once, in `models/README.md`; `rust/mate-runtime` implements its other side.
+
+Why one model per agent: each agent must be deployable on its own, deciding on its own observation
+with its own recurrent state. The training networks store the agents' weights stacked along a
+leading agent axis (`networks.py`), so export goes through a small wrapper that cuts agent `i` out
+of the public module (every parameter sliced to `[i:i+1]` on that axis) and calls the module's own
+`forward` with an agent axis of one. This uses no knowledge of the layers inside, only that every
+parameter of a per-agent module carries the agent axis first (checked, with a clear error).
+
+Models are exported with a batch of 3 (a batch-1 example can freeze the batch dimension), with a
+dynamic `batch` axis on every input and output, as single files (no external-data sidecars), and
+checked with `onnx.checker`.
+"""
+
+from __future__ import annotations
+
+import copy
+import datetime
+import hashlib
+import json
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from mate.checkpoint import load_checkpoint, resolve_checkpoint
+from mate.config import TrainConfig, TrainingError
+from mate.embeddings import CenMate, EmbeddingRollout, MixMate, TaskEmbedding
+from mate.maa2c import Maa2c, build_models
+
+__all__ = [
+    "BUNDLE_FORMAT",
+    "DEFAULT_OPSET",
+    "MANIFEST_NAME",
+    "ExportError",
+    "TeamBundle",
+    "TorchTeam",
+    "OnnxTeam",
+    "export_run",
+    "export_team",
+    "load_manifest",
+    "parity_rollout",
+    "sha256_file",
+]
+
+BUNDLE_FORMAT = 1
+"""Version of the bundle contract in `models/README.md`; bumped on any incompatible change."""
+DEFAULT_OPSET = 17
+MANIFEST_NAME = "manifest.json"
+EXPORT_BATCH = 3
+"""Batch size of the export example: any size above 1 keeps the batch axis symbolic."""
+
+
+class ExportError(TrainingError):
+    """Export failed: bad run folder, unsupported network layout, or a model failed its checks."""
+
+
+# ---------------------------------------------------------------------------------------------
+# per-agent wrappers over the public (stacked) modules
+
+
+def agent_slice(module: nn.Module, index: int, n: int) -> nn.Module:
+    """A copy of a stacked per-agent module holding only agent `index` (agent axis of size 1)."""
+    one = copy.deepcopy(module)
+    for owner_name, owner in one.named_modules():
+        for name, param in list(owner._parameters.items()):
+            if param is None:
+                continue
+            if param.dim() == 0 or param.shape[0] != n:
+                where = f"{owner_name}.{name}" if owner_name else name
+                raise ExportError(
+                    f"cannot cut agent {index} out of {type(module).__name__}: parameter {where} has shape "
+                    f"{tuple(param.shape)}, expected a leading agent axis of {n}"
+                )
+            owner._parameters[name] = nn.Parameter(param.detach()[index : index + 1].clone(), requires_grad=False)
+    return one.eval()
+
+
+class PolicyModel(nn.Module):
+    """Agent `i`'s recurrent policy: (obs, task_embedding, state_in) → (logits, state_out)."""
+
+    def __init__(self, actors: nn.Module, index: int, n: int, with_embedding: bool):
+        super().__init__()
+        self.actor = agent_slice(actors, index, n)
+        self.with_embedding = with_embedding
+
+    def forward(self, obs: torch.Tensor, *rest: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        # obs  # (B, D); task_embedding  # (B, 2d); state_in  # (B, H)
+        if self.with_embedding:
+            emb, h = rest
+            x = torch.cat([obs, emb], dim=-1)
+        else:
+            (h,) = rest
+            x = obs
+        logits, h_new = self.actor(x.unsqueeze(0), h.unsqueeze(0))
+        return logits.squeeze(0), h_new.squeeze(0)
+
+
+class EncoderModel(nn.Module):
+    """Agent `i`'s task encoder: (obs, action one-hot, reward, state_in) → (μ, log σ², state_out).
+
+    The input layout `[o, onehot(a), r]` is the one `TaskEmbedding.encoder_inputs` builds."""
+
+    def __init__(self, encoders: nn.Module, index: int, n: int):
+        super().__init__()
+        self.encoder = agent_slice(encoders, index, n)
+
+    def forward(self, obs, action, reward, h):
+        # obs  # (B, D); action  # (B, K) one-hot; reward  # (B, 1); state_in  # (B, He)
+        x = torch.cat([obs, action, reward], dim=-1)
+        mu, logvar, h_new = self.encoder(x.unsqueeze(0), h.unsqueeze(0))
+        return mu.squeeze(0), logvar.squeeze(0), h_new.squeeze(0)
+
+
+class JointEncoderModel(nn.Module):
+    """Cen-MATE's single encoder on the joint transition (team level, not decentralised)."""
+
+    def __init__(self, encoders: nn.Module):
+        super().__init__()
+        self.encoder = agent_slice(encoders, 0, 1)
+
+    def forward(self, obs, action, reward, h):
+        # obs  # (B, N, D); action  # (B, N, K) one-hot; reward  # (B, N); state_in  # (B, He)
+        b = obs.shape[0]
+        x = torch.cat([obs.reshape(b, -1), action.reshape(b, -1), reward], dim=-1)
+        mu, logvar, h_new = self.encoder(x.unsqueeze(0), h.unsqueeze(0))
+        return mu.squeeze(0), logvar.squeeze(0), h_new.squeeze(0)
+
+
+class MixerModel(nn.Module):
+    """Mix-MATE mixing weights over agents from the joint observation."""
+
+    def __init__(self, mate: MixMate):
+        super().__init__()
+        self.mate = copy.deepcopy(mate).eval()
+
+    def forward(self, obs):
+        # obs  # (B, N, D) → mixing_weights  # (B, N)
+        return self.mate.mixing_weights(obs)
+
+
+# ---------------------------------------------------------------------------------------------
+# bundle description
+
+
+@dataclass
+class TeamBundle:
+    """A loaded (or just written) bundle: its folder and manifest."""
+
+    path: Path
+    manifest: dict[str, Any]
+
+    def file(self, name: str) -> Path:
+        return self.path / name
+
+    def models(self, role: str) -> list[dict[str, Any]]:
+        return [m for m in self.manifest["models"] if m["role"] == role]
+
+
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def runtime_semantics(cfg: TrainConfig, mate: TaskEmbedding | None) -> dict[str, str]:
+    """How the encoder state and embedding evolve when acting, as `evaluate()` runs the team.
+
+    Evaluation (either profile) encodes each transition right after the env step. The encoder
+    state is carried through the episode (paper) or restarted from zeros every step (the released
+    code's Ind/Mix); Cen-MATE always carries it in evaluation. After an episode ends the next
+    episode starts from the prior embedding (paper) or keeps the last one (released alignment).
+    """
+    if mate is None:
+        return {"encoder_state": "none", "embedding_after_done": "prior"}
+    prof = cfg.profile_settings
+    carried = prof.encoder_state == "carried" or isinstance(mate, CenMate)
+    return {
+        "encoder_state": "carried" if carried else "reset_every_step",
+        "embedding_after_done": "kept" if prof.embedding_alignment == "reference" else "prior",
+    }
+
+
+def _io(name: str, shape: list[int | str]) -> dict[str, Any]:
+    return {"name": name, "shape": shape, "dtype": "float32"}
+
+
+def _export_one(model: nn.Module, args: tuple[torch.Tensor, ...], path: Path, inputs: list[dict], outputs: list[dict], opset: int) -> None:
+    names_in = [i["name"] for i in inputs]
+    names_out = [o["name"] for o in outputs]
+    axes = {name: {0: "batch"} for name in names_in + names_out}
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
+        torch.onnx.export(
+            model,
+            args,
+            str(path),
+            input_names=names_in,
+            output_names=names_out,
+            dynamic_axes=axes,
+            opset_version=opset,
+            dynamo=False,
+            do_constant_folding=True,
+        )
+    _check_model(path, inputs, outputs)
+
+
+def _check_model(path: Path, inputs: list[dict], outputs: list[dict]) -> None:
+    """Pin the declared shapes to the contract, then require a single file and the ONNX checker.
+
+    The TorchScript exporter sometimes leaves a fixed output width symbolic (a name such as
+    `Squeezestate_out_dim_1`); such a dimension is replaced by the contract's number, while a
+    number that disagrees with the contract is an error."""
+    import onnx
+
+    model = onnx.load(str(path), load_external_data=False)
+    for init in model.graph.initializer:
+        if init.data_location == onnx.TensorProto.EXTERNAL:
+            raise ExportError(f"{path.name}: initializer {init.name} is stored as external data; bundles must be single files")
+    for kind, got, want in (("input", model.graph.input, inputs), ("output", model.graph.output, outputs)):
+        names = [vi.name for vi in got]
+        if names != [w["name"] for w in want]:
+            raise ExportError(f"{path.name}: exported {kind} names {names} differ from the contract {[w['name'] for w in want]}")
+        for vi, w in zip(got, want, strict=True):
+            dims = vi.type.tensor_type.shape.dim
+            if len(dims) != len(w["shape"]):
+                raise ExportError(f"{path.name}: {kind} {vi.name} has rank {len(dims)}, the contract says {w['shape']}")
+            for dim, size in zip(dims, w["shape"], strict=True):
+                if isinstance(size, str):
+                    dim.dim_param = size
+                elif dim.HasField("dim_value") and dim.dim_value != size:
+                    raise ExportError(f"{path.name}: {kind} {vi.name} has size {dim.dim_value} where the contract says {size}")
+                else:
+                    dim.dim_value = size
+    onnx.checker.check_model(model, full_check=True)
+    onnx.save(model, str(path))
+
+
+def export_team(
+    agent: Maa2c,
+    mate: TaskEmbedding | None,
+    cfg: TrainConfig,
+    out: str | Path,
+    *,
+    provenance: dict[str, Any],
+    opset: int = DEFAULT_OPSET,
+    overwrite: bool = False,
+) -> TeamBundle:
+    """Write the bundle of `agent` (+ `mate`) into the folder `out` and return it."""
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        if not overwrite:
+            raise ExportError(f"output folder {out} exists and is not empty; pass --force to replace it")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    n, d, k = agent.n_agents, agent.obs_dim, agent.n_actions
+    h, emb_dim = agent.cfg.actor_hidden, agent.emb_dim
+    he = mate.cfg.encoder_hidden if mate is not None else 0
+    latent = mate.latent_dim if mate is not None else 0
+    b = EXPORT_BATCH
+    gen = torch.Generator().manual_seed(0)
+
+    def rand(*shape: int) -> torch.Tensor:
+        return torch.randn(*shape, generator=gen)
+
+    entries: list[dict[str, Any]] = []
+
+    def add(role: str, agent_index: int | None, file: str, model: nn.Module, args, inputs, outputs) -> None:
+        _export_one(model.eval(), args, out / file, inputs, outputs, opset)
+        entry: dict[str, Any] = {"role": role, "file": file}
+        if agent_index is not None:
+            entry["agent"] = agent_index
+        entry.update(inputs=inputs, outputs=outputs, sha256=sha256_file(out / file))
+        entries.append(entry)
+
+    with torch.no_grad():
+        for i in range(n):
+            inputs = [_io("obs", ["batch", d])]
+            args: tuple[torch.Tensor, ...] = (rand(b, d),)
+            if emb_dim:
+                inputs.append(_io("task_embedding", ["batch", emb_dim]))
+                args += (rand(b, emb_dim),)
+            inputs.append(_io("state_in", ["batch", h]))
+            args += (rand(b, h),)
+            outputs = [_io("logits", ["batch", k]), _io("state_out", ["batch", h])]
+            add("policy", i, f"policy_{i}.onnx", PolicyModel(agent.actors, i, n, bool(emb_dim)), args, inputs, outputs)
+        if mate is not None:
+            enc_out = [_io("mu", ["batch", latent]), _io("logvar", ["batch", latent]), _io("state_out", ["batch", he])]
+            if isinstance(mate, CenMate):
+                inputs = [
+                    _io("obs", ["batch", n, d]),
+                    _io("action", ["batch", n, k]),
+                    _io("reward", ["batch", n]),
+                    _io("state_in", ["batch", he]),
+                ]
+                args = (rand(b, n, d), rand(b, n, k), rand(b, n), rand(b, he))
+                add("joint_encoder", None, "encoder.onnx", JointEncoderModel(mate.encoders), args, inputs, enc_out)
+            else:
+                for i in range(n):
+                    inputs = [
+                        _io("obs", ["batch", d]),
+                        _io("action", ["batch", k]),
+                        _io("reward", ["batch", 1]),
+                        _io("state_in", ["batch", he]),
+                    ]
+                    args = (rand(b, d), rand(b, k), rand(b, 1), rand(b, he))
+                    add("encoder", i, f"encoder_{i}.onnx", EncoderModel(mate.encoders, i, n), args, inputs, enc_out)
+            if isinstance(mate, MixMate):
+                add(
+                    "mixer",
+                    None,
+                    "mixer.onnx",
+                    MixerModel(mate),
+                    (rand(b, n, d),),
+                    [_io("obs", ["batch", n, d])],
+                    [_io("mixing_weights", ["batch", n])],
+                )
+
+    variant = mate.variant if mate is not None else "none"
+    manifest: dict[str, Any] = {
+        "format": "mate-team-bundle",
+        "format_version": BUNDLE_FORMAT,
+        "task": cfg.task,
+        "algorithm": cfg.algorithm,
+        "variant": variant,
+        "decentralised": not isinstance(mate, CenMate),
+        "n_agents": n,
+        "obs_dim": d,
+        "n_actions": k,
+        "actor_hidden": h,
+        "encoder_hidden": he,
+        "latent_dim": latent,
+        "embedding_dim": emb_dim,
+        "opset": opset,
+        "runtime": runtime_semantics(cfg, mate),
+        "models": entries,
+        "provenance": provenance,
+    }
+    (out / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2, sort_keys=False) + "\n")
+    return TeamBundle(out, manifest)
+
+
+def load_team(run_dir: str | Path) -> tuple[Maa2c, TaskEmbedding | None, TrainConfig, dict[str, Any]]:
+    """The networks of a run's checkpoint (eval mode), its config and the checkpoint payload."""
+    ckpt = load_checkpoint(run_dir)
+    cfg = TrainConfig.from_dict(ckpt["config"])
+    spec = ckpt["env_spec"]
+    agent, mate = build_models(cfg, spec["n_agents"], spec["obs_dim"], spec["n_actions"])
+    agent.load_state_dict(ckpt["agent"])
+    if mate is not None:
+        if ckpt.get("mate") is None:
+            raise ExportError(f"checkpoint of {run_dir} uses {cfg.algorithm} but holds no MATE weights")
+        mate.load_state_dict(ckpt["mate"])
+    return agent.eval(), (mate.eval() if mate is not None else None), cfg, ckpt
+
+
+def export_run(run_dir: str | Path, out: str | Path, *, opset: int = DEFAULT_OPSET, overwrite: bool = False) -> TeamBundle:
+    """Export the team of a training run folder (or checkpoint file) into the bundle folder `out`."""
+    ckpt_path = resolve_checkpoint(run_dir)
+    agent, mate, cfg, ckpt = load_team(ckpt_path)
+    import mate as mate_pkg
+
+    provenance = {
+        "run": str(Path(run_dir)),
+        "checkpoint_sha256": sha256_file(ckpt_path),
+        "step": int(ckpt["counters"]["global_step"]),
+        "profile": cfg.profile,
+        "config": cfg.to_dict(),
+        "exported_at": datetime.datetime.now(datetime.UTC).replace(microsecond=0).isoformat(),
+        "torch": torch.__version__.split("+")[0],
+        "mate": getattr(mate_pkg, "__version__", "unknown"),
+    }
+    return export_team(agent, mate, cfg, out, provenance=provenance, opset=opset, overwrite=overwrite)
+
+
+def load_manifest(path: str | Path) -> TeamBundle:
+    """Read a bundle's manifest and verify every model file's SHA-256."""
+    path = Path(path)
+    man_path = path / MANIFEST_NAME
+    try:
+        manifest = json.loads(man_path.read_text())
+    except FileNotFoundError as err:
+        raise ExportError(f"{man_path}: no manifest; is {path} a team bundle?") from err
+    except json.JSONDecodeError as err:
+        raise ExportError(f"{man_path}: not valid JSON: {err}") from err
+    for m in manifest.get("models", []):
+        digest = sha256_file(path / m["file"])
+        if digest != m["sha256"]:
+            raise ExportError(f"{path / m['file']}: SHA-256 {digest} does not match the manifest's {m['sha256']}")
+    return TeamBundle(path, manifest)
+
+
+# ---------------------------------------------------------------------------------------------
+# acting: the same loop over torch (the training modules) and over onnxruntime (the bundle)
+
+
+class TorchTeam:
+    """The training modules acting exactly as `maa2c.evaluate` runs them (`Maa2c.actors` and an
+    evaluation-mode `EmbeddingRollout`), batched over envs. The ONNX side is held to this."""
+
+    def __init__(self, agent: Maa2c, mate: TaskEmbedding | None, cfg: TrainConfig, batch: int):
+        self.agent, self.mate, self.cfg, self.batch = agent, mate, cfg, batch
+        self.reset()
+
+    def reset(self) -> None:
+        n, b = self.agent.n_agents, self.batch
+        self.actor_h = self.agent.initial_hidden(b)
+        self.rollout = EmbeddingRollout(self.mate, b, n, self.agent.obs_dim, self.cfg.profile_settings, evaluation=True)
+        self.step = 0
+
+    @torch.no_grad()
+    def logits(self, obs: np.ndarray) -> np.ndarray:
+        """obs  # (B, N, D) → logits  # (B, N, K); advances the actor state."""
+        obs_t = torch.from_numpy(obs)
+        emb, _ = self.rollout.before_act(obs_t, self.step)
+        logits, self.actor_h = self.agent.actors(self.agent.actor_inputs(obs_t, emb), self.actor_h)
+        return logits.transpose(0, 1).numpy()
+
+    @torch.no_grad()
+    def observe(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, done: np.ndarray) -> None:
+        done_t = torch.from_numpy(done.astype(bool))
+        self.rollout.after_step(torch.from_numpy(obs), torch.from_numpy(actions).long(), torch.from_numpy(rewards), done_t)
+        self.actor_h = torch.where(done_t[None, :, None], torch.zeros_like(self.actor_h), self.actor_h)
+        self.step += 1
+
+    def embeddings(self) -> np.ndarray:
+        return self.rollout.state["emb"].numpy().copy()
+
+
+class OnnxTeam:
+    """A bundle acting under onnxruntime in Python: the reference the Rust runtime is held to."""
+
+    def __init__(self, bundle: TeamBundle | str | Path, batch: int):
+        import onnxruntime as ort
+
+        self.bundle = bundle if isinstance(bundle, TeamBundle) else load_manifest(bundle)
+        man = self.bundle.manifest
+        self.batch = batch
+        self.n, self.k = man["n_agents"], man["n_actions"]
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1
+        opts.inter_op_num_threads = 1
+
+        def session(entry: dict[str, Any]) -> Any:
+            return ort.InferenceSession(str(self.bundle.file(entry["file"])), opts, providers=["CPUExecutionProvider"])
+
+        self.policies = [session(m) for m in sorted(self.bundle.models("policy"), key=lambda m: m["agent"])]
+        self.encoders = [session(m) for m in sorted(self.bundle.models("encoder"), key=lambda m: m["agent"])]
+        joint = self.bundle.models("joint_encoder")
+        self.joint = session(joint[0]) if joint else None
+        mixer = self.bundle.models("mixer")
+        self.mixer = session(mixer[0]) if mixer else None
+        self.semantics = man["runtime"]
+        self.reset()
+
+    def reset(self) -> None:
+        man, b, n = self.bundle.manifest, self.batch, self.n
+        self.actor_h = np.zeros((n, b, man["actor_hidden"]), np.float32)
+        self.emb = np.zeros((b, n, man["embedding_dim"]), np.float32)
+        n_enc = 1 if self.joint is not None else n
+        self.enc_h = np.zeros((n_enc, b, man["encoder_hidden"]), np.float32)
+
+    def logits(self, obs: np.ndarray) -> np.ndarray:
+        out = np.empty((obs.shape[0], self.n, self.k), np.float32)
+        for i, sess in enumerate(self.policies):
+            feeds = {"obs": obs[:, i], "state_in": self.actor_h[i]}
+            if self.emb.shape[-1]:
+                feeds["task_embedding"] = np.ascontiguousarray(self.emb[:, i])
+            out[:, i], self.actor_h[i] = sess.run(None, feeds)
+        return out
+
+    def observe(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, done: np.ndarray) -> None:
+        done = done.astype(bool)
+        onehot = np.eye(self.k, dtype=np.float32)[actions]
+        carried = self.semantics["encoder_state"] == "carried"
+        h_in = self.enc_h if carried else np.zeros_like(self.enc_h)
+        if self.joint is not None:
+            mu, logvar, h = self.joint.run(None, {"obs": obs, "action": onehot, "reward": rewards, "state_in": h_in[0]})
+            self.emb = np.repeat(np.concatenate([mu, logvar], -1)[:, None], self.n, axis=1)
+            self.enc_h = h[None].copy()
+        elif self.encoders:
+            new_h = np.empty_like(self.enc_h)
+            for i, sess in enumerate(self.encoders):
+                mu, logvar, new_h[i] = sess.run(
+                    None, {"obs": obs[:, i], "action": onehot[:, i], "reward": rewards[:, i : i + 1], "state_in": h_in[i]}
+                )
+                self.emb[:, i] = np.concatenate([mu, logvar], -1)
+            self.enc_h = new_h
+        if self.emb.shape[-1] and self.semantics["embedding_after_done"] == "prior":
+            self.emb[done] = 0.0
+        self.enc_h[:, done] = 0.0
+        self.actor_h[:, done] = 0.0
+
+    def mixing_weights(self, obs: np.ndarray) -> np.ndarray | None:
+        if self.mixer is None:
+            return None
+        return self.mixer.run(None, {"obs": obs})[0]
+
+    def embeddings(self) -> np.ndarray:
+        return self.emb.copy()
+
+
+def parity_rollout(
+    torch_team: TorchTeam,
+    onnx_team: OnnxTeam,
+    env: Any,
+    steps: int,
+    *,
+    seed: int = 0,
+    on_step: Callable[[int, float], None] | None = None,
+) -> dict[str, float]:
+    """Run both teams side by side for `steps` steps on `env` (a `VecEnv`), acting greedily on the
+    torch logits, carrying every recurrent state. Returns the largest absolute differences of
+    logits, embeddings and (Mix) mixing weights, and the fraction of equal greedy actions."""
+    obs = np.array(env.reset(seed=seed), dtype=np.float32)
+    torch_team.reset()
+    onnx_team.reset()
+    worst = {"logits": 0.0, "embedding": 0.0, "mixing_weights": 0.0}
+    same = 0
+    for t in range(steps):
+        lt, lo = torch_team.logits(obs), onnx_team.logits(obs)
+        worst["logits"] = max(worst["logits"], float(np.abs(lt - lo).max()))
+        actions = lt.argmax(-1)
+        same += int((lo.argmax(-1) == actions).sum())
+        if onnx_team.mixer is not None:
+            assert isinstance(torch_team.mate, MixMate)
+            w_t = torch_team.mate.mixing_weights(torch.from_numpy(obs)).detach().numpy()
+            worst["mixing_weights"] = max(worst["mixing_weights"], float(np.abs(w_t - onnx_team.mixing_weights(obs)).max()))
+        next_obs, rewards, term, trunc = env.step(actions.astype(np.int64))
+        done = np.logical_or(term, trunc)
+        rew = np.array(rewards, dtype=np.float32)
+        torch_team.observe(obs, actions, rew, done)
+        onnx_team.observe(obs, actions, rew, done)
+        diff = np.abs(torch_team.embeddings() - onnx_team.embeddings())
+        worst["embedding"] = max(worst["embedding"], float(diff.max(initial=0.0)))
+        obs = np.array(next_obs, dtype=np.float32)
+        if on_step is not None:
+            on_step(t, worst["logits"])
+    worst["same_actions"] = same / (steps * obs.shape[0] * obs.shape[1])
+    return worst

@@ -1,0 +1,39 @@
+//! # mate-runtime
+//!
+//! Runs exported MATE teams outside Python. A *bundle* (written by `mate export`, contract in
+//! `models/README.md`) holds one ONNX policy per agent, one task encoder per agent (Ind/Mix-MATE)
+//! or a joint encoder (Cen-MATE), the Mix-MATE mixer, and a manifest with sizes and SHA-256s.
+//!
+//! This crate knows nothing of environments: it takes observations as `&[f32]` and returns
+//! actions and embeddings. It is the only crate that uses `ort`, which loads ONNX Runtime at run
+//! time from `ORT_DYLIB_PATH` or the project's `.venv` (the `onnxruntime` wheel).
+//!
+//! ```no_run
+//! use mate_runtime::{ActionSelection, Bundle, Team};
+//! # fn main() -> mate_runtime::Result<()> {
+//! let bundle = Bundle::open("models/lbf-8x8-2p-2f-mix-mate")?; // manifest + hashes checked
+//! let m = bundle.manifest().clone();
+//! let mut team = Team::load(&bundle, 1, ActionSelection::Greedy)?; // models checked
+//! let obs = vec![0.0f32; m.n_agents * m.obs_dim]; // (envs, agents, obs_dim) from your env
+//! let mut actions = vec![0i64; m.n_agents];
+//! team.act(&obs, &mut actions)?;
+//! // ... step the environment with `actions`, get rewards and done ...
+//! let (rewards, done) = (vec![0.0f32; m.n_agents], [false]);
+//! team.observe(&obs, &actions, &rewards, &done)?; // encoders consume the transition
+//! # Ok(())
+//! # }
+//! ```
+
+mod error;
+mod manifest;
+mod model;
+mod ortlib;
+mod team;
+
+pub use error::{Result, RuntimeError};
+pub use manifest::{
+    describe, sha256_file, Bundle, Dim, EmbeddingAfterDone, EncoderState, Manifest, ModelEntry, Role, Semantics, TensorSpec, Variant,
+    BATCH_DIM, BUNDLE_FORMAT, BUNDLE_FORMAT_VERSION, MANIFEST_NAME,
+};
+pub use ortlib::{find_library, loaded_library, ORT_DYLIB_ENV};
+pub use team::{ActionSelection, Agent, Team};

@@ -1,0 +1,326 @@
+//! The runtime against the committed fixture bundles (`tests/fixtures/tiny_bundle`, regenerated
+//! by its `make_tiny_bundle.py`): replays a rollout recorded with onnxruntime in Python and checks
+//! every logit, action, embedding and mixing weight, then every kind of bad bundle and bad input.
+
+use mate_runtime::{ActionSelection, Bundle, RuntimeError, Team};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+
+const TOL: f32 = 1e-5;
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/tiny_bundle").join(name)
+}
+
+struct Step {
+    obs: Vec<f32>,
+    logits: Vec<f32>,
+    actions: Vec<i64>,
+    rewards: Vec<f32>,
+    done: Vec<bool>,
+    embeddings: Vec<f32>,
+    mixing_weights: Option<Vec<f32>>,
+}
+
+fn floats(v: &Value) -> Vec<f32> {
+    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect()
+}
+
+fn expected(name: &str) -> (usize, Vec<Step>) {
+    let text = std::fs::read_to_string(fixture(name).join("expected.json")).unwrap();
+    let v: Value = serde_json::from_str(&text).unwrap();
+    let steps = v["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| Step {
+            obs: floats(&s["obs"]),
+            logits: floats(&s["logits"]),
+            actions: s["actions"].as_array().unwrap().iter().map(|a| a.as_i64().unwrap()).collect(),
+            rewards: floats(&s["rewards"]),
+            done: s["done"].as_array().unwrap().iter().map(|d| d.as_bool().unwrap()).collect(),
+            embeddings: floats(&s["embeddings"]),
+            mixing_weights: s["mixing_weights"].as_array().map(|_| floats(&s["mixing_weights"])),
+        })
+        .collect();
+    (v["envs"].as_u64().unwrap() as usize, steps)
+}
+
+fn assert_close(what: &str, t: usize, got: &[f32], want: &[f32]) {
+    assert_eq!(got.len(), want.len(), "{what} length at step {t}");
+    for (i, (g, w)) in got.iter().zip(want).enumerate() {
+        assert!((g - w).abs() <= TOL, "{what}[{i}] at step {t}: rust {g} vs onnxruntime-python {w}");
+    }
+}
+
+fn replay_team(name: &str) {
+    let (envs, steps) = expected(name);
+    let bundle = Bundle::open(fixture(name)).unwrap();
+    let m = bundle.manifest().clone();
+    let mut team = Team::load(&bundle, envs, ActionSelection::Greedy).unwrap();
+    let (n, k, e) = (m.n_agents, m.n_actions, m.embedding_dim);
+    let mut actions = vec![0i64; envs * n];
+    let mut emb = vec![0f32; envs * n * e];
+    let mut w = vec![0f32; envs * n];
+    assert!(steps.iter().any(|s| s.done.iter().any(|d| *d)), "the fixture rollout crosses an episode end");
+    for (t, s) in steps.iter().enumerate() {
+        team.act(&s.obs, &mut actions).unwrap();
+        let mut logits = Vec::new();
+        for env in 0..envs {
+            for i in 0..n {
+                logits.extend_from_slice(team.logits(i, env));
+            }
+        }
+        assert_eq!(logits.len(), envs * n * k);
+        assert_close("logits", t, &logits, &s.logits);
+        assert_eq!(actions, s.actions, "greedy actions at step {t}");
+        if let Some(want) = &s.mixing_weights {
+            assert!(team.mixing_weights(&s.obs, &mut w).unwrap());
+            assert_close("mixing weights", t, &w, want);
+        }
+        team.observe(&s.obs, &actions, &s.rewards, &s.done).unwrap();
+        team.embeddings(&mut emb).unwrap();
+        assert_close("embeddings", t, &emb, &s.embeddings);
+    }
+}
+
+#[test]
+fn mix_mate_team_matches_onnxruntime_python() {
+    replay_team("mix");
+}
+
+#[test]
+fn cen_mate_team_matches_onnxruntime_python() {
+    replay_team("cen");
+}
+
+#[test]
+fn ind_mate_team_with_per_step_encoder_reset_matches() {
+    replay_team("ind");
+}
+
+#[test]
+fn decentralised_agents_match_the_team() {
+    // Each Ind-MATE agent run on its own, fed only its own observation, action and reward.
+    let (envs, steps) = expected("ind");
+    let bundle = Bundle::open(fixture("ind")).unwrap();
+    let m = bundle.manifest().clone();
+    let (n, d, k, e) = (m.n_agents, m.obs_dim, m.n_actions, m.embedding_dim);
+    let team = Team::load(&bundle, envs, ActionSelection::Greedy).unwrap();
+    assert!(team.is_decentralised());
+    let mut agents = team.into_agents().unwrap();
+    for (t, s) in steps.iter().enumerate() {
+        for (i, agent) in agents.iter_mut().enumerate() {
+            let obs: Vec<f32> = (0..envs).flat_map(|env| s.obs[(env * n + i) * d..(env * n + i + 1) * d].to_vec()).collect();
+            let mut a = vec![0i64; envs];
+            agent.act(&obs, &mut a).unwrap();
+            for (env, &action) in a.iter().enumerate() {
+                assert_close(
+                    "agent logits",
+                    t,
+                    &agent.logits()[env * k..(env + 1) * k],
+                    &s.logits[(env * n + i) * k..(env * n + i + 1) * k],
+                );
+                assert_eq!(action, s.actions[env * n + i]);
+            }
+            let r: Vec<f32> = (0..envs).map(|env| s.rewards[env * n + i]).collect();
+            agent.observe(&obs, &a, &r, &s.done).unwrap();
+            for env in 0..envs {
+                assert_close(
+                    "agent embedding",
+                    t,
+                    &agent.embedding()[env * e..(env + 1) * e],
+                    &s.embeddings[(env * n + i) * e..(env * n + i + 1) * e],
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn cen_mate_cannot_be_split_into_agents() {
+    let bundle = Bundle::open(fixture("cen")).unwrap();
+    assert!(!bundle.manifest().decentralised);
+    let team = Team::load(&bundle, 1, ActionSelection::Greedy).unwrap();
+    assert!(!team.is_decentralised());
+    let err = team.into_agents().unwrap_err();
+    assert!(err.to_string().contains("cen-mate"), "{err}");
+}
+
+#[test]
+fn sampling_is_seeded_and_reset_restarts_episodes() {
+    let bundle = Bundle::open(fixture("mix")).unwrap();
+    let (_, steps) = expected("mix");
+    let run = |seed: u64| {
+        let mut team = Team::load(&bundle, 2, ActionSelection::Sample { seed }).unwrap();
+        let mut out = Vec::new();
+        let mut a = vec![0i64; 6];
+        for s in steps.iter().take(20) {
+            team.act(&s.obs, &mut a).unwrap();
+            out.extend_from_slice(&a);
+            team.observe(&s.obs, &a, &s.rewards, &s.done).unwrap();
+        }
+        out
+    };
+    assert_eq!(run(1), run(1));
+    assert_ne!(run(1), run(2));
+    // reset: the same first step as a fresh team
+    let mut team = Team::load(&bundle, 2, ActionSelection::Greedy).unwrap();
+    let mut a = vec![0i64; 6];
+    team.act(&steps[0].obs, &mut a).unwrap();
+    let first: Vec<f32> = team.logits(0, 0).to_vec();
+    team.observe(&steps[0].obs, &a, &steps[0].rewards, &steps[0].done).unwrap();
+    team.reset();
+    team.act(&steps[0].obs, &mut a).unwrap();
+    assert_eq!(team.logits(0, 0), &first[..]);
+}
+
+#[test]
+fn wrong_shapes_and_actions_are_typed_errors() {
+    let bundle = Bundle::open(fixture("mix")).unwrap();
+    let mut team = Team::load(&bundle, 2, ActionSelection::Greedy).unwrap();
+    let mut a = vec![0i64; 6];
+    let err = team.act(&[0.0; 10], &mut a).unwrap_err();
+    assert!(matches!(err, RuntimeError::Input { .. }), "{err}");
+    assert!(err.to_string().contains("expected 84 values, got 10 values"), "{err}");
+    let err = team.act(&[0.0; 84], &mut [0i64; 5]).unwrap_err();
+    assert!(err.to_string().contains("team actions"), "{err}");
+    let err = team.observe(&[0.0; 84], &[0, 0, 9, 0, 0, 0], &[0.0; 6], &[false, false]).unwrap_err();
+    assert!(err.to_string().contains("action of agent 2 in env 0") && err.to_string().contains("0..5"), "{err}");
+    let err = team.observe(&[0.0; 84], &[0; 6], &[0.0; 6], &[false]).unwrap_err();
+    assert!(err.to_string().contains("done flags"), "{err}");
+    assert!(team.reset_env(5).is_err());
+    assert!(Team::load(&bundle, 0, ActionSelection::Greedy).is_err());
+    let err = bundle.check_fits("lbf-8x8-2p-2f", 2, 75, 6).unwrap_err();
+    assert!(matches!(err, RuntimeError::DoesNotFit { .. }));
+    assert!(err.to_string().contains("agents: bundle 3, lbf-8x8-2p-2f 2"), "{err}");
+    bundle.check_fits("mpe-navigation-pen1", 3, 14, 5).unwrap();
+}
+
+// ---- bad bundles -----------------------------------------------------------------------------
+
+fn copy_fixture(name: &str) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    for entry in std::fs::read_dir(fixture(name)).unwrap() {
+        let p = entry.unwrap().path();
+        std::fs::copy(&p, dir.path().join(p.file_name().unwrap())).unwrap();
+    }
+    dir
+}
+
+fn edit_manifest(dir: &Path, f: impl FnOnce(&mut Value)) {
+    let path = dir.join("manifest.json");
+    let mut v: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    f(&mut v);
+    std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+}
+
+fn set_hash(dir: &Path, file: &str) {
+    let digest = mate_runtime::sha256_file(&dir.join(file)).unwrap();
+    edit_manifest(dir, |v| {
+        for m in v["models"].as_array_mut().unwrap() {
+            if m["file"] == file {
+                m["sha256"] = Value::String(digest.clone());
+            }
+        }
+    });
+}
+
+#[test]
+fn missing_model_file_names_it() {
+    let dir = copy_fixture("mix");
+    std::fs::remove_file(dir.path().join("encoder_1.onnx")).unwrap();
+    let err = Bundle::open(dir.path()).unwrap_err();
+    assert!(matches!(err, RuntimeError::Io { .. }), "{err}");
+    assert!(err.to_string().contains("encoder_1.onnx"), "{err}");
+}
+
+#[test]
+fn hash_mismatch_names_the_file_and_both_digests() {
+    let dir = copy_fixture("mix");
+    let p = dir.path().join("policy_1.onnx");
+    let mut bytes = std::fs::read(&p).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(&p, bytes).unwrap();
+    let err = Bundle::open(dir.path()).unwrap_err();
+    assert!(matches!(err, RuntimeError::HashMismatch { .. }), "{err}");
+    assert!(err.to_string().contains("policy_1.onnx") && err.to_string().contains("does not match"), "{err}");
+}
+
+#[test]
+fn corrupt_onnx_is_a_model_error() {
+    let dir = copy_fixture("mix");
+    std::fs::write(dir.path().join("mixer.onnx"), b"this is not an onnx model").unwrap();
+    set_hash(dir.path(), "mixer.onnx");
+    let bundle = Bundle::open(dir.path()).unwrap();
+    let err = Team::load(&bundle, 1, ActionSelection::Greedy).unwrap_err();
+    assert!(matches!(err, RuntimeError::Model { .. }), "{err}");
+    assert!(err.to_string().contains("mixer.onnx"), "{err}");
+}
+
+#[test]
+fn manifest_that_disagrees_with_its_models() {
+    // Consistent with the contract, but not with the models: obs_dim 15 where the models take 14.
+    let dir = copy_fixture("mix");
+    edit_manifest(dir.path(), |v| {
+        v["obs_dim"] = 15.into();
+        for m in v["models"].as_array_mut().unwrap() {
+            for io in ["inputs", "outputs"] {
+                for t in m[io].as_array_mut().unwrap() {
+                    for d in t["shape"].as_array_mut().unwrap() {
+                        if *d == 14 {
+                            *d = 15.into();
+                        }
+                    }
+                }
+            }
+        }
+    });
+    let bundle = Bundle::open(dir.path()).unwrap();
+    let err = Team::load(&bundle, 1, ActionSelection::Greedy).unwrap_err();
+    assert!(matches!(err, RuntimeError::Contract { .. }), "{err}");
+    let msg = err.to_string();
+    assert!(msg.contains("policy_0.onnx") && msg.contains("input obs has shape [batch, 14], the manifest says [batch, 15]"), "{msg}");
+}
+
+#[test]
+fn manifest_that_breaks_the_contract() {
+    type Edit = Box<dyn Fn(&mut Value)>;
+    let cases: Vec<(&str, Edit, &str)> = vec![
+        ("bad json", Box::new(|_v: &mut Value| {}), "key must be a string"),
+        ("sizes", Box::new(|v: &mut Value| v["obs_dim"] = 15.into()), "inputs obs[batch, 14]"),
+        (
+            "missing model",
+            Box::new(|v: &mut Value| {
+                v["models"].as_array_mut().unwrap().retain(|m| m["role"] != "mixer");
+            }),
+            "needs 1 Mixer model(s), the manifest lists 0",
+        ),
+        ("embedding dim", Box::new(|v: &mut Value| v["embedding_dim"] = 3.into()), "embedding_dim is 3"),
+        ("version", Box::new(|v: &mut Value| v["format_version"] = 9.into()), "format_version 9"),
+        ("renamed input", Box::new(|v: &mut Value| v["models"][0]["inputs"][0]["name"] = "observation".into()), "differ from the contract"),
+        ("path escape", Box::new(|v: &mut Value| v["models"][0]["file"] = "../policy_0.onnx".into()), "plain file name"),
+        (
+            "missing field",
+            Box::new(|v: &mut Value| {
+                v.as_object_mut().unwrap().remove("n_actions");
+            }),
+            "missing field `n_actions`",
+        ),
+    ];
+    for (what, edit, needle) in cases {
+        let dir = copy_fixture("mix");
+        if what == "bad json" {
+            std::fs::write(dir.path().join("manifest.json"), "{ not json").unwrap();
+        } else {
+            edit_manifest(dir.path(), edit);
+        }
+        let err = Bundle::open(dir.path()).unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, RuntimeError::Manifest { .. }), "{what}: {msg}");
+        assert!(msg.contains("manifest.json") && msg.contains(needle), "{what}: {msg}");
+    }
+    let err = Bundle::open("/nonexistent/bundle").unwrap_err();
+    assert!(err.to_string().contains("/nonexistent/bundle/manifest.json"), "{err}");
+}

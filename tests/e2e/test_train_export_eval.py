@@ -1,0 +1,114 @@
+"""End to end: train briefly → `mate export` → `mate-rt eval --greedy` in Rust gives the same
+per-episode returns and the same actions as evaluating the torch team in Python on the same env
+seeds (the environments are the same Rust code; only logit near-ties could differ).
+
+Run with `pytest tests/e2e` (needs the compiled `mate._core`, torch, onnx/onnxruntime and cargo).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("onnxruntime")
+envs = pytest.importorskip("mate.envs")
+
+from mate.config import make_config  # noqa: E402
+from mate.export import TorchTeam, export_run, load_team  # noqa: E402
+from mate.maa2c import evaluate, train  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[2]
+EPISODES, SEED = 8, 5
+
+
+@pytest.fixture(scope="module")
+def mate_rt() -> Path:
+    if shutil.which("cargo") is None:
+        pytest.skip("cargo not available")
+    subprocess.run(["cargo", "build", "-q", "-p", "mate-cli", "--bin", "mate-rt"], cwd=REPO, check=True, timeout=1800)
+    target = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target"))
+    return target / "debug" / "mate-rt"
+
+
+def torch_greedy_actions(agent, mate, cfg, task: str) -> dict[tuple[int, int], list[int]]:
+    """(env, step) → the torch team's greedy actions during each env's first episode."""
+    env = envs.VecEnv(task, EPISODES, seed=SEED)
+    team = TorchTeam(agent, mate, cfg, EPISODES)
+    obs = np.array(env.reset(seed=SEED), dtype=np.float32)
+    step = np.zeros(EPISODES, dtype=np.int64)
+    counting = np.ones(EPISODES, dtype=bool)
+    out: dict[tuple[int, int], list[int]] = {}
+    while counting.any():
+        actions = team.logits(obs).argmax(-1)
+        for e in np.flatnonzero(counting):
+            out[(int(e), int(step[e]))] = actions[e].tolist()
+        next_obs, rewards, term, trunc = env.step(actions.astype(np.int64))
+        done = np.logical_or(term, trunc)
+        team.observe(obs, actions, np.array(rewards, dtype=np.float32), done)
+        obs = np.array(next_obs, dtype=np.float32)
+        counting &= ~done
+        step = np.where(done, 0, step + 1)
+    return out
+
+
+@pytest.mark.parametrize(
+    "task,algorithm,profile",
+    [
+        ("mpe-navigation-pen1", "mix-mate", "paper"),
+        ("lbf-8x8-2p-2f", "cen-mate", "reference"),
+        ("mpe-navigation-pen1", "ind-mate", "reference"),
+    ],
+)
+def test_rust_greedy_eval_equals_python(tmp_path, mate_rt, task, algorithm, profile):
+    torch.set_num_threads(1)
+    run = tmp_path / "run"
+    cfg = make_config(task, algorithm, profile=profile, total_steps=2000, seed=1, eval_episodes=0, tensorboard=False)
+    train(cfg, run)
+    bundle = tmp_path / "bundle"
+    export_run(run, bundle)
+    agent, mate, cfg, _ = load_team(run)
+
+    # Python: the training code's own greedy evaluation
+    eps = evaluate(agent, mate, envs.VecEnv(task, EPISODES, seed=SEED), cfg.profile_settings, greedy=True, seed=SEED)
+    py_returns = np.array([ep["return"] for ep in eps])
+
+    # Rust: mate-rt eval
+    res = subprocess.run(
+        [str(mate_rt), "eval", str(bundle), "--episodes", str(EPISODES), "--seed", str(SEED), "--greedy", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr
+    rust_returns = np.array(json.loads(res.stdout)["returns"])
+    np.testing.assert_allclose(rust_returns, py_returns, atol=1e-5)
+
+    # Actions, step by step (from `mate-rt embed`, which logs every agent's action)
+    csv_path = tmp_path / "emb.csv"
+    res = subprocess.run(
+        [str(mate_rt), "embed", str(bundle), "--episodes", str(EPISODES), "--seed", str(SEED), "--greedy", "--out", str(csv_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr
+    rust_actions: dict[tuple[int, int], dict[int, int]] = {}
+    with open(csv_path) as f:
+        for row in csv.DictReader(f):
+            rust_actions.setdefault((int(row["episode"]), int(row["step"])), {})[int(row["agent"])] = int(row["action"])
+    py_actions = torch_greedy_actions(agent, mate, cfg, task)
+    assert set(rust_actions) == set(py_actions)
+    total = same = 0
+    for key, acts in py_actions.items():
+        for i, a in enumerate(acts):
+            total += 1
+            same += int(rust_actions[key][i] == a)
+    assert same / total >= 0.99, f"{same}/{total} identical actions"

@@ -1,0 +1,162 @@
+"""ONNX export: round trip, manifest contents, single files with a dynamic batch, and parity of
+onnxruntime with torch over 1000-step rollouts that carry every recurrent state."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+import fake_env  # noqa: E402
+
+fake_env.ensure_mate_importable()
+
+onnx = pytest.importorskip("onnx")
+ort = pytest.importorskip("onnxruntime")
+torch = pytest.importorskip("torch")
+
+from mate.config import make_config  # noqa: E402
+from mate.export import (  # noqa: E402
+    MANIFEST_NAME,
+    ExportError,
+    OnnxTeam,
+    TorchTeam,
+    agent_slice,
+    export_run,
+    load_manifest,
+    load_team,
+    parity_rollout,
+    sha256_file,
+)
+from mate.maa2c import train  # noqa: E402
+from mate.networks import RecurrentActors  # noqa: E402
+
+torch.set_num_threads(1)
+TOL = 1e-5
+CASES = [
+    ("maa2c", "paper"),
+    ("ind-mate", "paper"),
+    ("ind-mate", "reference"),
+    ("cen-mate", "paper"),
+    ("cen-mate", "reference"),
+    ("mix-mate", "paper"),
+    ("mix-mate", "reference"),
+]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """One short training run on the fake env per (algorithm, profile), exported."""
+    root = tmp_path_factory.mktemp("export")
+    out = {}
+    for algorithm, profile in CASES:
+        run = root / f"{algorithm}-{profile}"
+        cfg = make_config("fake-grid-2ag", algorithm, profile=profile, total_steps=300, seed=2, eval_episodes=2, tensorboard=False)
+        train(cfg, run, env_module=fake_env.FakeEnvs)
+        out[(algorithm, profile)] = (run, export_run(run, root / f"bundle-{algorithm}-{profile}"))
+    return out
+
+
+@pytest.mark.parametrize("algorithm,profile", CASES)
+def test_parity_over_1000_steps_with_recurrent_state(runs, algorithm, profile):
+    run, bundle = runs[(algorithm, profile)]
+    agent, mate, cfg, _ = load_team(run)
+    env = fake_env.FakeEnvs.VecEnv("fake-grid-2ag", 4, seed=11)
+    worst = parity_rollout(TorchTeam(agent, mate, cfg, 4), OnnxTeam(bundle, 4), env, 1000, seed=11)
+    assert worst["logits"] <= TOL and worst["embedding"] <= TOL and worst["mixing_weights"] <= TOL, worst
+    assert worst["same_actions"] == 1.0
+
+
+def test_parity_on_a_real_task(tmp_path):
+    """An untrained Mix-MATE team on MPE (episodes of 25 steps: 40 episode ends per env)."""
+    envs = pytest.importorskip("mate.envs")
+    from mate.export import export_team
+    from mate.maa2c import build_models
+
+    torch.manual_seed(0)
+    cfg = make_config("mpe-navigation-pen1", "mix-mate")
+    info = envs.task_info("mpe-navigation-pen1")
+    agent, mate = build_models(cfg, info.n_agents, info.obs_dim, info.n_actions)
+    bundle = export_team(agent.eval(), mate.eval(), cfg, tmp_path / "b", provenance={"run": None, "step": 0})
+    worst = parity_rollout(TorchTeam(agent, mate, cfg, 3), OnnxTeam(bundle, 3), envs.VecEnv("mpe-navigation-pen1", 3, seed=1), 1000, seed=1)
+    assert worst["logits"] <= TOL and worst["embedding"] <= TOL and worst["mixing_weights"] <= TOL, worst
+
+
+def test_manifest_contents(runs):
+    run, bundle = runs[("mix-mate", "paper")]
+    man = json.loads((bundle.path / MANIFEST_NAME).read_text())
+    assert man["format"] == "mate-team-bundle" and man["format_version"] == 1
+    assert (man["task"], man["variant"], man["algorithm"]) == ("fake-grid-2ag", "mix-mate", "mix-mate")
+    assert (man["n_agents"], man["obs_dim"], man["n_actions"]) == (2, 6, 5)
+    assert (man["actor_hidden"], man["encoder_hidden"], man["latent_dim"], man["embedding_dim"]) == (128, 64, 3, 6)
+    assert man["decentralised"] is True and man["opset"] == 17
+    assert man["runtime"] == {"encoder_state": "carried", "embedding_after_done": "prior"}
+    roles = sorted((m["role"], m.get("agent")) for m in man["models"])
+    assert roles == sorted([("policy", 0), ("policy", 1), ("encoder", 0), ("encoder", 1), ("mixer", None)])
+    for m in man["models"]:
+        assert sha256_file(bundle.path / m["file"]) == m["sha256"]
+    policy = next(m for m in man["models"] if m["role"] == "policy")
+    assert [i["name"] for i in policy["inputs"]] == ["obs", "task_embedding", "state_in"]
+    assert policy["inputs"][1]["shape"] == ["batch", 6]
+    assert [o["name"] for o in policy["outputs"]] == ["logits", "state_out"]
+    prov = man["provenance"]
+    assert prov["run"] == str(run) and prov["step"] == 300 and prov["profile"] == "paper"
+    assert prov["config"]["algorithm"] == "mix-mate" and prov["checkpoint_sha256"] == sha256_file(run / "checkpoint.pt")
+    cen = runs[("cen-mate", "reference")][1].manifest
+    assert cen["decentralised"] is False and [m["role"] for m in cen["models"]].count("joint_encoder") == 1
+    assert cen["runtime"] == {"encoder_state": "carried", "embedding_after_done": "kept"}
+    assert runs[("ind-mate", "reference")][1].manifest["runtime"]["encoder_state"] == "reset_every_step"
+    assert runs[("maa2c", "paper")][1].manifest["embedding_dim"] == 0
+
+
+@pytest.mark.parametrize("algorithm,profile", [("cen-mate", "paper"), ("mix-mate", "paper"), ("maa2c", "paper")])
+def test_single_checked_files_with_dynamic_batch(runs, algorithm, profile):
+    _, bundle = runs[(algorithm, profile)]
+    files = sorted(p.name for p in bundle.path.iterdir())
+    assert files == sorted([MANIFEST_NAME] + [m["file"] for m in bundle.manifest["models"]]), "no external-data sidecars"
+    for m in bundle.manifest["models"]:
+        model = onnx.load(str(bundle.path / m["file"]))
+        onnx.checker.check_model(model, full_check=True)
+        assert all(init.data_location != onnx.TensorProto.EXTERNAL for init in model.graph.initializer)
+        sess = ort.InferenceSession(str(bundle.path / m["file"]), providers=["CPUExecutionProvider"])
+        for batch in (1, 7):
+            feeds = {i["name"]: np.zeros([batch if d == "batch" else d for d in i["shape"]], np.float32) for i in m["inputs"]}
+            for out, spec in zip(sess.run(None, feeds), m["outputs"], strict=True):
+                assert list(out.shape) == [batch if d == "batch" else d for d in spec["shape"]]
+
+
+def test_export_cli_and_errors(runs, tmp_path, capsys):
+    from mate import export_cli
+
+    run, _ = runs[("ind-mate", "paper")]
+    parser = argparse.ArgumentParser(prog="mate")
+    export_cli.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["export", str(run), "--out", str(tmp_path / "b")])
+    assert args.func(args) == 0
+    assert "ind-mate team of 2 agents" in capsys.readouterr().out
+    load_manifest(tmp_path / "b")
+    with pytest.raises(ExportError, match="exists and is not empty"):
+        export_run(run, tmp_path / "b")
+    export_run(run, tmp_path / "b", overwrite=True)
+    with pytest.raises(Exception, match="checkpoint not found"):
+        export_run(tmp_path / "nope", tmp_path / "c")
+    # a tampered file is caught by its hash
+    (tmp_path / "b" / "policy_0.onnx").write_bytes(b"tampered")
+    with pytest.raises(ExportError, match="policy_0.onnx: SHA-256"):
+        load_manifest(tmp_path / "b")
+
+
+def test_agent_slice_requires_a_leading_agent_axis():
+    actors = RecurrentActors(3, 4, 2, hidden=8)
+    one = agent_slice(actors, 1, 3)
+    x, h = torch.randn(3, 5, 4), torch.randn(3, 5, 8)
+    full_logits, full_h = actors(x, h)
+    logits, h1 = one(x[1:2], h[1:2])
+    assert torch.allclose(logits[0], full_logits[1]) and torch.allclose(h1[0], full_h[1])
+    with pytest.raises(ExportError, match="leading agent axis of 4"):
+        agent_slice(actors, 0, 4)
