@@ -43,7 +43,9 @@ def _random_gif(task: str, seed: int, steps: int, out: Path, variant: int | None
 def cmd_demo(args: argparse.Namespace) -> int:
     info = envs.task_info(args.task)
     print(f"task {info.id}: {info.description}")
-    print(f"  agents {info.n_agents}, obs {info.obs_dim}, actions {info.n_actions}, episode limit {info.episode_limit}, variants {info.n_variants}")
+    print(
+        f"  agents {info.n_agents}, obs {info.obs_dim}, actions {info.n_actions}, episode limit {info.episode_limit}, variants {info.n_variants}"
+    )
     vec = envs.VecEnv(args.task, args.num_envs, seed=args.seed)
     rng = np.random.default_rng(args.seed)
     vec.reset()
@@ -56,14 +58,20 @@ def cmd_demo(args: argparse.Namespace) -> int:
     episodes = vec.pop_episodes()
     env_steps = n_steps * args.num_envs
     print(f"random play: {env_steps} env steps over {args.num_envs} envs in {elapsed:.3f} s")
-    print(f"  {env_steps / elapsed:,.0f} env steps/s, {env_steps * info.n_agents / elapsed:,.0f} agent steps/s (including Python action indexing)")
+    print(
+        f"  {env_steps / elapsed:,.0f} env steps/s, {env_steps * info.n_agents / elapsed:,.0f} agent steps/s (including Python action indexing)"
+    )
     if episodes:
         rets = np.array([e["return"] for e in episodes])
         lens = np.array([e["length"] for e in episodes])
-        print(f"  {len(episodes)} episodes: mean return {rets.mean():.3f} (min {rets.min():.3f}, max {rets.max():.3f}), mean length {lens.mean():.1f}")
+        print(
+            f"  {len(episodes)} episodes: mean return {rets.mean():.3f} (min {rets.min():.3f}, max {rets.max():.3f}), mean length {lens.mean():.1f}"
+        )
         for e in episodes[: args.show]:
             per_agent = ", ".join(f"{r:.3f}" for r in e["agent_returns"])
-            print(f"    env {e['env']} variant {info.variants[e['variant']]}: return {e['return']:.3f} [{per_agent}] in {e['length']} steps")
+            print(
+                f"    env {e['env']} variant {info.variants[e['variant']]}: return {e['return']:.3f} [{per_agent}] in {e['length']} steps"
+            )
     steps, returns = _random_gif(args.task, args.seed, info.episode_limit if args.gif_steps <= 0 else args.gif_steps, Path(args.gif))
     print(f"wrote {args.gif}: {steps} steps of random play, returns {[round(r, 3) for r in returns]}")
     return 0
@@ -72,7 +80,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_tasks(args: argparse.Namespace) -> int:
     tasks = envs.list_tasks()
     if args.json:
-        print(json.dumps([{k: getattr(t, k) for k in ("id", "family", "n_agents", "obs_dim", "n_actions", "episode_limit", "variants")} for t in tasks], indent=1))
+        print(
+            json.dumps(
+                [
+                    {k: getattr(t, k) for k in ("id", "family", "n_agents", "obs_dim", "n_actions", "episode_limit", "variants")}
+                    for t in tasks
+                ],
+                indent=1,
+            )
+        )
         return 0
     print(f"{'id':28} {'agents':>6} {'obs':>5} {'acts':>4} {'limit':>5} {'variants':>8}  description")
     for t in tasks:
@@ -88,7 +104,9 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mate", description="MATE-RL: multi-agent task embeddings for teamwork adaptation.")
-    p.add_argument("--tasks-file", action="append", default=[], metavar="PATH", help="register the tasks of a .toml/.json task file first (repeatable)")
+    p.add_argument(
+        "--tasks-file", action="append", default=[], metavar="PATH", help="register the tasks of a .toml/.json task file first (repeatable)"
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     d = sub.add_parser("demo", help="random play on a task: returns, steps/s and a GIF (the default job)")

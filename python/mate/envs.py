@@ -84,6 +84,16 @@ class TaskInfo:
         )
 
 
+def _check_index(name: str, value: int | None, bound: int) -> None:
+    """Reject non-integers and values outside ``0..bound`` with a ConfigError (None passes)."""
+    if value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ConfigError(f"{name} must be an integer, got {value!r}")
+    if not 0 <= int(value) < bound:
+        raise ConfigError(f"{name} must be in 0..{bound - 1}, got {value}")
+
+
 def list_tasks() -> list[TaskInfo]:
     """Every registered task (built-in and from task files), sorted by id."""
     return [TaskInfo._from_core(d) for d in _core.list_tasks()]
@@ -132,6 +142,8 @@ class MateParallelEnv(ParallelEnv):  # type: ignore[misc]
         if render_mode not in (None, "rgb_array", "ansi"):
             raise ConfigError(f"render_mode {render_mode!r} is not supported; use 'rgb_array', 'ansi' or None")
         self.info = task_info(task_id)
+        _check_index("seed", seed, 2**64)
+        _check_index("variant", variant, self.info.n_variants)
         self.task_id = task_id
         self.render_mode = render_mode
         self._env = _core.Env(task_id, seed, variant)
@@ -148,13 +160,18 @@ class MateParallelEnv(ParallelEnv):  # type: ignore[misc]
     def action_space(self, agent: str) -> spaces.Discrete:
         return self.action_spaces[agent]
 
-    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        _check_index("seed", seed, 2**64)
         obs = self._env.reset(seed)
         self.agents = list(self.possible_agents)
         info = {"variant": self._env.variant}
         return {a: obs[i] for i, a in enumerate(self.agents)}, {a: dict(info) for a in self.agents}
 
-    def step(self, actions: dict[str, Any]) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]]:
+    def step(
+        self, actions: dict[str, Any]
+    ) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]]:
         missing = [a for a in self.agents if a not in actions]
         unknown = [a for a in actions if a not in self._index]
         if missing or unknown:
@@ -164,7 +181,10 @@ class MateParallelEnv(ParallelEnv):  # type: ignore[misc]
             arr = np.asarray(v)
             if arr.shape != () or not np.issubdtype(arr.dtype, np.integer):
                 raise InvalidActionError(f"action of {a} must be one integer, got {v!r}")
-            joint[self._index[a]] = int(arr)
+            value = int(arr)
+            if not 0 <= value < self.info.n_actions:
+                raise InvalidActionError(f"invalid action {value} for {a}: valid actions are 0..={self.info.n_actions - 1}")
+            joint[self._index[a]] = value
         obs, rewards, terminated, truncated = self._env.step(joint)
         agents = self.agents
         info = {"variant": self._env.variant}
@@ -223,6 +243,7 @@ class VecEnv:
     def __init__(self, task_id: str, num_envs: int, seed: int = 0, autoreset: bool = True):
         if num_envs < 1:
             raise ConfigError(f"num_envs must be at least 1, got {num_envs}")
+        _check_index("seed", seed, 2**64)
         self._core = _core.VecEnv(task_id, num_envs, seed, autoreset)
         self.task_id = task_id
         self.info = task_info(task_id)
@@ -241,11 +262,13 @@ class VecEnv:
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         """Reset every env (re-seeding stream ``i`` of ``seed`` if given); returns ``obs``."""
+        _check_index("seed", seed, 2**64)
         self._core.reset(self.obs, seed)
         return self.obs
 
     def reset_env(self, index: int) -> np.ndarray:
         """Reset env ``index`` alone; returns its (N, D) observation row."""
+        _check_index("env index", index, self.num_envs)
         self._core.reset_env(index, self.obs[index])
         return self.obs[index]
 
@@ -260,6 +283,7 @@ class VecEnv:
 
     def set_fixed_variant(self, variant: int | None) -> None:
         """Pin all following episodes to one variant (None: draw uniformly again)."""
+        _check_index("variant", variant, self.info.n_variants)
         self._core.set_fixed_variant(variant)
 
     def pop_episodes(self) -> list[dict[str, Any]]:
@@ -286,16 +310,18 @@ class VecEnv:
         states = self.get_state()
         if len(words) != len(states):
             raise ConfigError(f"rng state holds {len(words)} envs, this VecEnv has {len(states)}")
-        for s, w in zip(states, words):
+        for s, w in zip(states, words, strict=True):
             s["rng"] = w
         self.set_state(states)
 
     def render(self, index: int = 0) -> np.ndarray:
         """(H, W, 3) uint8 picture of env ``index``."""
+        _check_index("env index", index, self.num_envs)
         return self._core.render_rgb(index)
 
     def render_text(self, index: int = 0) -> str:
         """Text picture of env ``index``."""
+        _check_index("env index", index, self.num_envs)
         return self._core.render_text(index)
 
     def close(self) -> None:

@@ -461,6 +461,9 @@ impl Env for Bpush {
             .as_u64()
             .filter(|&v| v <= u32::MAX as u64)
             .ok_or_else(|| err("step must be a non-negative integer".into()))? as u32;
+        if step > self.cfg.max_steps {
+            return Err(err(format!("step {step} exceeds the episode limit {}", self.cfg.max_steps)));
+        }
 
         let n = self.agents.len();
         let boulder_v = obj.get("boulder").ok_or_else(|| err("missing field \"boulder\"".into()))?;

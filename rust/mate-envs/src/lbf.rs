@@ -508,6 +508,9 @@ impl Env for Lbf {
             .as_u64()
             .filter(|&v| v <= u32::MAX as u64)
             .ok_or_else(|| err("step must be a non-negative integer".into()))? as u32;
+        if step > self.cfg.max_episode_steps {
+            return Err(err(format!("step {step} exceeds the episode limit {}", self.cfg.max_episode_steps)));
+        }
 
         let players_v = get_array(obj, "players").map_err(err)?;
         if players_v.len() != self.players.len() {

@@ -47,7 +47,8 @@ fn actions_from(obj: &Bound<'_, PyAny>, shape: &[usize]) -> PyResult<Vec<i64>> {
                 if a.shape() != shape {
                     return Err(py_error("InvalidActionError", format!("actions have shape {:?}, expected {:?}", a.shape(), shape)));
                 }
-                return Ok(a.as_array().iter().map(|&v| v as i64).collect());
+                // Saturate so that huge unsigned values are reported as such, not wrapped.
+                return Ok(a.as_array().iter().map(|&v| (v as i128).clamp(i64::MIN as i128, i64::MAX as i128) as i64).collect());
             }
         )*};
     }
@@ -81,7 +82,11 @@ fn json_to_py<'py>(py: Python<'py>, v: &serde_json::Value) -> PyResult<Bound<'py
 }
 
 fn py_to_json(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<serde_json::Value> {
-    let s: String = py.import("json")?.call_method1("dumps", (obj,))?.extract()?;
+    let s: String = py
+        .import("json")?
+        .call_method1("dumps", (obj,))
+        .map_err(|e| py_error("StateError", format!("state must hold only JSON data (dicts, lists, numbers, strings): {e}")))?
+        .extract()?;
     serde_json::from_str(&s).map_err(|e| py_error("StateError", format!("state is not valid JSON data: {e}")))
 }
 
