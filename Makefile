@@ -32,8 +32,17 @@ setup: $(BUILD_STAMP) ## create .venv, install pinned Python deps, build the Rus
 
 build: $(BUILD_STAMP) ## (re)build the Rust extension into .venv
 
-demo: setup ## the main job: random play on rware-tiny-2ag, returns, steps/s, out/demo.gif
+DEMO_TASK ?= lbf-8x8-2p-2f
+DEMO_STEPS ?= 60k
+
+demo: setup ## the main job: random play (returns, steps/s, GIF), then train Mix-MATE -> export ONNX -> evaluate + render in Rust
+	cargo build --release -q -p mate-cli
 	$(VENV)/bin/mate demo
+	rm -rf out/demo-run out/demo-team
+	$(VENV)/bin/mate train --task $(DEMO_TASK) --algorithm mix-mate --steps $(DEMO_STEPS) --seed 0 --run-dir out/demo-run
+	$(VENV)/bin/mate export out/demo-run --out out/demo-team
+	target/release/mate-rt eval out/demo-team --episodes 32 --greedy
+	target/release/mate-rt render --bundle out/demo-team --greedy --steps 50 --out out/demo-team.gif
 
 test: setup lint test-rust test-python ## every test: lints, Rust unit/golden/property tests, Python tests, stub check
 
