@@ -244,6 +244,9 @@ class TrainConfig:
     """Write TensorBoard event files into the run folder."""
     torch_threads: int = 1
     """`torch.set_num_threads`; 1 is fastest for these small networks and deterministic."""
+    flush_denormal: bool = True
+    """Flush denormal floats to zero while training (`torch.set_flush_denormal`): Adam moments
+    decaying below 1.2e-38 otherwise slow every op on them down many times."""
 
     @property
     def uses_mate(self) -> bool:

@@ -29,10 +29,9 @@ from typing import Any
 
 import torch
 from torch import nn
-from torch.nn import functional as F
 
 from mate.config import MateConfig, ProfileConfig, TrainingError
-from mate.networks import MixingNetwork, TaskDecoder, VaeEncoders
+from mate.networks import MixingNetwork, TaskDecoder, VaeEncoders, adam_step, clip_grad_norm, make_adam
 
 
 def gaussian_kl(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
@@ -67,10 +66,16 @@ class TaskEmbedding(nn.Module):
         self.decoder = TaskDecoder(cfg.latent_dim, n_agents * obs_dim, n_agents * n_actions, n_agents, cfg.decoder_hidden)
         self.frozen = False
         self.optimiser: torch.optim.Optimizer | None = None
+        # one-hot rows of the actions, looked up instead of built per call (not a parameter)
+        self._onehot = torch.eye(n_actions)
 
     def make_optimiser(self) -> None:
         """Adam over all MATE parameters (encoders, decoder and, for Mix, the mixer)."""
-        self.optimiser = torch.optim.Adam(self.parameters(), lr=self.cfg.lr, eps=self.profile.adam_eps, foreach=True)
+        self.optimiser = make_adam(list(self.parameters()), lr=self.cfg.lr, eps=self.profile.adam_eps)
+
+    def onehot(self, actions: torch.Tensor) -> torch.Tensor:
+        """actions  # (...) int → one-hot  # (..., K) float32."""
+        return self._onehot[actions.long()]
 
     # -- sizes ------------------------------------------------------------------------------
     @property
@@ -87,8 +92,7 @@ class TaskEmbedding(nn.Module):
     # -- encoding ---------------------------------------------------------------------------
     def encoder_inputs(self, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor) -> torch.Tensor:
         """obs  # (B, N, D), actions  # (B, N) int, rewards  # (B, N) → (N, B, D + K + 1)."""
-        onehot = F.one_hot(actions.long(), self.n_actions).to(obs.dtype)
-        return torch.cat([obs, onehot, rewards.unsqueeze(-1)], dim=-1).transpose(0, 1)
+        return torch.cat([obs, self.onehot(actions), rewards.unsqueeze(-1)], dim=-1).transpose(0, 1)
 
     def encode(
         self, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, hidden: torch.Tensor
@@ -103,8 +107,12 @@ class TaskEmbedding(nn.Module):
     @torch.no_grad()
     def embed(self, obs, actions, rewards, hidden) -> tuple[torch.Tensor, torch.Tensor]:
         """Acting-time encoding under no_grad → (agent embeddings (B, N, 2d), new hidden)."""
-        mu, logvar, h = self.encode(obs, actions, rewards, hidden)
-        return self.agent_embedding(mu, logvar), h
+        packed, h = self.encoders.forward_packed(self.encoder_inputs(obs, actions, rewards), hidden)
+        return self.packed_embedding(packed), h
+
+    def packed_embedding(self, packed: torch.Tensor) -> torch.Tensor:
+        """`[μ, log σ²]  # (encoders, B, 2d)` → the agents' embeddings  # (B, N, 2d)."""
+        return packed.transpose(0, 1)
 
     def prior_embedding(self, batch: int) -> torch.Tensor:
         """`[μ = 0, log σ² = 0]` for every agent: the embedding before any transition is seen."""
@@ -114,13 +122,10 @@ class TaskEmbedding(nn.Module):
     def reconstruction(self, z: torch.Tensor, obs: torch.Tensor, actions: torch.Tensor, next_obs: torch.Tensor, rewards: torch.Tensor):
         """Per-sample squared errors of decoding z  # (encoders, M, d) → obs, rew  # (encoders, M)."""
         m = obs.shape[0]
-        joint_obs = obs.reshape(m, -1)
-        joint_act = F.one_hot(actions.long(), self.n_actions).to(obs.dtype).reshape(m, -1)
-        e = z.shape[0]
-        pred_obs, pred_rew = self.decoder(z, joint_obs.expand(e, m, -1), joint_act.expand(e, m, -1))
-        obs_err = (pred_obs - next_obs.reshape(m, -1)).pow(2).mean(-1)
-        rew_err = (pred_rew - rewards).pow(2).mean(-1)
-        return obs_err, rew_err
+        pred = self.decoder.predict(z, obs.reshape(m, -1), self.onehot(actions).reshape(m, -1))  # (encoders, M, N·D + N)
+        target = torch.cat([next_obs.reshape(m, -1), rewards], dim=-1)
+        obs_sq, rew_sq = (pred - target).pow(2).split_with_sizes([self.n_agents * self.obs_dim, self.n_agents], dim=-1)
+        return obs_sq.mean(-1), rew_sq.mean(-1)
 
     def decoder_losses(self, z, obs, actions, next_obs, rewards) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean reconstruction losses (Ind/Cen: every encoder's sample decoded separately)."""
@@ -153,19 +158,35 @@ class TaskEmbedding(nn.Module):
         if self.optimiser is None:
             self.make_optimiser()
         assert self.optimiser is not None
-        idx = valid.reshape(-1).nonzero().squeeze(-1)
-        if idx.numel() == 0:
+        batch = self.flatten_batch(obs, actions, rewards, next_obs, hidden, valid)
+        if batch is None:
             return {}
-        flat = lambda x: x.reshape(-1, *x.shape[2:])[idx]  # noqa: E731
-        h = hidden.transpose(1, 2).reshape(-1, self.n_encoders, hidden.shape[-1])[idx].transpose(0, 1)
-        total, metrics = self.loss(flat(obs), flat(actions), flat(rewards), flat(next_obs), h.contiguous())
+        total, metrics = self.loss(*batch)
         if not torch.isfinite(total):
             raise FloatingPointError(f"non-finite MATE loss {total.item()}")
         self.optimiser.zero_grad(set_to_none=True)
         total.backward()
-        nn.utils.clip_grad_norm_(self.parameters(), self.cfg.max_grad_norm)
-        self.optimiser.step()
+        self.step()
         return {k: v.item() for k, v in metrics.items()}
+
+    def flatten_batch(self, obs, actions, rewards, next_obs, hidden, valid: torch.Tensor) -> tuple[torch.Tensor, ...] | None:
+        """(T, E, ...) rollout tensors → the `loss` arguments over the valid transitions
+        (None when there is none)."""
+        h = hidden.transpose(1, 2).reshape(-1, self.n_encoders, hidden.shape[-1])  # (T·E, encoders, H)
+        flat = [x.reshape(-1, *x.shape[2:]) for x in (obs, actions, rewards, next_obs)]
+        if not bool(valid.all()):
+            idx = valid.reshape(-1).nonzero().squeeze(-1)
+            if idx.numel() == 0:
+                return None
+            flat, h = [x[idx] for x in flat], h[idx]
+        return (*flat, h.transpose(0, 1).contiguous())
+
+    def step(self) -> None:
+        """Clip the MATE gradients (norm over all MATE parameters) and take the Adam step."""
+        assert self.optimiser is not None
+        params = self.optimiser.param_groups[0]["params"]
+        clip_grad_norm(params, self.cfg.max_grad_norm)
+        adam_step(self.optimiser)
 
     def freeze(self) -> None:
         """Encoders, decoder and mixer stop learning; the encoders still produce embeddings."""
@@ -195,13 +216,15 @@ class CenMate(TaskEmbedding):
 
     def encoder_inputs(self, obs, actions, rewards):
         b = obs.shape[0]
-        onehot = F.one_hot(actions.long(), self.n_actions).to(obs.dtype)
-        x = torch.cat([obs.reshape(b, -1), onehot.reshape(b, -1), rewards], dim=-1)
+        x = torch.cat([obs.reshape(b, -1), self.onehot(actions).reshape(b, -1), rewards], dim=-1)
         return x.unsqueeze(0)
 
     def agent_embedding(self, mu, logvar):
         e = torch.cat([mu, logvar], dim=-1)[0]  # (B, 2d)
         return e.unsqueeze(1).expand(-1, self.n_agents, -1).detach().contiguous()
+
+    def packed_embedding(self, packed):
+        return packed[0].unsqueeze(1).expand(-1, self.n_agents, -1)
 
 
 class MixMate(TaskEmbedding):
@@ -304,26 +327,36 @@ class EmbeddingRollout:
         self.state["hidden"] = h_new if isinstance(self.mate, CenMate) else torch.zeros_like(h_new)
         return emb, h_in
 
-    def after_step(self, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, done: torch.Tensor) -> torch.Tensor | None:
-        """Consume transition t. Returns (paper) the embedding of the trajectory including it."""
+    def after_step(
+        self, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, done: torch.Tensor, any_done: bool | None = None
+    ) -> torch.Tensor | None:
+        """Consume transition t. Returns (paper) the embedding of the trajectory including it.
+
+        `any_done` (optional) is `done.any()` when the caller knows it already; with no episode
+        end the resets are skipped.
+        """
         if self.mate is None:
             return None
+        if any_done is None:
+            any_done = bool(done.any())
         done_b = done.bool()
         final_emb = None
         if self.encode_after_step:
             h_in = self._hidden_in(1)
             emb, h_new = self.mate.embed(obs, actions, rewards, h_in)
             final_emb = emb
-            if not self.reference:
-                emb = torch.where(done_b[:, None, None], torch.zeros_like(emb), emb)
+            if not self.reference and any_done:
+                emb = emb.masked_fill(done_b[:, None, None], 0.0)
             if not self.carried and not isinstance(self.mate, CenMate):
                 h_new = torch.zeros_like(h_new)
             self.state["emb"] = emb
             self.state["hidden"] = h_new
-        self.state["prev_obs"] = obs.clone()
-        self.state["prev_act"] = actions.clone()
-        self.state["prev_rew"] = rewards.clone()
-        self.state["hidden"] = torch.where(done_b[None, :, None], torch.zeros_like(self.state["hidden"]), self.state["hidden"])
+        else:  # only the released alignment reads the previous transition
+            self.state["prev_obs"] = obs.clone()
+            self.state["prev_act"] = actions.clone()
+            self.state["prev_rew"] = rewards.clone()
+        if any_done:
+            self.state["hidden"] = self.state["hidden"].masked_fill(done_b[None, :, None], 0.0)
         return final_emb
 
     def bootstrap_embedding(self) -> torch.Tensor:

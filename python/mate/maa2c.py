@@ -28,7 +28,7 @@ from torch.nn import functional as F
 from mate.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from mate.config import Maa2cConfig, ProfileConfig, TrainConfig, TrainingError
 from mate.embeddings import EmbeddingRollout, TaskEmbedding, make_mate
-from mate.networks import Critics, RecurrentActors, soft_update
+from mate.networks import Critics, RecurrentActors, adam_step, clip_grad_norm, make_adam, soft_update
 
 
 class NonFiniteLossError(TrainingError):
@@ -68,25 +68,24 @@ def n_step_returns(
     and `m_0 = 1 − prev_done`; every episode end is treated alike.
     """
     done = terminated | truncated
-    returns = torch.empty_like(rewards)
-    ret = bootstrap_value
     if mask_offset == 0:
         if prev_done is None:
             prev_done = torch.ones_like(done[0])
-        masks = torch.cat([prev_done[None], done[:-1]], dim=0).logical_not().to(rewards.dtype)
-        for t in reversed(range(rewards.shape[0])):
-            ret = rewards[t] + gamma * ret * masks[t][:, None]
-            returns[t] = ret
-        return returns
-    cont = done.logical_not().to(rewards.dtype)
-    trunc_only = (truncated & terminated.logical_not()).to(rewards.dtype)
-    for t in reversed(range(rewards.shape[0])):
-        tail = cont[t][:, None] * ret
+        discount = torch.cat([prev_done[None], done[:-1]], dim=0).logical_not().to(rewards.dtype).mul_(gamma)
+        base = rewards
+    else:
+        discount = done.logical_not().to(rewards.dtype).mul_(gamma)  # γ (1 − done_t)
+        base = rewards
         if truncation_values is not None:
-            tail = tail + trunc_only[t][:, None] * truncation_values[t]
-        ret = rewards[t] + gamma * tail
-        returns[t] = ret
-    return returns
+            trunc_only = (truncated & terminated.logical_not()).to(rewards.dtype)
+            base = torch.addcmul(rewards, trunc_only.unsqueeze(-1), truncation_values, value=gamma)
+    discount = discount.unsqueeze(-1)  # (T, E, 1)
+    ret = bootstrap_value
+    out = []
+    for t in reversed(range(rewards.shape[0])):
+        ret = torch.addcmul(base[t], discount[t], ret)
+        out.append(ret)
+    return torch.stack(out[::-1])
 
 
 def a2c_losses(
@@ -124,40 +123,71 @@ class Maa2c(nn.Module):
         self.target_critics = copy.deepcopy(self.critics)
         self.target_critics.requires_grad_(False)
         params = list(self.actors.parameters()) + list(self.critics.parameters())
-        self.optimiser = torch.optim.Adam(params, lr=cfg.lr, eps=profile.adam_eps, foreach=True)
+        self.optimiser = make_adam(params, lr=cfg.lr, eps=profile.adam_eps)
 
     def initial_hidden(self, batch: int) -> torch.Tensor:
         return torch.zeros(self.n_agents, batch, self.cfg.actor_hidden)
 
     @staticmethod
     def actor_inputs(obs: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
-        """obs  # (B, N, D), emb  # (B, N, 2d) → (N, B, D + 2d)."""
+        """obs  # (B, N, D), emb  # (B, N, 2d) → (N, B, D + 2d) (a view when there is no embedding)."""
+        if emb.shape[-1] == 0:
+            return obs.transpose(0, 1)
         return torch.cat([obs, emb], dim=-1).transpose(0, 1)
 
     def critic_inputs(self, obs: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
         """Joint observation plus the agent's own embedding → (N, B, N·D + 2d)."""
         b = obs.shape[0]
         joint = obs.reshape(1, b, -1).expand(self.n_agents, b, -1)
+        if emb.shape[-1] == 0:
+            return joint
         return torch.cat([joint, emb.transpose(0, 1)], dim=-1)
 
-    @torch.no_grad()
-    def act(self, obs, emb, hidden, greedy: bool = False, generator: torch.Generator | None = None):
-        """Sampled (or greedy) actions  # (B, N) and the new actor hidden state."""
-        logits, h_new = self.actors(self.actor_inputs(obs, emb), hidden)
+    @torch.inference_mode()
+    def act(
+        self,
+        obs: torch.Tensor,
+        emb: torch.Tensor,
+        hidden: torch.Tensor,
+        greedy: bool = False,
+        generator: torch.Generator | None = None,
+        noise: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sampled (or greedy) actions  # (B, N) and the new actor hidden state.
+
+        Sampling is Gumbel-max, `argmax(logits + g)` with `g = −log(−log u)`: an exact sample of
+        the softmax policy in two ops. `noise  # (N, B, K)` may be drawn ahead (the training loop
+        draws a whole rollout's at once); otherwise it is drawn here from `generator`.
+        """
+        return self.sample_actions(obs, emb, hidden, greedy, generator, noise)
+
+    def sample_actions(self, obs, emb, hidden, greedy=False, generator=None, noise=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """`act` without the `inference_mode` wrapper, for loops that already run under it."""
+        logits, h_new = self.actors.forward(self.actor_inputs(obs, emb), hidden)
         if greedy:
-            actions = logits.argmax(-1)
-        else:
-            probs = torch.softmax(logits, dim=-1).reshape(-1, self.n_actions)
-            try:
-                actions = torch.multinomial(probs, 1, generator=generator).reshape(self.n_agents, -1)
-            except RuntimeError as err:  # NaN/Inf policy output after a diverged update
-                raise FloatingPointError(f"non-finite policy output ({err})") from err
-        return actions.transpose(0, 1), h_new
+            return logits.argmax(-1).t(), h_new
+        if noise is None:
+            noise = gumbel_noise(logits.shape, generator)
+        return (logits + noise).argmax(-1).t(), h_new
 
     @torch.no_grad()
     def target_values(self, obs: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
         """Target-critic values  # (B, N)."""
-        return self.target_critics(self.critic_inputs(obs, emb)).transpose(0, 1)
+        return self.target_critics(self.critic_inputs(obs, emb)).t()
+
+    def step(self) -> None:
+        """Optimiser step on the accumulated gradients (clipped if configured), then the soft
+        update of the target critics."""
+        if self.cfg.max_grad_norm:
+            clip_grad_norm(self.optimiser.param_groups[0]["params"], self.cfg.max_grad_norm)
+        adam_step(self.optimiser)
+        soft_update(self.target_critics, self.critics, self.cfg.tau)
+
+
+def gumbel_noise(shape: tuple[int, ...] | torch.Size, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Standard Gumbel samples `−log(−log u)`, u ~ U(0, 1) (u = 0 mapped to the smallest float)."""
+    u = torch.rand(shape, generator=generator).clamp_(min=torch.finfo(torch.float32).tiny)
+    return u.log_().neg_().log_().neg_()
 
 
 @dataclass
@@ -174,6 +204,16 @@ class Rollout:
     truncated: torch.Tensor  # (T, E) bool
     actor_hidden: torch.Tensor  # (T, N, E, H) actor state fed into step t
     encoder_hidden: torch.Tensor  # (T, encoders, E, He) encoder state before transition t
+
+    def __post_init__(self) -> None:
+        # numpy views of the buffers the env results are copied into (numpy copies of these
+        # small arrays cost about a microsecond, a torch op a few)
+        self.obs_np = self.obs.numpy()
+        self.next_obs_np = self.next_obs.numpy()
+        self.actions_np = self.actions.numpy()
+        self.rewards_np = self.rewards.numpy()
+        self.terminated_np = self.terminated.numpy()
+        self.truncated_np = self.truncated.numpy()
 
     @classmethod
     def allocate(cls, t: int, e: int, n: int, d: int, emb_dim: int, h: int, n_enc: int, he: int) -> Rollout:
@@ -193,17 +233,33 @@ class Rollout:
 
 def maa2c_update(agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor, prev_done: torch.Tensor) -> dict[str, Any]:
     """One MAA2C optimiser step on a rollout, then the soft update of the target critics."""
+    loss, parts = maa2c_loss(agent, batch, bootstrap_emb, prev_done)
+    if not torch.isfinite(loss):
+        raise NonFiniteLossError(f"non-finite MAA2C loss {loss.item()}")
+    agent.optimiser.zero_grad(set_to_none=True)
+    loss.backward()
+    agent.step()
+    metrics: dict[str, Any] = {"loss": loss.item()}
+    for key, per_agent in parts.items():
+        for i, v in enumerate(per_agent.detach().tolist()):
+            metrics[f"agent_{i}/{key}"] = v
+    return metrics
+
+
+def maa2c_loss(
+    agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor, prev_done: torch.Tensor
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The MAA2C loss of a rollout (summed over agents) and its per-agent parts."""
     cfg, profile = agent.cfg, agent.profile
     t_len, e, n = batch.rewards.shape
     rewards = standardise_rewards(batch.rewards) if cfg.standardise_rewards else batch.rewards
     bootstrap_value = agent.target_values(batch.obs[t_len], bootstrap_emb)  # (E, N)
     truncation_values = None
-    if profile.bootstrap_truncation and profile.returns_mask_offset == 1:
+    if profile.bootstrap_truncation and profile.returns_mask_offset == 1 and bool(batch.truncated.any()):
+        # V_target(final_obs_t, e) where step t was truncated; other entries are never used
+        where = batch.truncated.nonzero(as_tuple=True)
         truncation_values = torch.zeros_like(rewards)
-        if batch.truncated.any():
-            flat_obs = batch.next_obs.reshape(t_len * e, n, -1)
-            flat_emb = batch.final_emb.reshape(t_len * e, n, -1)
-            truncation_values = agent.target_values(flat_obs, flat_emb).reshape(t_len, e, n)
+        truncation_values[where] = agent.target_values(batch.next_obs[where], batch.final_emb[where])
     returns = n_step_returns(
         rewards,
         batch.terminated,
@@ -220,7 +276,7 @@ def maa2c_update(agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor, prev
     hidden = batch.actor_hidden.transpose(1, 2).reshape(b, n, -1).transpose(0, 1)  # (N, B, H)
     logits, _ = agent.actors(agent.actor_inputs(obs, emb), hidden.contiguous())
     values = agent.critics(agent.critic_inputs(obs, emb))
-    loss, parts = a2c_losses(
+    return a2c_losses(
         logits,
         batch.actions.reshape(b, n).t(),
         values,
@@ -228,26 +284,13 @@ def maa2c_update(agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor, prev
         cfg.value_coef,
         cfg.entropy_coef,
     )
-    if not torch.isfinite(loss):
-        raise NonFiniteLossError(f"non-finite MAA2C loss {loss.item()}")
-    agent.optimiser.zero_grad(set_to_none=True)
-    loss.backward()
-    if cfg.max_grad_norm:
-        nn.utils.clip_grad_norm_(list(agent.actors.parameters()) + list(agent.critics.parameters()), cfg.max_grad_norm)
-    agent.optimiser.step()
-    soft_update(agent.target_critics, agent.critics, cfg.tau)
-    metrics: dict[str, Any] = {"loss": loss.item()}
-    for key, per_agent in parts.items():
-        for i, v in enumerate(per_agent.detach().tolist()):
-            metrics[f"agent_{i}/{key}"] = v
-    return metrics
 
 
 # ---------------------------------------------------------------------------------------------
 # evaluation on separate env instances
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def evaluate(
     agent: Maa2c,
     mate: TaskEmbedding | None,
@@ -268,15 +311,20 @@ def evaluate(
     env.pop_episodes()
     hidden = agent.initial_hidden(e)
     embed = EmbeddingRollout(mate, e, agent.n_agents, agent.obs_dim, profile, evaluation=True)
+    actions = torch.zeros(e, agent.n_agents, dtype=torch.long)
     finished: dict[int, dict] = {}
     for step in range(10 * env.episode_limit + 10):
         emb, _ = embed.before_act(obs, step)
-        actions, hidden = agent.act(obs, emb, hidden, greedy=greedy, generator=gen)
+        sampled, hidden = agent.act(obs, emb, hidden, greedy=greedy, generator=gen)
+        actions.copy_(sampled)
         next_obs, rewards, term, trunc = env.step(actions.numpy())
-        done = torch.from_numpy(np.logical_or(term, trunc))
-        embed.after_step(obs, actions, torch.from_numpy(np.array(rewards, dtype=np.float32)), done)
+        done_np = np.logical_or(term, trunc)
+        any_done = bool(done_np.any())
+        done = torch.from_numpy(done_np)
+        embed.after_step(obs, actions, torch.from_numpy(np.array(rewards, dtype=np.float32)), done, any_done=any_done)
         obs = torch.from_numpy(np.array(next_obs, dtype=np.float32))
-        hidden = torch.where(done[None, :, None], torch.zeros_like(hidden), hidden)
+        if any_done:
+            hidden = hidden.masked_fill(done[None, :, None], 0.0)
         for ep in env.pop_episodes():
             finished.setdefault(ep["env"], ep)
         if len(finished) == e:
@@ -583,47 +631,61 @@ def train(
     start_time, start_step = time.perf_counter(), global_step
     final_eval: dict[str, float] = {}
     steps_per_update = t_len * e
+    all_valid = torch.ones(t_len, e, dtype=torch.bool)
+    no_done = torch.zeros(e, dtype=torch.bool)
+    if cfg.flush_denormal:
+        # Adam moments of rarely-active inputs decay into the denormal range, where every
+        # arithmetic op on them becomes tens of times slower (seen here: the fused Adam step
+        # 17x slower). Flushing values below 1.2e-38 to zero changes no update visibly.
+        torch.set_flush_denormal(True)  # undone in `finally`
     try:
         while global_step + steps_per_update <= cfg.total_steps:
             # ---- collect an n-step rollout -------------------------------------------------
-            batch.obs[0] = obs
-            for t in range(t_len):
-                emb, enc_h = embed.before_act(batch.obs[t], t)
-                batch.emb[t] = emb
-                if enc_h is not None:
-                    batch.encoder_hidden[t] = enc_h
-                batch.actor_hidden[t] = actor_hidden
-                actions, actor_hidden = agent.act(batch.obs[t], emb, actor_hidden)
-                next_obs, rewards, term, trunc = env.step(actions.numpy())
-                batch.actions[t] = actions
-                batch.rewards[t] = torch.from_numpy(rewards)
-                batch.terminated[t] = torch.from_numpy(term)
-                batch.truncated[t] = torch.from_numpy(trunc)
-                batch.obs[t + 1] = torch.from_numpy(next_obs)
-                done = batch.terminated[t] | batch.truncated[t]
-                batch.next_obs[t] = batch.obs[t + 1]
-                if done.any():
-                    final = torch.from_numpy(np.asarray(env.final_obs))
-                    batch.next_obs[t][done] = final[done]
-                    actor_hidden = torch.where(done[None, :, None], torch.zeros_like(actor_hidden), actor_hidden)
-                final_emb = embed.after_step(batch.obs[t], actions, batch.rewards[t], done)
-                if final_emb is not None:
-                    batch.final_emb[t] = final_emb
-                global_step += e
-                for ep in env.pop_episodes():
-                    episodes += 1
-                    recent = (recent + [ep["return"]])[-100:]
-                    log.row("episodes.csv", [global_step, ep["env"], ep["variant"], ep["length"], ep["return"], *ep["agent_returns"]])
-            obs = batch.obs[t_len].clone()
+            # Per-step work is a handful of torch ops on (agents, envs, ·) tensors and numpy
+            # copies of the env's buffers into the preallocated rollout (see Rollout).
+            with torch.inference_mode():
+                batch.obs[0].copy_(obs)
+                noise = gumbel_noise((t_len, n, e, k))  # the rollout's action-sampling noise
+                for t in range(t_len):
+                    obs_t = batch.obs[t]
+                    emb, enc_h = embed.before_act(obs_t, t)
+                    if enc_h is not None:
+                        batch.encoder_hidden[t].copy_(enc_h)
+                    if agent.emb_dim:
+                        batch.emb[t].copy_(emb)
+                    batch.actor_hidden[t].copy_(actor_hidden)
+                    actions, actor_hidden = agent.sample_actions(obs_t, emb, actor_hidden, noise=noise[t])
+                    batch.actions[t].copy_(actions)
+                    next_obs, rewards, term, trunc = env.step(batch.actions_np[t])
+                    np.copyto(batch.rewards_np[t], rewards)
+                    np.copyto(batch.terminated_np[t], term)
+                    np.copyto(batch.truncated_np[t], trunc)
+                    np.copyto(batch.obs_np[t + 1], next_obs)
+                    np.copyto(batch.next_obs_np[t], next_obs)
+                    any_done = bool(term.any() or trunc.any())
+                    done = no_done
+                    if any_done:
+                        done_np = np.logical_or(term, trunc)
+                        batch.next_obs_np[t][done_np] = np.asarray(env.final_obs)[done_np]
+                        done = torch.from_numpy(done_np)
+                        actor_hidden = actor_hidden.masked_fill(done[None, :, None], 0.0)
+                    final_emb = embed.after_step(obs_t, batch.actions[t], batch.rewards[t], done, any_done=any_done)
+                    if final_emb is not None and any_done:
+                        batch.final_emb[t].copy_(final_emb)
+                    global_step += e
+                    for ep in env.pop_episodes():
+                        episodes += 1
+                        recent = (recent + [ep["return"]])[-100:]
+                        log.row("episodes.csv", [global_step, ep["env"], ep["variant"], ep["length"], ep["return"], *ep["agent_returns"]])
+                obs = batch.obs[t_len].clone()
 
             # ---- MAA2C update, then the MATE update on the same batch ----------------------
             metrics = maa2c_update(agent, batch, embed.bootstrap_embedding(), prev_done)
             if mate is not None and not mate.frozen:
-                done_all = batch.terminated | batch.truncated
                 if cfg.profile_settings.mate_terminal_transitions == "include":
-                    valid = torch.ones_like(done_all)
+                    valid = all_valid
                 else:
-                    valid = done_all.logical_not()
+                    valid = (batch.terminated | batch.truncated).logical_not()
                 metrics.update(mate.update(batch.obs[:t_len], batch.actions, batch.rewards, batch.next_obs, batch.encoder_hidden, valid))
             prev_done = batch.terminated[-1] | batch.truncated[-1]
             updates += 1
@@ -664,6 +726,8 @@ def train(
             f"({ckpt_path if ckpt_path.exists() else 'none yet'}) was kept."
         ) from err
     finally:
+        if cfg.flush_denormal:
+            torch.set_flush_denormal(False)
         if bar is not None:
             bar.close()
         log.close()

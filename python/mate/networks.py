@@ -15,6 +15,7 @@ included, gets orthogonal weights with gain √2 and zero bias; GRU weights keep
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import torch
 from torch import nn
@@ -63,6 +64,7 @@ class StackedGRUCell(nn.Module):
     def __init__(self, n: int, input_size: int, hidden_size: int):
         super().__init__()
         self.hidden_size = hidden_size
+        self._gate_sizes = [2 * hidden_size, hidden_size]  # (r, z) and n
         bound = 1.0 / math.sqrt(hidden_size)
         self.weight_ih = nn.Parameter(torch.empty(n, input_size, 3 * hidden_size).uniform_(-bound, bound))
         self.weight_hh = nn.Parameter(torch.empty(n, hidden_size, 3 * hidden_size).uniform_(-bound, bound))
@@ -70,14 +72,19 @@ class StackedGRUCell(nn.Module):
         self.bias_hh = nn.Parameter(torch.empty(n, 1, 3 * hidden_size).uniform_(-bound, bound))
 
     def forward(self, x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
-        gi = torch.baddbmm(self.bias_ih, x, self.weight_ih)  # (n, batch, 3H)
-        gh = torch.baddbmm(self.bias_hh, h, self.weight_hh)
-        i_r, i_z, i_n = gi.chunk(3, dim=-1)
-        h_r, h_z, h_n = gh.chunk(3, dim=-1)
-        r = torch.sigmoid(i_r + h_r)
-        z = torch.sigmoid(i_z + h_z)
-        n = torch.tanh(i_n + r * h_n)
-        return (1.0 - z) * n + z * h
+        """x  # (n, batch, in); h  # (n, batch, H) → new h.
+
+        `r, z = σ(gi_rz + gh_rz)`, `n = tanh(gi_n + r·gh_n)`, `h' = (1 − z)·n + z·h`, the last
+        written as `n + z·(h − n)`. This is `nn.GRUCell` in 8 ops instead of 12; the gates are cut
+        with `split` (one backward node per tensor, unlike slicing). Per-op overhead, not
+        arithmetic, dominates at these sizes.
+        """
+        sizes = self._gate_sizes
+        gi_rz, gi_n = torch.baddbmm(self.bias_ih, x, self.weight_ih).split_with_sizes(sizes, dim=-1)  # (n, batch, 2H), (n, batch, H)
+        gh_rz, gh_n = torch.baddbmm(self.bias_hh, h, self.weight_hh).split_with_sizes(sizes, dim=-1)
+        r, z = torch.sigmoid(gi_rz + gh_rz).chunk(2, dim=-1)
+        n = torch.tanh(torch.addcmul(gi_n, r, gh_n))
+        return torch.addcmul(n, z, h - n)
 
 
 class RecurrentActors(nn.Module):
@@ -96,8 +103,10 @@ class RecurrentActors(nn.Module):
 
     def forward(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """x  # (agents, batch, obs_dim + 2d); h  # (agents, batch, hidden) → logits, new h."""
-        h_new = self.gru(F.relu(self.input_fc(x)), h)
-        logits = self.output_fc2(F.relu(self.output_fc1(h_new)))
+        # submodules are called through `.forward`: `nn.Module.__call__` costs a few µs per call,
+        # a sizeable share of a step at these sizes (no hooks are used on them)
+        h_new = self.gru.forward(torch.relu(self.input_fc.forward(x)), h)
+        logits = self.output_fc2.forward(torch.relu(self.output_fc1.forward(h_new)))
         return logits, h_new
 
 
@@ -113,7 +122,7 @@ class Critics(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x  # (agents, batch, joint_obs_dim + 2d) → values  # (agents, batch)."""
-        return self.fc3(F.relu(self.fc2(F.relu(self.fc1(x))))).squeeze(-1)
+        return self.fc3.forward(torch.relu(self.fc2.forward(torch.relu(self.fc1.forward(x))))).squeeze(-1)
 
 
 class VaeEncoders(nn.Module):
@@ -133,10 +142,15 @@ class VaeEncoders(nn.Module):
 
     def forward(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """x  # (n, batch, in); h  # (n, batch, hidden) → μ, log σ²  # (n, batch, d), new h."""
-        h_new = self.gru(F.relu(self.input_fc(x)), h)
-        out = self.output_fc2(F.relu(self.output_fc1(h_new)))
-        mu, logvar = out.split(self.latent_dim, dim=-1)
+        out, h_new = self.forward_packed(x, h)
+        mu, logvar = out.chunk(2, dim=-1)
         return mu, logvar, h_new
+
+    def forward_packed(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Like `forward`, returning `[μ, log σ²]  # (n, batch, 2d)` as one tensor (what the
+        policies and critics receive), new h."""
+        h_new = self.gru.forward(torch.relu(self.input_fc.forward(x)), h)
+        return self.output_fc2.forward(torch.relu(self.output_fc1.forward(h_new))), h_new
 
 
 class TaskDecoder(nn.Module):
@@ -145,12 +159,28 @@ class TaskDecoder(nn.Module):
 
     def __init__(self, latent_dim: int, joint_obs_dim: int, joint_act_dim: int, n_agents: int, hidden: int = 64):
         super().__init__()
-        self.joint_obs_dim = joint_obs_dim
+        self.joint_obs_dim, self.latent_dim = joint_obs_dim, latent_dim
         self.net = mlp([latent_dim + joint_obs_dim + joint_act_dim, hidden, hidden, joint_obs_dim + n_agents])
 
     def forward(self, z: torch.Tensor, joint_obs: torch.Tensor, joint_act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        out = self.net(torch.cat([z, joint_obs, joint_act], dim=-1))
-        return out[..., : self.joint_obs_dim], out[..., self.joint_obs_dim :]
+        """z  # (..., M, d) samples; joint_obs  # (M, N·D), joint_act  # (M, N·K) (or with z's
+        leading axes) → predicted next joint observation  # (..., M, N·D), rewards  # (..., M, N).
+
+        The first layer is linear in `[z; o; a]`: `W [z; o; a] + b = W_z z + (W_c [o; a] + b)`.
+        The second term is computed once per transition and shared by all its samples (one per
+        agent in Ind/Mix-MATE): the same function as decoding `cat([z, o, a])` per sample.
+        """
+        out = self.predict(z, joint_obs, joint_act)
+        pred_obs, pred_rew = out.split_with_sizes([self.joint_obs_dim, out.shape[-1] - self.joint_obs_dim], dim=-1)
+        return pred_obs, pred_rew
+
+    def predict(self, z: torch.Tensor, joint_obs: torch.Tensor, joint_act: torch.Tensor) -> torch.Tensor:
+        """`forward` as one tensor `[next joint observation, rewards]  # (..., M, N·D + N)`."""
+        first, second, out_layer = (cast(nn.Linear, self.net[i]) for i in (0, 2, 4))
+        w_z, w_c = first.weight.split_with_sizes([self.latent_dim, first.in_features - self.latent_dim], dim=1)
+        context = F.linear(torch.cat([joint_obs, joint_act], dim=-1), w_c, first.bias)
+        hidden = torch.relu(second.forward(torch.relu(torch.matmul(z, w_z.t()) + context)))
+        return out_layer.forward(hidden)
 
 
 class MixingNetwork(nn.Module):
@@ -163,6 +193,64 @@ class MixingNetwork(nn.Module):
 
     def forward(self, joint_obs: torch.Tensor) -> torch.Tensor:
         return torch.softmax(self.net(joint_obs), dim=-1)
+
+
+def make_adam(params: list[nn.Parameter], lr: float, eps: float) -> torch.optim.Adam:
+    """Adam with the fused CPU kernel where this torch has one (one pass over each tensor
+    instead of about ten `foreach` passes; identical update rule), else the `foreach` version."""
+    try:
+        return torch.optim.Adam(params, lr=lr, eps=eps, fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.Adam(params, lr=lr, eps=eps, foreach=True)
+
+
+def adam_step(optimiser: torch.optim.Optimizer) -> None:
+    """`optimiser.step()` for a fused single-group Adam, calling the fused kernel directly.
+
+    `torch.optim.Adam.step` spends about 0.25 ms per call in Python bookkeeping here, as long as
+    the kernel itself on these networks. This does the same update (step counters, then one
+    fused kernel call over the parameters that have gradients) and falls back to `step()` for
+    anything else (first step, other settings, a torch without the kernel).
+    """
+    group = optimiser.param_groups[0]
+    fast = isinstance(optimiser, torch.optim.Adam) and len(optimiser.param_groups) == 1 and bool(group.get("fused"))
+    fast = fast and not (group["amsgrad"] or group["maximize"] or group["capturable"] or group["differentiable"])
+    params = [p for p in group["params"] if p.grad is not None] if fast else []
+    if _FUSED_ADAM is None or not params or any(not optimiser.state.get(p) for p in params) or isinstance(group["lr"], torch.Tensor):
+        optimiser.step()
+        return
+    states = [optimiser.state[p] for p in params]
+    steps = [st["step"] for st in states]
+    torch._foreach_add_(steps, 1)
+    beta1, beta2 = group["betas"]
+    _FUSED_ADAM(
+        params,
+        [p.grad for p in params],
+        [st["exp_avg"] for st in states],
+        [st["exp_avg_sq"] for st in states],
+        [],
+        steps,
+        lr=group["lr"],
+        beta1=beta1,
+        beta2=beta2,
+        weight_decay=group["weight_decay"],
+        eps=group["eps"],
+        amsgrad=False,
+        maximize=False,
+    )
+
+
+_FUSED_ADAM = getattr(torch, "_fused_adam_", None)
+
+
+def clip_grad_norm(params: list[nn.Parameter], max_norm: float) -> torch.Tensor:
+    """`nn.utils.clip_grad_norm_(params, max_norm)` (2-norm over all gradients, coefficient
+    `max_norm / (norm + 1e-6)` clamped at 1) in four tensor ops, without its per-call
+    grouping of tensors by device and dtype. Returns the total norm before clipping."""
+    grads = [p.grad for p in params if p.grad is not None]
+    total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+    torch._foreach_mul_(grads, (max_norm / (total + 1e-6)).clamp_(max=1.0))
+    return total
 
 
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:

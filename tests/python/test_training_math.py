@@ -196,3 +196,65 @@ def test_parse_steps_and_presets():
     assert find_row("bpush-small-pen-2ag").test["scratch"].entropy_coef == 1e-4
     with pytest.raises(TrainingError, match="valid rows"):
         find_row("nope")
+
+
+def test_gumbel_max_sampling_frequencies_match_the_policy():
+    from mate.maa2c import gumbel_noise
+
+    logits = torch.log(torch.tensor([0.1, 0.6, 0.3])).expand(60_000, 3)
+    actions = (logits + gumbel_noise(logits.shape, torch.Generator().manual_seed(2))).argmax(-1)
+    freq = torch.bincount(actions, minlength=3).float() / actions.numel()
+    assert torch.allclose(freq, torch.tensor([0.1, 0.6, 0.3]), atol=0.01)
+    assert torch.isfinite(gumbel_noise((1000,), torch.Generator().manual_seed(3))).all()
+
+
+def test_direct_fused_adam_step_equals_torch_adam():
+    import copy
+
+    from mate.networks import RecurrentActors, adam_step, make_adam
+
+    torch.manual_seed(0)
+    a = RecurrentActors(2, 7, 5, hidden=16)
+    b = copy.deepcopy(a)
+    opt_a, opt_b = make_adam(list(a.parameters()), 1e-3, 1e-3), make_adam(list(b.parameters()), 1e-3, 1e-3)
+    for step in range(4):
+        x, h = torch.randn(2, 4, 7), torch.randn(2, 4, 16)
+        for net, opt, do_step in ((a, opt_a, lambda o: o.step()), (b, opt_b, adam_step)):
+            opt.zero_grad(set_to_none=True)
+            logits, h_new = net(x, h)
+            (logits.pow(2).sum() + h_new.sum() * (step == 2)).backward()
+            if step == 1:  # a parameter without a gradient this step is left alone by both
+                net.output_fc2.bias.grad = None
+            do_step(opt)
+    for p, q in zip(a.parameters(), b.parameters(), strict=True):
+        assert torch.equal(p, q)
+        assert torch.equal(opt_a.state[p]["exp_avg_sq"], opt_b.state[q]["exp_avg_sq"])
+        assert torch.equal(opt_a.state[p]["step"], opt_b.state[q]["step"])
+
+
+def test_decoder_shares_the_transition_context_exactly():
+    from mate.networks import TaskDecoder
+
+    torch.manual_seed(0)
+    dec = TaskDecoder(3, 12, 10, 2, hidden=16)
+    z, jo, ja = torch.randn(2, 7, 3), torch.randn(7, 12), torch.randn(7, 10)
+    pred_obs, pred_rew = dec(z, jo, ja)
+    plain = dec.net(torch.cat([z, jo.expand(2, 7, 12), ja.expand(2, 7, 10)], dim=-1))  # decode cat([z, o, a])
+    assert torch.allclose(torch.cat([pred_obs, pred_rew], dim=-1), plain, atol=1e-6)
+    assert pred_obs.shape == (2, 7, 12) and pred_rew.shape == (2, 7, 2)
+
+
+def test_clip_grad_norm_equals_torch():
+    from mate.networks import clip_grad_norm
+
+    for scale in (10.0, 1e-3):  # clipped and left alone
+        torch.manual_seed(0)
+        a = [torch.nn.Parameter(torch.randn(3, 4)) for _ in range(3)]
+        b = [torch.nn.Parameter(p.detach().clone()) for p in a]
+        for p, q in zip(a, b, strict=True):
+            p.grad = torch.randn(3, 4) * scale
+            q.grad = p.grad.clone()
+        ref = torch.nn.utils.clip_grad_norm_(a, 0.5)
+        got = clip_grad_norm(b, 0.5)
+        assert torch.equal(ref, got)
+        assert all(torch.equal(p.grad, q.grad) for p, q in zip(a, b, strict=True))
