@@ -22,6 +22,7 @@
 use crate::chance::StepChance;
 use crate::env::{Dims, Env, StepStatus};
 use crate::error::{EnvError, Result};
+use crate::grid::copy_window;
 use crate::render::{Color, Frame};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
@@ -633,30 +634,4 @@ fn parse_xy(v: &Value, what: &str, s: usize) -> std::result::Result<(i32, i32), 
         xy[k] = c as i32;
     }
     Ok((xy[0], xy[1]))
-}
-
-/// Copy a `side × side` window whose top-left element is `src[0]` out of a row-major plane with
-/// row stride `pw` into `dst` (row-major, `side * side`). The common sides get a fixed-size copy:
-/// a `memcpy` call per short row would cost more than the copy itself.
-#[inline]
-fn copy_window(dst: &mut [f32], src: &[f32], pw: usize, side: usize) {
-    #[inline(always)]
-    fn fixed<const SIDE: usize>(dst: &mut [f32], src: &[f32], pw: usize) {
-        for (r, row) in dst.chunks_exact_mut(SIDE).enumerate() {
-            let s: &[f32; SIDE] = src[r * pw..r * pw + SIDE].try_into().expect("window row");
-            let d: &mut [f32; SIDE] = row.try_into().expect("window row");
-            *d = *s;
-        }
-    }
-    match side {
-        3 => fixed::<3>(dst, src, pw),
-        5 => fixed::<5>(dst, src, pw),
-        7 => fixed::<7>(dst, src, pw),
-        9 => fixed::<9>(dst, src, pw),
-        _ => {
-            for (r, row) in dst.chunks_exact_mut(side).enumerate() {
-                row.copy_from_slice(&src[r * pw..r * pw + side]);
-            }
-        }
-    }
 }

@@ -14,6 +14,7 @@ pub mod bpush;
 pub mod chance;
 pub mod env;
 pub mod error;
+mod grid;
 pub mod lbf;
 pub mod mpe;
 pub mod registry;

@@ -1,6 +1,6 @@
 //! LBF rule tests (spec `shared/spec/environments.md` §3, quirks §7): hand-built states for the
 //! loading, penalty, validity and movement rules, reset distributions, property tests over random
-//! play, `set_state` validation, rendering smoke tests and an ignored throughput benchmark.
+//! play, `set_state` validation, rendering smoke tests.
 
 use mate_envs::lbf::{Lbf, LbfConfig};
 use mate_envs::{Env, Rng, ScriptedChance, StepStatus};
@@ -414,51 +414,4 @@ proptest! {
             }
         }
     }
-}
-
-/// Throughput: `cargo test --release -p mate-envs --test lbf_rules -- --ignored --nocapture`.
-#[test]
-#[ignore]
-fn bench_steps_per_second() {
-    for c in [cfg(8, 2, 2, 0.0), cfg(15, 4, 4, 0.1)] {
-        let mut e = Lbf::new(&c).unwrap();
-        let mut rng = Rng::new(1);
-        e.reset(&mut rng);
-        let d = e.dims();
-        let mut obs = vec![0f32; d.n_agents * d.obs_dim];
-        let mut rew = vec![0f64; d.n_agents];
-        let mut acts = vec![0u32; d.n_agents];
-        let n = 5_000_000;
-        let (t, cpu0) = (std::time::Instant::now(), cpu_seconds());
-        for _ in 0..n {
-            for a in acts.iter_mut() {
-                *a = rng.below(6) as u32;
-            }
-            let st = e.step(&acts, &mut rng, &mut rew);
-            if st.done() {
-                e.reset(&mut rng);
-            }
-            e.write_obs(&mut obs);
-        }
-        let secs = t.elapsed().as_secs_f64();
-        let cpu = cpu_seconds().zip(cpu0).map(|(a, b)| a - b);
-        println!(
-            "LBF {}x{} {}p: {:.2} M steps/s wall, {} (step + write_obs, random actions, resets included)",
-            c.size,
-            c.size,
-            c.players,
-            n as f64 / secs / 1e6,
-            cpu.map(|c| format!("{:.2} M steps/s of process CPU time", n as f64 / c / 1e6)).unwrap_or_default()
-        );
-    }
-}
-
-/// User + system CPU time of this process in seconds (Linux `/proc/self/stat`, 100 Hz ticks),
-/// so that the benchmark figure is meaningful on a busy machine.
-fn cpu_seconds() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    let rest = &stat[stat.rfind(')')? + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
 }

@@ -1,12 +1,11 @@
 //! Rule-level tests of MPE cooperative navigation (spec `environments.md` §5, §7): collision
 //! penalty with self-collision, action directions, resting agents, truncation, state
-//! validation, robustness under random play, rendering, and a printed throughput figure.
+//! validation, robustness under random play and rendering.
 
 use mate_envs::mpe::{Mpe, MpeConfig};
 use mate_envs::{Env, EnvError, Rng};
 use proptest::prelude::*;
 use serde_json::{json, Value};
-use std::time::Instant;
 
 fn cfg(n: usize, pen: f64) -> MpeConfig {
     MpeConfig { n_agents: n, collision_pen: pen, local_ratio: 0.5, landmark_range: 2.0, max_steps: 25 }
@@ -309,52 +308,6 @@ fn clone_is_independent() {
     assert_eq!(b.step_count(), 0);
     assert_ne!(a.state(), b.state());
 }
-
-/// CPU seconds used by this thread (Linux), so the printed figure means something on a busy
-/// machine; `None` elsewhere.
-fn thread_cpu_s() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/thread-self/stat").ok()?;
-    let fields: Vec<&str> = s.rsplit(')').next()?.split_whitespace().collect();
-    let ticks = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
-}
-
-#[test]
-fn throughput_report() {
-    let c = cfg(3, 1.0);
-    let mut e = Mpe::new(&c).unwrap();
-    let mut rng = Rng::new(9);
-    e.reset(&mut rng);
-    let mut r = [0.0f64; 3];
-    let mut o = [0.0f32; 42];
-    let mut acts = [0u32; 3];
-    let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
-    let mut sink = 0.0f64;
-    let n_steps = 3_000_000u64;
-    let (t0, c0) = (Instant::now(), thread_cpu_s());
-    for _ in 0..n_steps {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        for (k, a) in acts.iter_mut().enumerate() {
-            *a = ((x >> (8 * k)) % 5) as u32;
-        }
-        let s = e.step(&acts, &mut rng, &mut r);
-        e.write_obs(&mut o);
-        sink += r[0] + o[13] as f64;
-        if s.done() {
-            e.reset(&mut rng);
-        }
-    }
-    let wall = t0.elapsed().as_secs_f64();
-    let cpu = c0.zip(thread_cpu_s()).map(|(a, b)| b - a).filter(|&d| d > 0.0);
-    println!(
-        "MPE throughput (3 agents, step + write_obs + resets, one thread): {:.2} M steps/s wall-clock{} (sink {sink:.1})",
-        n_steps as f64 / wall / 1e6,
-        cpu.map(|c| format!(", {:.2} M steps/s of CPU time", n_steps as f64 / c / 1e6)).unwrap_or_default()
-    );
-}
-
 proptest! {
     #![proptest_config(ProptestConfig { cases: 64, failure_persistence: None, .. ProptestConfig::default() })]
 
