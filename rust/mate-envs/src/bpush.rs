@@ -22,7 +22,7 @@
 use crate::chance::StepChance;
 use crate::env::{Dims, Env, StepStatus};
 use crate::error::{EnvError, Result};
-use crate::grid::copy_window;
+use crate::grid::{copy_window, parse_xy};
 use crate::render::{Color, Frame};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
@@ -621,17 +621,3 @@ impl Env for Bpush {
 }
 
 const AGENT_COLORS: [Color; 6] = [[230, 120, 20], [40, 110, 220], [150, 40, 170], [0, 160, 150], [220, 50, 90], [110, 160, 40]];
-
-/// `[x, y]` inside an S×S grid.
-fn parse_xy(v: &Value, what: &str, s: usize) -> std::result::Result<(i32, i32), String> {
-    let arr = v.as_array().filter(|a| a.len() == 2).ok_or_else(|| format!("{what} must be [x, y], got {v}"))?;
-    let mut xy = [0i32; 2];
-    for (k, c) in arr.iter().enumerate() {
-        let c = c.as_u64().ok_or_else(|| format!("{what} must hold non-negative integers, got {v}"))?;
-        if c >= s as u64 {
-            return Err(format!("{what} {v} is outside the {s}×{s} grid"));
-        }
-        xy[k] = c as i32;
-    }
-    Ok((xy[0], xy[1]))
-}

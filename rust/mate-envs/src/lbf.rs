@@ -27,7 +27,7 @@
 use crate::chance::StepChance;
 use crate::env::{Dims, Env, StepStatus};
 use crate::error::{EnvError, Result};
-use crate::grid::copy_window;
+use crate::grid::{copy_window, parse_xy};
 use crate::render::{Color, Frame};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
@@ -662,16 +662,7 @@ fn get_array<'a>(obj: &'a Map<String, Value>, key: &str) -> std::result::Result<
 /// `{"pos": [x, y], ...}` with the position inside an S×S field.
 fn parse_pos(v: &Value, what: &str, s: usize) -> std::result::Result<(i32, i32), String> {
     let pos = v.get("pos").ok_or_else(|| format!("{what}: missing field \"pos\""))?;
-    let arr = pos.as_array().filter(|a| a.len() == 2).ok_or_else(|| format!("{what}.pos must be [x, y]"))?;
-    let mut xy = [0i32; 2];
-    for (k, c) in arr.iter().enumerate() {
-        let c = c.as_u64().ok_or_else(|| format!("{what}.pos must hold non-negative integers, got {pos}"))?;
-        if c >= s as u64 {
-            return Err(format!("{what}.pos {pos} is outside the {s}×{s} field"));
-        }
-        xy[k] = c as i32;
-    }
-    Ok((xy[0], xy[1]))
+    parse_xy(pos, &format!("{what}.pos"), s)
 }
 
 fn parse_level(v: &Value, what: &str) -> std::result::Result<u32, String> {
