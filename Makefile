@@ -13,7 +13,7 @@ BUILD_STAMP := $(VENV)/.core-built
 RUST_SOURCES := $(shell find rust -name '*.rs' -o -name Cargo.toml) Cargo.toml Cargo.lock pyproject.toml
 
 .DEFAULT_GOAL := help
-.PHONY: help setup build demo test test-rust test-python lint fmt bench clean
+.PHONY: help setup build demo test test-rust test-python lint fmt bench bench-training clean
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk -F':.*?## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -64,10 +64,13 @@ fmt: setup ## format Rust and Python
 	$(VENV)/bin/ruff format python tests
 	$(VENV)/bin/ruff check --fix python tests
 
-bench: setup ## environment benchmark vs the PyPI reference envs (prints figures)
+bench: setup ## env benchmarks (native, and vs the PyPI reference envs) and the runtime benchmark; prints figures
 	cargo run --release -q -p mate-envs --example bench
 	$(PY) benchmarks/bench_envs.py
 	$(PY) benchmarks/bench_runtime.py
+
+bench-training: setup ## training throughput: 100k steps on RWARE tiny, MAA2C vs each MATE variant (minutes)
+	$(PY) benchmarks/bench_training.py
 
 clean: ## remove build outputs and the venv
 	cargo clean
