@@ -274,7 +274,7 @@ class VecEnv:
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Step every env with integer ``actions`` (E, N); returns (obs, rewards, terminated, truncated)."""
-        self._core.step(actions, self.obs, self.rewards, self.terminated, self.truncated, self.final_obs)
+        self._core.step(np.asarray(actions), self.obs, self.rewards, self.terminated, self.truncated, self.final_obs)
         return self.obs, self.rewards, self.terminated, self.truncated
 
     def variant_indices(self) -> np.ndarray:

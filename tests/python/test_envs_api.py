@@ -1079,3 +1079,17 @@ def test_cli_unknown_task_exits_2_with_a_message(tmp_path, capsys):
     bad.write_text("[[task]\n")
     assert mate.cli.main(["--tasks-file", str(bad), "tasks"]) == 2
     assert "line" in capsys.readouterr().err
+
+
+def test_vecenv_accepts_nested_integer_lists_and_rejects_float_lists():
+    from mate.envs import VecEnv
+    from mate.errors import InvalidActionError
+
+    a, b = VecEnv("lbf-8x8-2p-2f", 2, seed=3), VecEnv("lbf-8x8-2p-2f", 2, seed=3)
+    a.reset()
+    b.reset()
+    a.step([[1, 2], [3, 4]])
+    b.step(np.array([[1, 2], [3, 4]], dtype=np.int64))
+    np.testing.assert_array_equal(a.obs, b.obs)
+    with pytest.raises(InvalidActionError, match="integers"):
+        a.step([[0.5, 1.0], [2.0, 3.0]])
