@@ -1,6 +1,6 @@
 //! Small helpers shared by the grid worlds (LBF, BPUSH): observation windows, state parsing.
 
-use serde_json::Value;
+use serde_json::{Map, Value};
 
 /// Copy a `side × side` window whose top-left element is `src[0]` out of a row-major plane with
 /// row stride `pw` into `dst` (row-major, `side * side`). The common sides get a fixed-size copy:
@@ -40,4 +40,32 @@ pub(crate) fn parse_xy(v: &Value, what: &str, s: usize) -> std::result::Result<(
         xy[k] = c as i32;
     }
     Ok((xy[0], xy[1]))
+}
+
+/// Optional `width` / `height` fields of a state must equal the env's side `s` (`what` names the
+/// grid in the message: "grid", "field").
+pub(crate) fn check_square_size(obj: &Map<String, Value>, s: usize, what: &str) -> std::result::Result<(), String> {
+    for key in ["width", "height"] {
+        if let Some(v) = obj.get(key) {
+            let v = v.as_u64().ok_or_else(|| format!("{key} must be a non-negative integer"))?;
+            if v != s as u64 {
+                return Err(format!("{key} is {v} but this env's {what} is {s}×{s}"));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The required `step` counter of a state, at most the episode limit.
+pub(crate) fn parse_step(obj: &Map<String, Value>, limit: u32) -> std::result::Result<u32, String> {
+    let step = obj
+        .get("step")
+        .ok_or_else(|| "missing field \"step\"".to_string())?
+        .as_u64()
+        .filter(|&v| v <= u32::MAX as u64)
+        .ok_or_else(|| "step must be a non-negative integer".to_string())? as u32;
+    if step > limit {
+        return Err(format!("step {step} exceeds the episode limit {limit}"));
+    }
+    Ok(step)
 }

@@ -27,7 +27,7 @@
 use crate::chance::StepChance;
 use crate::env::{Dims, Env, StepStatus};
 use crate::error::{EnvError, Result};
-use crate::grid::{copy_window, parse_xy};
+use crate::grid::{check_square_size, copy_window, parse_step, parse_xy};
 use crate::render::{Color, Frame};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
@@ -495,23 +495,8 @@ impl Env for Lbf {
         let err = |m: String| EnvError::state("lbf", m);
         let obj = state.as_object().ok_or_else(|| err("state must be a JSON object".into()))?;
         let s = self.size;
-        for key in ["width", "height"] {
-            if let Some(v) = obj.get(key) {
-                let v = v.as_u64().ok_or_else(|| err(format!("{key} must be a non-negative integer")))?;
-                if v != s as u64 {
-                    return Err(err(format!("{key} is {v} but this env's field is {s}×{s}")));
-                }
-            }
-        }
-        let step = obj
-            .get("step")
-            .ok_or_else(|| err("missing field \"step\"".into()))?
-            .as_u64()
-            .filter(|&v| v <= u32::MAX as u64)
-            .ok_or_else(|| err("step must be a non-negative integer".into()))? as u32;
-        if step > self.cfg.max_episode_steps {
-            return Err(err(format!("step {step} exceeds the episode limit {}", self.cfg.max_episode_steps)));
-        }
+        check_square_size(obj, s, "field").map_err(err)?;
+        let step = parse_step(obj, self.cfg.max_episode_steps).map_err(err)?;
 
         let players_v = get_array(obj, "players").map_err(err)?;
         if players_v.len() != self.players.len() {
