@@ -140,6 +140,11 @@ def build_parser() -> argparse.ArgumentParser:
         from mate import export_cli
 
         export_cli.register(sub)
+        # reports and embedding analysis (scipy, matplotlib and scikit-learn are imported when used)
+        from mate import analysis_cli, report_cli
+
+        report_cli.register(sub)
+        analysis_cli.register(sub)
     return p
 
 

@@ -18,6 +18,7 @@ __all__ = [
     "StateError",
     "LifecycleError",
     "MateIOError",
+    "AnalysisError",
 ]
 
 
@@ -65,3 +66,8 @@ class LifecycleError(MateError, RuntimeError):
 
 class MateIOError(MateError, OSError):
     """Writing an output file failed."""
+
+
+class AnalysisError(MateError, ValueError):
+    """Embedding analysis input that cannot be used: a missing, empty or malformed embedding file,
+    frames of a different episode, or a missing ``mate-rt`` binary."""

@@ -17,6 +17,8 @@ checkpoint is resumed; so re-running a command continues where it stopped.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,8 +44,32 @@ class PhaseResult:
     result: TrainResult | None
 
 
+# Settings that may differ between a finished run and a request to run it again without
+# changing what the run computed.
+_REUSE_IGNORED = ("total_steps", "eval_interval", "save_interval", "log_interval", "tensorboard", "torch_threads")
+
+
+def _check_reusable(cfg: TrainConfig, run_dir: Path) -> None:
+    """A finished run is reused only when it was run with the settings asked for now."""
+    path = run_dir / "config.json"
+    if not path.exists():
+        raise TrainingError(f"{run_dir} holds summary.json but no config.json; remove the folder to rerun it")
+    old = TrainConfig.from_dict(json.loads(path.read_text())).to_dict()
+    new = cfg.to_dict()
+    diffs = [k for k in sorted(set(old) | set(new)) if k not in _REUSE_IGNORED and old.get(k) != new.get(k)]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    if summary.get("global_step", cfg.total_steps) < cfg.total_steps:
+        diffs.append(f"total_steps (finished at {summary.get('global_step')}, asked for {cfg.total_steps})")
+    if diffs:
+        detail = "; ".join(d if d.startswith("total_steps") else f"{d}: {old.get(d)!r} there, {new.get(d)!r} asked" for d in diffs)
+        raise TrainingError(
+            f"{run_dir} holds a finished run with other settings ({detail}); use another output folder or the same settings"
+        )
+
+
 def _run_phase(cfg: TrainConfig, run_dir: Path, env_module: Any | None, progress: bool) -> PhaseResult:
     if (run_dir / "summary.json").exists():
+        _check_reusable(cfg, run_dir)
         return PhaseResult(run_dir, True, None)
     resume = (run_dir / "checkpoint.pt").exists()
     return PhaseResult(run_dir, False, train(cfg, run_dir, resume=resume, env_module=env_module, progress=progress))
@@ -80,6 +106,130 @@ def fine_tune_config(
     return cfg
 
 
+@dataclass(frozen=True)
+class Phase:
+    """One phase (training or testing) of one Table-1 row × method × seed: picklable, so the grid
+    runner can ship it to a worker process or a Ray task."""
+
+    kind: str
+    """`train` (on the row's training task) or `test` (fine-tuning, or scratch training)."""
+    row: str
+    method: str
+    seed: int
+    out: str
+    """Output root shared by every phase of a grid."""
+    train_steps: int | None = None
+    test_steps: int | None = None
+    profile: str = "paper"
+    profile_overrides: tuple[tuple[str, Any], ...] = ()
+    overrides: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def table_row(self) -> Table1Row:
+        return find_row(self.row)
+
+    @property
+    def run_dir(self) -> Path:
+        row = self.table_row
+        if self.kind == "train":
+            return Path(self.out) / "train" / row.train_task / self.method / f"seed{self.seed}"
+        return Path(self.out) / "test" / f"{row.train_task}--{row.test_task}" / self.method / f"seed{self.seed}"
+
+    @property
+    def depends_on(self) -> Phase | None:
+        """The training phase a testing phase loads (none for scratch and for training phases)."""
+        if self.kind == "train" or self.method == "scratch":
+            return None
+        return dataclasses.replace(self, kind="train")
+
+    @property
+    def label(self) -> str:
+        return str(self.run_dir.relative_to(self.out))
+
+    def config(self) -> TrainConfig:
+        """The run's config; a fine-tuning phase reads its source run, which must be finished."""
+        row = self.table_row
+        algorithm = method_algorithm(self.method)
+        common: dict[str, Any] = dict(self.overrides)  # explicit settings win over the row's lr and entropy
+        prof = dict(self.profile_overrides)
+        if self.kind == "train":
+            spec = row.train[self.method]
+            steps = self.train_steps if self.train_steps is not None else spec.steps
+            return make_config(
+                row.train_task,
+                algorithm,
+                profile=self.profile,
+                profile_overrides=prof,
+                total_steps=steps,
+                seed=self.seed,
+                **{"lr": spec.lr, "entropy_coef": spec.entropy_coef, **common},
+            )
+        spec = row.test[self.method]
+        steps = self.test_steps if self.test_steps is not None else spec.steps
+        if self.method == "scratch":
+            return make_config(
+                row.test_task,
+                algorithm,
+                profile=self.profile,
+                profile_overrides=prof,
+                total_steps=steps,
+                seed=self.seed,
+                **{"lr": spec.lr, "entropy_coef": spec.entropy_coef, **common},
+            )
+        source = self.depends_on
+        assert source is not None
+        return fine_tune_config(
+            source.run_dir,
+            row.test_task,
+            total_steps=steps,
+            seed=self.seed,
+            profile=self.profile,
+            profile_overrides=prof,
+            **{"lr": spec.lr, "entropy_coef": spec.entropy_coef, **common},
+        )
+
+    def is_finished(self) -> bool:
+        return (self.run_dir / "summary.json").exists()
+
+    def run(self, env_module: Any | None = None, progress: bool = False) -> PhaseResult:
+        source = self.depends_on
+        if source is not None and not source.is_finished():
+            raise TrainingError(f"{self.label} needs the finished training run {source.run_dir}; run that phase first")
+        return _run_phase(self.config(), self.run_dir, env_module, progress)
+
+
+def plan_phases(
+    row: str | Table1Row,
+    method: str,
+    seed: int,
+    out_dir: str | Path,
+    *,
+    train_steps: int | None = None,
+    test_steps: int | None = None,
+    profile: str = "paper",
+    profile_overrides: dict[str, Any] | None = None,
+    **overrides: Any,
+) -> list[Phase]:
+    """The phases of one Table-1 row × method × seed, in the order they must run."""
+    name = row.name if isinstance(row, Table1Row) else find_row(row).name
+    if method not in METHODS:
+        raise TrainingError(f"unknown method {method!r}; valid methods: {', '.join(METHODS)}")
+    test = Phase(
+        "test",
+        name,
+        method,
+        seed,
+        str(out_dir),
+        train_steps,
+        test_steps,
+        profile,
+        tuple(sorted((profile_overrides or {}).items())),
+        tuple(sorted((k, v) for k, v in overrides.items() if v is not None)),
+    )
+    source = test.depends_on
+    return [test] if source is None else [source, test]
+
+
 def run_table1(
     row: str | Table1Row,
     method: str,
@@ -99,58 +249,18 @@ def run_table1(
     `train_steps` / `test_steps` replace N_train / N_test (for quick runs); the published values
     are the defaults. `overrides` go to every phase's config (e.g. `eval_interval`).
     """
-    if isinstance(row, str):
-        row = find_row(row)
-    if method not in METHODS:
-        raise TrainingError(f"unknown method {method!r}; valid methods: {', '.join(METHODS)}")
-    algorithm = method_algorithm(method)
-    out = Path(out_dir)
-    phases: dict[str, PhaseResult] = {}
-    test_spec = row.test[method]
-    test_dir = out / "test" / f"{row.train_task}--{row.test_task}" / method / f"seed{seed}"
-    n_test = test_steps if test_steps is not None else test_spec.steps
-    if method == "scratch":
-        cfg = make_config(
-            row.test_task,
-            algorithm,
-            profile=profile,
-            profile_overrides=profile_overrides,
-            total_steps=n_test,
-            seed=seed,
-            lr=test_spec.lr,
-            entropy_coef=test_spec.entropy_coef,
-            **overrides,
-        )
-        phases["test"] = _run_phase(cfg, test_dir, env_module, progress)
-        return phases
-
-    train_spec = row.train[method]
-    train_dir = out / "train" / row.train_task / method / f"seed{seed}"
-    cfg = make_config(
-        row.train_task,
-        algorithm,
+    phases = plan_phases(
+        row,
+        method,
+        seed,
+        out_dir,
+        train_steps=train_steps,
+        test_steps=test_steps,
         profile=profile,
         profile_overrides=profile_overrides,
-        total_steps=train_steps if train_steps is not None else train_spec.steps,
-        seed=seed,
-        lr=train_spec.lr,
-        entropy_coef=train_spec.entropy_coef,
         **overrides,
     )
-    phases["train"] = _run_phase(cfg, train_dir, env_module, progress)
-    ft = fine_tune_config(
-        train_dir,
-        row.test_task,
-        total_steps=n_test,
-        seed=seed,
-        profile=profile,
-        profile_overrides=profile_overrides,
-        lr=test_spec.lr,
-        entropy_coef=test_spec.entropy_coef,
-        **overrides,
-    )
-    phases["test"] = _run_phase(ft, test_dir, env_module, progress)
-    return phases
+    return {phase.kind: phase.run(env_module, progress) for phase in phases}
 
 
 def benchmark(

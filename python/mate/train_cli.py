@@ -10,6 +10,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -38,8 +41,9 @@ def _steps(text: str) -> int:
         raise argparse.ArgumentTypeError(str(err)) from err
 
 
-def _add_common(p: argparse.ArgumentParser, *, task_default: str | None = "lbf-8x8-2p-2f") -> None:
-    p.add_argument("--seed", type=int, default=0, help="seed of torch, numpy, random and the envs (default 0)")
+def _add_common(p: argparse.ArgumentParser, *, task_default: str | None = "lbf-8x8-2p-2f", seed: bool = True) -> None:
+    if seed:
+        p.add_argument("--seed", type=int, default=0, help="seed of torch, numpy, random and the envs (default 0)")
     p.add_argument(
         "--profile",
         choices=PROFILES,
@@ -212,6 +216,52 @@ def cmd_table1(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_grid(args: argparse.Namespace) -> int:
+    from mate import grid
+
+    spec = grid.GridSpec(
+        rows=tuple(grid.select_rows(args.rows)),
+        methods=tuple(dict.fromkeys(args.methods)),
+        seeds=tuple(range(args.seeds)) if args.seed_list is None else tuple(dict.fromkeys(args.seed_list)),
+        out=args.out,
+        train_steps=args.train_steps,
+        test_steps=args.test_steps,
+        profile=args.profile or "paper",
+        profile_overrides=tuple(sorted(_profile_overrides(args).items())),
+        overrides=tuple(sorted(_overrides(args).items())),
+    )
+    phases = spec.phases()
+    states = grid.status_table(phases)
+    todo = sum(state != "finished" for _, state in states)
+    print(
+        f"grid: {len(spec.rows)} rows x {len(spec.methods)} methods x {len(spec.seeds)} seeds = {len(phases)} phases, {todo} to run, into {spec.out}"
+    )
+    if args.dry_run:
+        for label, state in states:
+            print(f"  {state:<12} {label}")
+        return 0
+    if args.ray is not None:
+        grid.check_ray_address(args.ray)
+    grid.record_spec(spec)
+    started = time.perf_counter()
+    total = len(phases)
+
+    def show(o: grid.Outcome) -> None:
+        seen = show.count = getattr(show, "count", 0) + 1  # type: ignore[attr-defined]
+        line = f"[{seen}/{total} {time.perf_counter() - started:7.0f}s] {o.status:<8} {o.label} ({o.wall_s:.0f}s)"
+        print(line + (f"\n    {o.error}" if o.error else ""), flush=True)
+
+    if args.ray is not None:
+        report = grid.run_ray(phases, args.ray, args.cpus_per_run, on_outcome=show)
+    else:
+        report = grid.run_local(phases, args.workers, on_outcome=show)
+    print(report.summary())
+    if not report.ok:
+        print("grid: some phases failed or were blocked; fix the cause and run the same command again to continue", file=sys.stderr)
+        return 1
+    return 0
+
+
 def cmd_presets(args: argparse.Namespace) -> int:
     if args.json:
         out = {
@@ -295,6 +345,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument("--test-steps", type=_steps, default=None, help="override N_test (default: the paper's)")
     _add_common(r)
     r.set_defaults(func=cmd_table1)
+
+    g = subparsers.add_parser(
+        "grid",
+        help="run Table-1 rows x methods x seeds (shared training runs; resumable; local pool or Ray)",
+        description="Run a grid of Table-1 rows x methods x seeds into one folder. Finished runs are skipped, "
+        "interrupted ones resume from their checkpoints: run the same command again to continue.",
+    )
+    g.add_argument(
+        "--rows", nargs="+", default=["lbf"], help="blocks (rware, mpe, bpush, lbf, all), row names or testing tasks (default lbf)"
+    )
+    g.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS), help="methods (default all five)")
+    g.add_argument("--seeds", type=int, default=3, help="seeds 0..K-1 (default 3)")
+    g.add_argument("--seed-list", type=int, nargs="+", default=None, help="explicit seeds (overrides --seeds)")
+    g.add_argument("--out", default="runs/grid", help="output folder shared by all runs (default runs/grid)")
+    g.add_argument("--train-steps", type=_steps, default=None, help="N_train of every row (default: the paper's)")
+    g.add_argument("--test-steps", type=_steps, default=None, help="N_test of every row (default: the paper's)")
+    g.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2)), help="local worker processes (default: CPU count)")
+    g.add_argument(
+        "--ray", metavar="ADDRESS", default=None, help="run on Ray: HOST:PORT, ray://HOST:PORT, auto (a running cluster) or local"
+    )
+    g.add_argument("--cpus-per-run", type=int, default=1, help="CPUs reserved by each Ray task (default 1)")
+    g.add_argument("--dry-run", action="store_true", help="list the phases and their state, run nothing")
+    _add_common(g, seed=False)
+    g.set_defaults(func=cmd_grid)
 
     b = subparsers.add_parser("train-bench", help="training throughput: wall time, steps/s and MATE overhead")
     b.add_argument("--tasks", nargs="+", default=["rware-tiny-2ag", "rware-tiny-4ag"], help="tasks (default rware tiny 2ag and 4ag)")

@@ -1,0 +1,366 @@
+"""The grid runner behind `mate grid`: Table-1 rows × methods × seeds, as a graph of phases.
+
+Every (row, method, seed) is a training phase (absent for scratch) and a testing phase
+(`mate.experiments.Phase`). A training phase is shared by all rows with that training task, so
+the grid is a small dependency graph: testing phases wait for the training run they load. The
+graph runs on one of two backends, both feeding one shared output folder:
+
+- `local` (default): a process pool (`spawn`) of `workers` processes on this machine;
+- `ray`: each phase a Ray task with its own CPU reservation (`cpus_per_run`), on the cluster at
+  `ray_address` (`auto` joins a running one; `local` starts a private instance).
+
+Resumable: a phase whose folder holds `summary.json` is skipped (after checking that it was run
+with the settings asked for now), one interrupted after a checkpoint resumes from it. The grid's
+settings are written to `grid.json` in the output folder; a second grid into the same folder must
+use the same budgets and profile (rows, methods and seeds may differ).
+
+A phase that fails is reported with its error and its dependants are skipped; the others go on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import socket
+import time
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from mate.config import METHODS, TABLE1_ROWS, TrainingError, find_row
+from mate.experiments import Phase, plan_phases
+
+BLOCKS = ("rware", "mpe", "bpush", "lbf")
+"""Row blocks of Table 1, selectable by name (`all` selects every row)."""
+
+GRID_FILE = "grid.json"
+_SHARED_SETTINGS = ("train_steps", "test_steps", "profile", "profile_overrides", "overrides")
+
+
+def select_rows(names: Iterable[str]) -> list[str]:
+    """Row names from block names (`bpush`, `lbf`, ..., `all`), row names or testing tasks."""
+    rows: list[str] = []
+    for name in names:
+        if name == "all":
+            picked = [r.name for r in TABLE1_ROWS]
+        elif name in BLOCKS:
+            picked = [r.name for r in TABLE1_ROWS if r.test_task.startswith(name + "-")]
+        else:
+            try:
+                picked = [find_row(name).name]
+            except TrainingError as err:
+                raise TrainingError(f"{err}\nor a block: {', '.join(BLOCKS)}, all") from None
+        rows += [r for r in picked if r not in rows]
+    if not rows:
+        raise TrainingError("the grid selects no rows; name blocks (" + ", ".join(BLOCKS) + ", all), rows or testing tasks")
+    return rows
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """What a grid runs. Budgets default to the published N_train / N_test."""
+
+    rows: tuple[str, ...]
+    methods: tuple[str, ...] = METHODS
+    seeds: tuple[int, ...] = (0, 1, 2)
+    out: str = "runs/grid"
+    train_steps: int | None = None
+    test_steps: int | None = None
+    profile: str = "paper"
+    profile_overrides: tuple[tuple[str, Any], ...] = ()
+    overrides: tuple[tuple[str, Any], ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.rows:
+            raise TrainingError("the grid selects no rows")
+        if not self.methods:
+            raise TrainingError(f"the grid selects no methods; valid methods: {', '.join(METHODS)}")
+        if not self.seeds:
+            raise TrainingError("the grid selects no seeds")
+        for m in self.methods:
+            if m not in METHODS:
+                raise TrainingError(f"unknown method {m!r}; valid methods: {', '.join(METHODS)}")
+        for r in self.rows:
+            find_row(r)
+
+    def phases(self) -> list[Phase]:
+        """Every phase once, training phases first, seed-major (so whole seeds finish early)."""
+        seen: dict[Path, Phase] = {}
+        for seed in self.seeds:
+            for row in self.rows:
+                for method in self.methods:
+                    for phase in plan_phases(
+                        row,
+                        method,
+                        seed,
+                        self.out,
+                        train_steps=self.train_steps,
+                        test_steps=self.test_steps,
+                        profile=self.profile,
+                        profile_overrides=dict(self.profile_overrides),
+                        **dict(self.overrides),
+                    ):
+                        seen.setdefault(phase.run_dir, phase)
+        phases = list(seen.values())
+        return sorted(phases, key=lambda p: (p.seed, p.kind != "train"))
+
+    def shared_settings(self) -> dict[str, Any]:
+        return {k: _jsonable(getattr(self, k)) for k in _SHARED_SETTINGS}
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def record_spec(spec: GridSpec) -> None:
+    """Write (or check against) the grid's settings in `<out>/grid.json`."""
+    path = Path(spec.out) / GRID_FILE
+    mine = spec.shared_settings()
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise TrainingError(f"{path} is not valid JSON ({err}); remove it or use another --out") from None
+        diffs = [k for k in _SHARED_SETTINGS if old.get(k) != mine[k]]
+        if diffs:
+            detail = "; ".join(f"{k}: {old.get(k)!r} there, {mine[k]!r} asked" for k in diffs)
+            raise TrainingError(f"{spec.out} holds a grid with other settings ({detail}); use another --out or the same settings")
+        rows = list(dict.fromkeys([*old.get("rows", []), *spec.rows]))
+        methods = list(dict.fromkeys([*old.get("methods", []), *spec.methods]))
+        seeds = sorted(set(old.get("seeds", [])) | set(spec.seeds))
+    else:
+        rows, methods, seeds = list(spec.rows), list(spec.methods), sorted(spec.seeds)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps({**mine, "rows": rows, "methods": methods, "seeds": seeds}, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# running one phase (in a worker)
+
+
+@dataclass
+class Outcome:
+    """What happened to one phase."""
+
+    label: str
+    status: str
+    """`done`, `skipped` (finished before), `failed` or `blocked` (its training phase failed)."""
+    wall_s: float = 0.0
+    error: str = ""
+
+
+def execute(phase: Phase) -> Outcome:
+    """Run one phase to the end (resuming it if it was interrupted). Never raises."""
+    start = time.perf_counter()
+    try:
+        result = phase.run()
+        return Outcome(phase.label, "skipped" if result.reused else "done", time.perf_counter() - start)
+    except Exception as err:  # reported to the driver, which keeps the other phases going
+        detail = f"{type(err).__name__}: {err}"
+        if not isinstance(err, TrainingError):
+            detail += "\n" + traceback.format_exc(limit=4)
+        return Outcome(phase.label, "failed", time.perf_counter() - start, detail)
+
+
+# ---------------------------------------------------------------------------------------------
+# the scheduler, shared by both backends
+
+
+Submit = Callable[[Phase], Any]
+"""Start a phase; returns a handle that `wait_any` understands."""
+
+
+@dataclass
+class GridReport:
+    outcomes: list[Outcome] = field(default_factory=list)
+
+    def count(self, status: str) -> int:
+        return sum(o.status == status for o in self.outcomes)
+
+    @property
+    def ok(self) -> bool:
+        return self.count("failed") == 0 and self.count("blocked") == 0
+
+    def summary(self) -> str:
+        parts = [f"{self.count(s)} {s}" for s in ("done", "skipped", "failed", "blocked")]
+        return f"{len(self.outcomes)} phases: " + ", ".join(parts)
+
+
+def schedule(
+    phases: Sequence[Phase],
+    submit: Submit,
+    wait_any: Callable[[list[Any]], tuple[list[Any], list[Any]]],
+    result_of: Callable[[Any], Outcome],
+    capacity: int,
+    on_outcome: Callable[[Outcome], None] | None = None,
+) -> GridReport:
+    """Run `phases` respecting their dependencies with at most `capacity` in flight."""
+    report = GridReport()
+    by_dir = {p.run_dir: p for p in phases}
+    pending = list(phases)
+    finished: dict[Path, str] = {}
+    running: dict[Any, Phase] = {}
+
+    def ready(p: Phase) -> str:
+        dep = p.depends_on
+        if dep is None:
+            return "ready"
+        if dep.run_dir in by_dir:
+            state = finished.get(dep.run_dir)
+            if state is None:
+                return "wait"
+            return "ready" if state in ("done", "skipped") else "blocked"
+        return "ready" if dep.is_finished() else "blocked"
+
+    def record(o: Outcome) -> None:
+        report.outcomes.append(o)
+        if on_outcome is not None:
+            on_outcome(o)
+
+    while pending or running:
+        for p in list(pending):
+            if len(running) >= capacity:
+                break
+            state = ready(p)
+            if state == "wait":
+                continue
+            pending.remove(p)
+            if state == "blocked":
+                finished[p.run_dir] = "blocked"
+                record(
+                    Outcome(p.label, "blocked", error=f"its training phase {p.depends_on.label if p.depends_on else '?'} did not finish")
+                )
+                continue
+            running[submit(p)] = p
+        if not running:
+            if pending:  # cannot happen: training phases have no dependencies and run first
+                raise RuntimeError(f"grid scheduler stalled with {len(pending)} phases waiting")
+            break
+        done, _ = wait_any(list(running))
+        for handle in done:
+            p = running.pop(handle)
+            o = result_of(handle)
+            finished[p.run_dir] = o.status
+            record(o)
+    return report
+
+
+# ---------------------------------------------------------------------------------------------
+# backends
+
+
+def _worker_init() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def run_local(phases: Sequence[Phase], workers: int, on_outcome: Callable[[Outcome], None] | None = None) -> GridReport:
+    """Run on a process pool of `workers` processes (1: in this process, no pool)."""
+    if workers < 1:
+        raise TrainingError(f"--workers must be at least 1, got {workers}")
+    if workers == 1:
+        outcomes: dict[int, Outcome] = {}
+
+        def submit(p: Phase) -> int:
+            outcomes[len(outcomes)] = execute(p)
+            return len(outcomes) - 1
+
+        return schedule(phases, submit, lambda handles: (handles, []), outcomes.__getitem__, 1, on_outcome)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_worker_init) as pool:
+
+        def submit_pool(p: Phase) -> Future[Outcome]:
+            return pool.submit(execute, p)
+
+        def wait_pool(handles: list[Future[Outcome]]) -> tuple[list[Future[Outcome]], list[Future[Outcome]]]:
+            done, rest = wait(handles, return_when=FIRST_COMPLETED)
+            return list(done), list(rest)
+
+        return schedule(phases, submit_pool, wait_pool, lambda f: f.result(), workers, on_outcome)
+
+
+def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
+    """Fail fast with a clear message when `HOST:PORT` does not answer (ray.init would hang)."""
+    if address in ("auto", "local"):
+        return
+    hostport = address.removeprefix("ray://")
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not host:
+        raise TrainingError(f"Ray address {address!r} is not HOST:PORT, ray://HOST:PORT, 'auto' or 'local'")
+    try:
+        port_no = int(port)
+    except ValueError:
+        raise TrainingError(f"Ray address {address!r} has no valid port; use HOST:PORT, e.g. 10.0.0.5:6379") from None
+    try:
+        with socket.create_connection((host, port_no), timeout=timeout_s):
+            pass
+    except OSError as err:
+        raise TrainingError(
+            f"Ray cluster at {address} is unreachable ({err}); start it with `ray start --head` there, or use --ray auto / local"
+        ) from None
+
+
+def run_ray(
+    phases: Sequence[Phase],
+    address: str,
+    cpus_per_run: int,
+    max_in_flight: int | None = None,
+    on_outcome: Callable[[Outcome], None] | None = None,
+    num_cpus: int | None = None,
+) -> GridReport:
+    """Run each phase as a Ray task reserving `cpus_per_run` CPUs, on the cluster at `address`."""
+    try:
+        import ray
+    except ImportError as err:
+        raise TrainingError("the Ray backend needs `ray` (pip install -r requirements/analysis.txt)") from err
+    if cpus_per_run < 1:
+        raise TrainingError(f"--cpus-per-run must be at least 1, got {cpus_per_run}")
+    check_ray_address(address)
+    started_here = not ray.is_initialized()
+    if started_here:
+        try:
+            if address == "local":
+                ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(address=address, log_to_driver=False)
+        except (ConnectionError, RuntimeError) as err:
+            raise TrainingError(f"cannot join the Ray cluster at {address!r}: {err}") from None
+    try:
+        total = int(ray.cluster_resources().get("CPU", 1))
+        capacity = max_in_flight or max(1, total // cpus_per_run)
+        remote = ray.remote(num_cpus=cpus_per_run, max_retries=0)(execute)
+
+        def submit(p: Phase) -> Any:
+            if cpus_per_run > 1:
+                p = dataclasses.replace(p, overrides=tuple(sorted({**dict(p.overrides), "torch_threads": cpus_per_run}.items())))
+            return remote.remote(p)
+
+        def wait_any(handles: list[Any]) -> tuple[list[Any], list[Any]]:
+            done, rest = ray.wait(handles, num_returns=1)
+            return list(done), list(rest)
+
+        return schedule(phases, submit, wait_any, ray.get, capacity, on_outcome)
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def status_table(phases: Sequence[Phase]) -> list[tuple[str, str]]:
+    """Each phase's state on disk: `finished`, `interrupted` (has a checkpoint) or `to run`."""
+    out = []
+    for p in phases:
+        if p.is_finished():
+            state = "finished"
+        elif (p.run_dir / "checkpoint.pt").exists():
+            state = "interrupted"
+        else:
+            state = "to run"
+        out.append((p.label, state))
+    return out

@@ -1,0 +1,579 @@
+"""`mate report`: the paper's Table 1 and learning curves from run folders.
+
+Input: run folders (each with `config.json`, `episodes.csv`, `eval.csv` and, once finished,
+`summary.json`) or roots to search for them, such as a `mate grid` output folder.
+
+What is reported (paper §5, spec §4.6):
+- The return of an episode is the sum over agents of its undiscounted rewards.
+- By default the curves are the **training episodes** (the stochastic behaviour policy), as the
+  paper plots them: per seed, the mean return in `bins` equal windows of the run; the *final
+  return* of a seed is its last window. `--source eval-greedy` / `eval-stochastic` use the
+  separate evaluation runs instead (final = the last evaluation).
+- Per testing task and method: IQM and standard deviation (ddof 1) of the final returns across
+  seeds; the highest IQM, and every IQM within one standard deviation (of the best method) of it,
+  in bold, as in Table 1.
+- Curves: IQM across seeds with stratified-bootstrap 95 % CIs, per testing task (fine-tuning)
+  and per training task (training phase).
+
+Runs are grouped by (profile, phase, training task, testing task, method). Runs of one group must
+agree on every setting but the seed and the source run they were fine-tuned from; a group with
+unfinished runs is reported from its finished ones and marked partial (`--strict`: an error).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mate.config import METHODS, TABLE1_ROWS, format_steps
+from mate.errors import MateError
+from mate.stats import bin_curve, iqm, seed_std, stratified_bootstrap_ci
+
+SOURCES = ("train", "eval-greedy", "eval-stochastic")
+METHOD_LABELS = {"scratch": "Scratch", "fine-tune": "Fine-tune", "ind-mate": "Ind-MATE", "cen-mate": "Cen-MATE", "mix-mate": "Mix-MATE"}
+METHOD_COLOURS = {"scratch": "#7f7f7f", "fine-tune": "#1f77b4", "ind-mate": "#2ca02c", "cen-mate": "#d62728", "mix-mate": "#9467bd"}
+# Settings that legitimately differ between the seeds of one group.
+_PER_RUN = ("seed", "init_from", "eval_interval", "save_interval", "log_interval", "tensorboard", "torch_threads")
+
+
+class ReportError(MateError):
+    """Run folders that cannot be reported (none found, malformed, or inconsistent)."""
+
+
+@dataclass
+class Run:
+    """One run folder, read."""
+
+    path: Path
+    config: dict[str, Any]
+    phase: str
+    """`train` (a training-phase run) or `test` (fine-tuning or scratch on a testing task)."""
+    method: str
+    train_task: str | None
+    test_task: str | None
+    finished: bool
+    episodes: np.ndarray = field(repr=False)
+    """(E, 2): the step each training episode was logged at, and its return summed over agents."""
+    evals: dict[str, np.ndarray] = field(repr=False)
+    """mode -> (K, 2): evaluation step and mean return."""
+
+    @property
+    def seed(self) -> int:
+        return int(self.config["seed"])
+
+    @property
+    def total_steps(self) -> int:
+        return int(self.config["total_steps"])
+
+    @property
+    def profile(self) -> str:
+        return str(self.config.get("profile", "paper"))
+
+
+def _read_csv(path: Path, required: Sequence[str]) -> list[dict[str, str]]:
+    if not path.exists():
+        raise ReportError(f"{path} is missing; is {path.parent} a complete run folder?")
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        missing = [c for c in required if c not in (reader.fieldnames or [])]
+        if missing:
+            raise ReportError(f"{path} lacks the columns {', '.join(missing)} (has {', '.join(reader.fieldnames or [])})")
+        try:
+            return list(reader)
+        except csv.Error as err:
+            raise ReportError(f"{path} is not valid CSV: {err}") from None
+
+
+def _floats(rows: list[dict[str, str]], cols: Sequence[str], path: Path) -> np.ndarray:
+    try:
+        out = np.array([[float(r[c]) for c in cols] for r in rows], dtype=np.float64).reshape(-1, len(cols))
+    except (TypeError, ValueError) as err:
+        raise ReportError(f"{path} holds a value that is not a number ({err})") from None
+    return out
+
+
+def _method_of(config: dict[str, Any]) -> str:
+    algorithm = config.get("algorithm")
+    if algorithm in ("ind-mate", "cen-mate", "mix-mate"):
+        return str(algorithm)
+    if algorithm == "maa2c":
+        return "fine-tune" if config.get("init_from") else "scratch"
+    raise ReportError(f"unknown algorithm {algorithm!r} in a run's config.json")
+
+
+def read_run(path: str | Path) -> Run:
+    """Read one run folder."""
+    path = Path(path)
+    cfg_path = path / "config.json"
+    if not cfg_path.exists():
+        raise ReportError(f"{path} is not a run folder (no config.json)")
+    try:
+        config = json.loads(cfg_path.read_text())
+    except json.JSONDecodeError as err:
+        raise ReportError(f"{cfg_path} is not valid JSON ({err})") from None
+    for key in ("task", "algorithm", "seed", "total_steps"):
+        if key not in config:
+            raise ReportError(f"{cfg_path} has no {key!r}")
+    method = _method_of(config)
+    parts = path.resolve().parts
+    # the grid's layout: <root>/train/<train_task>/<method>/seed<k> or <root>/test/<train>--<test>/<method>/seed<k>
+    phase, train_task, test_task = None, None, None
+    if len(parts) >= 4 and parts[-4] in ("train", "test") and parts[-2] in METHODS:
+        if parts[-4] == "train":
+            phase, train_task = "train", parts[-3]
+            method = parts[-2]
+        elif "--" in parts[-3]:
+            phase = "test"
+            train_task, test_task = parts[-3].split("--", 1)
+            method = parts[-2]
+        task = test_task if phase == "test" else train_task
+        if phase is not None and task != config["task"]:
+            raise ReportError(f"{path}: the folder says task {task!r} but config.json says {config['task']!r}")
+    if phase is None:
+        if config.get("init_from"):
+            phase, test_task = "test", config["task"]
+            src = Path(config["init_from"])
+            src_cfg = src / "config.json" if src.is_dir() else src.parent / "config.json"
+            train_task = json.loads(src_cfg.read_text())["task"] if src_cfg.exists() else None
+        elif method == "scratch":
+            phase, test_task = "test", config["task"]
+        else:
+            phase, train_task = "train", config["task"]
+    eps_path = path / "episodes.csv"
+    rows = _read_csv(eps_path, ("step", "return"))
+    episodes = _floats(rows, ("step", "return"), eps_path)
+    evals: dict[str, np.ndarray] = {}
+    eval_path = path / "eval.csv"
+    if eval_path.exists():
+        erows = _read_csv(eval_path, ("step", "mode", "mean_return"))
+        for mode in ("greedy", "stochastic"):
+            sel = [r for r in erows if r["mode"] == mode]
+            evals[mode] = _floats(sel, ("step", "mean_return"), eval_path)
+    finished = (path / "summary.json").exists()
+    return Run(path, config, phase, method, train_task, test_task, finished, episodes, evals)
+
+
+def find_runs(paths: Iterable[str | Path]) -> list[Run]:
+    """Every run folder at or below `paths` (a folder with config.json is a run)."""
+    runs: list[Run] = []
+    seen: set[Path] = set()
+    for p in paths:
+        p = Path(p)
+        if not p.exists():
+            raise ReportError(f"{p} does not exist")
+        found = [p] if (p / "config.json").exists() else sorted(c.parent for c in p.rglob("config.json"))
+        if not found:
+            raise ReportError(f"no run folders (with config.json) found under {p}")
+        for d in found:
+            key = d.resolve()
+            if key not in seen:
+                seen.add(key)
+                runs.append(read_run(d))
+    if not runs:
+        raise ReportError("no run folders given")
+    return runs
+
+
+# ---------------------------------------------------------------------------------------------
+# groups and their statistics
+
+
+@dataclass
+class Group:
+    """The seeds of one (profile, phase, training task, testing task, method)."""
+
+    profile: str
+    phase: str
+    train_task: str | None
+    test_task: str | None
+    method: str
+    runs: list[Run]
+    unfinished: list[Run]
+
+    @property
+    def task(self) -> str:
+        return str(self.test_task if self.phase == "test" else self.train_task)
+
+    @property
+    def total_steps(self) -> int:
+        return self.runs[0].total_steps if self.runs else self.unfinished[0].total_steps
+
+    @property
+    def partial(self) -> bool:
+        return bool(self.unfinished)
+
+
+def _check_consistent(group: Group) -> None:
+    members = group.runs + group.unfinished
+    ref = members[0]
+    for run in members[1:]:
+        diffs = [k for k in sorted(set(ref.config) | set(run.config)) if k not in _PER_RUN and ref.config.get(k) != run.config.get(k)]
+        if diffs:
+            detail = ", ".join(f"{k} ({ref.config.get(k)!r} in {ref.path}, {run.config.get(k)!r} in {run.path})" for k in diffs[:4])
+            raise ReportError(
+                f"runs of {group.method} on {group.task} ({group.phase}, profile {group.profile}) differ in {detail}; "
+                "report runs of one setting together, or pass them to separate reports"
+            )
+    by_seed: dict[int, Path] = {}
+    for run in members:
+        if run.seed in by_seed:
+            raise ReportError(f"two runs of {group.method} on {group.task} with seed {run.seed}: {by_seed[run.seed]} and {run.path}")
+        by_seed[run.seed] = run.path
+
+
+def group_runs(runs: Sequence[Run], strict: bool = False) -> list[Group]:
+    buckets: dict[tuple[str, str, str | None, str | None, str], list[Run]] = defaultdict(list)
+    for r in runs:
+        buckets[(r.profile, r.phase, r.train_task, r.test_task, r.method)].append(r)
+    groups = []
+    for key, members in sorted(buckets.items(), key=lambda kv: tuple(str(x) for x in kv[0])):
+        done = sorted((r for r in members if r.finished), key=lambda r: r.seed)
+        open_ = sorted((r for r in members if not r.finished), key=lambda r: r.seed)
+        profile, phase, train_task, test_task, method = key
+        g = Group(profile, phase, train_task, test_task, method, runs=done, unfinished=open_)
+        _check_consistent(g)
+        if strict and open_:
+            raise ReportError(f"unfinished runs (no summary.json): {', '.join(str(r.path) for r in open_)}; finish them or drop --strict")
+        groups.append(g)
+    # scratch runs have no training task: attach them to every row with their testing task
+    out = []
+    trains_for: dict[tuple[str, str], set[str]] = defaultdict(set)
+    for g in groups:
+        if g.phase == "test" and g.train_task is not None and g.test_task is not None:
+            trains_for[(g.profile, g.test_task)].add(g.train_task)
+    for g in groups:
+        if g.phase == "test" and g.train_task is None and g.test_task is not None:
+            targets: list[str | None] = [*sorted(trains_for.get((g.profile, g.test_task), set()))] or [None]
+            for t in targets:
+                out.append(Group(g.profile, g.phase, t, g.test_task, g.method, g.runs, g.unfinished))
+        else:
+            out.append(g)
+    return out
+
+
+@dataclass
+class Curve:
+    x: np.ndarray
+    per_seed: np.ndarray
+    """(points, seeds)."""
+    iqm: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+
+
+def run_curve(run: Run, source: str, bins: int) -> tuple[np.ndarray, np.ndarray]:
+    if source == "train":
+        if len(run.episodes) == 0:
+            raise ReportError(f"{run.path}/episodes.csv holds no episodes")
+        return bin_curve(run.episodes[:, 0], run.episodes[:, 1], run.total_steps, bins)
+    mode = source.removeprefix("eval-")
+    data = run.evals.get(mode)
+    if data is None or len(data) == 0:
+        raise ReportError(f"{run.path} has no {mode} evaluations in eval.csv; train with --eval-interval, or use --source train")
+    return data[:, 0], data[:, 1]
+
+
+def group_curve(group: Group, source: str, bins: int, n_resamples: int, seed: int = 0) -> Curve:
+    curves = [run_curve(r, source, bins) for r in group.runs]
+    if source == "train":
+        x = np.mean([c[0] for c in curves], axis=0)
+        ys = np.stack([c[1] for c in curves], axis=1)
+    else:  # evaluations at common steps only
+        common = sorted(set.intersection(*(set(c[0].tolist()) for c in curves)))
+        if not common:
+            raise ReportError(f"the runs of {group.method} on {group.task} share no evaluation step")
+        x = np.array(common, dtype=np.float64)
+        ys = np.stack([np.array([dict(zip(c[0].tolist(), c[1].tolist(), strict=True))[s] for s in common]) for c in curves], axis=1)
+    ok = ~np.isnan(ys).any(axis=1)
+    mid = np.full(len(x), np.nan)
+    low, high = mid.copy(), mid.copy()
+    if ok.any():
+        mid[ok] = iqm(ys[ok], axis=1)
+        lo, hi = stratified_bootstrap_ci([ys[ok]], n_resamples=n_resamples, seed=seed)
+        low[ok], high[ok] = lo, hi
+    return Curve(x, ys, mid, low, high)
+
+
+@dataclass
+class Cell:
+    """A Table-1 cell: one testing task × method."""
+
+    group: Group
+    finals: np.ndarray
+    iqm: float
+    std: float
+    bold: bool = False
+
+
+def final_returns(group: Group, source: str, bins: int) -> np.ndarray:
+    return np.array([run_curve(r, source, bins)[1][-1] for r in group.runs], dtype=np.float64)
+
+
+def table_cells(groups: Sequence[Group], source: str, bins: int) -> dict[tuple[str, str | None, str], dict[str, Cell]]:
+    """(profile, train task, test task) -> method -> cell, with the bold marks of Table 1."""
+    table: dict[tuple[str, str | None, str], dict[str, Cell]] = defaultdict(dict)
+    for g in groups:
+        if g.phase != "test" or g.test_task is None or not g.runs:
+            continue
+        finals = final_returns(g, source, bins)
+        table[(g.profile, g.train_task, g.test_task)][g.method] = Cell(g, finals, float(iqm(finals)), seed_std(finals))
+    for cells in table.values():
+        valid = [c for c in cells.values() if not math.isnan(c.iqm)]
+        if not valid:
+            continue
+        best = max(valid, key=lambda c: c.iqm)
+        for c in valid:
+            c.bold = c.iqm >= best.iqm - best.std
+    return dict(table)
+
+
+# ---------------------------------------------------------------------------------------------
+# output
+
+
+def _row_order(key: tuple[str, str | None, str]) -> tuple[int, str]:
+    names: list[tuple[str | None, str]] = [(r.train_task, r.test_task) for r in TABLE1_ROWS]
+    try:
+        return names.index((key[1], key[2])), ""
+    except ValueError:
+        return len(names), f"{key[1]}/{key[2]}"
+
+
+def markdown_table(table: dict[tuple[str, str | None, str], dict[str, Cell]], profile: str, methods: Sequence[str]) -> str:
+    lines = [
+        "| training task (N_train) | testing task (N_test) | " + " | ".join(METHOD_LABELS.get(m, m) for m in methods) + " |",
+        "| --- | --- | " + " | ".join("---:" for _ in methods) + " |",
+    ]
+    notes = []
+    for key in sorted((k for k in table if k[0] == profile), key=_row_order):
+        cells = table[key]
+        any_cell = next(iter(cells.values()))
+        n_train = ""
+        for c in cells.values():
+            if c.group.method != "scratch" and c.group.runs:
+                src = c.group.runs[0].config.get("init_from")
+                if src and (Path(src) / "config.json").exists():
+                    n_train = f" ({format_steps(int(json.loads((Path(src) / 'config.json').read_text())['total_steps']))})"
+                    break
+        row = [f"{key[1] or '–'}{n_train}", f"{key[2]} ({format_steps(any_cell.group.total_steps)})"]
+        for m in methods:
+            cell = cells.get(m)
+            if cell is None:
+                row.append("–")
+                continue
+            c = cell
+            text = f"{c.iqm:.2f} ± {c.std:.2f}"
+            if c.bold:
+                text = f"**{text}**"
+            if c.group.partial:
+                text += f" ({len(c.group.runs)}/{len(c.group.runs) + len(c.group.unfinished)} seeds)"
+                notes.append(f"{METHOD_LABELS.get(m, m)} on {key[2]}: {len(c.group.unfinished)} unfinished run(s) left out")
+            row.append(text)
+        lines.append("| " + " | ".join(row) + " |")
+    if notes:
+        lines += ["", "**Partial report**: " + "; ".join(notes) + "."]
+    return "\n".join(lines)
+
+
+def read_paper_table(path: str | Path) -> dict[tuple[str, str], dict[str, tuple[float, float]]]:
+    """A published table (CSV: train_task, test_task, method, iqm, std; `#` comments), e.g.
+    docs/results/paper-table1.csv."""
+    path = Path(path)
+    if not path.exists():
+        raise ReportError(f"comparison table {path} does not exist")
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(line for line in f if not line.startswith("#"))]
+    out: dict[tuple[str, str], dict[str, tuple[float, float]]] = defaultdict(dict)
+    for i, r in enumerate(rows):
+        try:
+            out[(r["train_task"], r["test_task"])][r["method"]] = (float(r["iqm"]), float(r["std"]))
+        except (KeyError, TypeError, ValueError) as err:
+            raise ReportError(f"{path} row {i + 1}: expected columns train_task,test_task,method,iqm,std ({err})") from None
+    return dict(out)
+
+
+def _bold_set(values: dict[str, tuple[float, float]]) -> set[str]:
+    if not values:
+        return set()
+    best = max(values, key=lambda m: values[m][0])
+    return {m for m, (v, _) in values.items() if v >= values[best][0] - values[best][1]}
+
+
+def comparison_table(
+    table: dict[tuple[str, str | None, str], dict[str, Cell]],
+    paper: dict[tuple[str, str], dict[str, tuple[float, float]]],
+    profile: str,
+    methods: Sequence[str],
+) -> str:
+    """Ours beside the published IQMs, the best method of each, and whether they agree (our best
+    method is among the paper's bold ones)."""
+    lines = [
+        "| testing task | "
+        + " | ".join(f"{METHOD_LABELS.get(m, m)} ours / paper" for m in methods)
+        + " | best ours | bold in paper | agree |",
+        "| --- | " + " | ".join("---:" for _ in methods) + " | --- | --- | --- |",
+    ]
+    agree_count, rows = 0, 0
+    for key in sorted((k for k in table if k[0] == profile), key=_row_order):
+        cells = table[key]
+        pub = paper.get((str(key[1]), key[2]), {})
+        row = [key[2]]
+        for m in methods:
+            c, ref = cells.get(m), pub.get(m)
+            row.append(f"{c.iqm:.2f} / {ref[0]:.2f}" if c and ref else (f"{c.iqm:.2f} / –" if c else "–"))
+        ours = {m: (c.iqm, c.std) for m, c in cells.items() if not math.isnan(c.iqm)}
+        best = max(ours, key=lambda m: ours[m][0]) if ours else None
+        bold = _bold_set({m: v for m, v in pub.items() if m in cells})
+        ok = best in bold if best and bold else None
+        if ok is not None:
+            rows += 1
+            agree_count += bool(ok)
+        row += [
+            METHOD_LABELS.get(best, "–") if best else "–",
+            ", ".join(METHOD_LABELS.get(m, m) for m in methods if m in bold) or "–",
+            {True: "yes", False: "no", None: "–"}[ok],
+        ]
+        lines.append("| " + " | ".join(row) + " |")
+    lines += ["", f"Our best method is bold in the paper in {agree_count} of {rows} rows."]
+    return "\n".join(lines)
+
+
+def plot_curves(panels: list[tuple[str, dict[str, Curve]]], path: Path, ylabel: str, ncols: int = 3) -> list[Path]:
+    """One subplot per panel (title, method -> curve); returns the PNG and PDF paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(panels)
+    ncols = max(1, min(ncols, n))
+    nrows = math.ceil(n / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.2 * ncols, 3.2 * nrows), squeeze=False)
+    for ax, (title, curves) in zip(list(axes.flat)[: len(panels)], panels, strict=True):
+        for method, c in curves.items():
+            colour = METHOD_COLOURS.get(method)
+            ax.plot(c.x, c.iqm, label=METHOD_LABELS.get(method, method), color=colour, lw=1.5)
+            ax.fill_between(c.x, c.low, c.high, color=colour, alpha=0.2, lw=0)
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    per_row = max(1, min(len(labels), 2 * ncols + 1))
+    legend_rows = math.ceil(len(labels) / per_row) if labels else 0
+    fig.legend(handles, labels, loc="lower center", ncol=per_row, frameon=False, fontsize=8)
+    fig.tight_layout(rect=(0, 0.07 * legend_rows / nrows, 1, 1))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out = [path.with_suffix(".png"), path.with_suffix(".pdf")]
+    for p in out:
+        fig.savefig(p, dpi=130)
+    plt.close(fig)
+    return out
+
+
+def write_report(
+    paths: Sequence[str | Path],
+    out_dir: str | Path,
+    *,
+    source: str = "train",
+    bins: int = 100,
+    n_resamples: int = 20_000,
+    strict: bool = False,
+    title: str = "MATE report",
+    compare: str | Path | None = None,
+) -> Path:
+    """Read runs, write `report.md`, `results.json`, `curves.csv` and the figures into `out_dir`."""
+    if source not in SOURCES:
+        raise ReportError(f"unknown source {source!r}; valid sources: {', '.join(SOURCES)}")
+    if bins < 1:
+        raise ReportError("--bins must be at least 1")
+    if not paths:
+        raise ReportError("no run folders given; pass run folders or a grid output folder")
+    paper = read_paper_table(compare) if compare is not None else None
+    runs = find_runs(paths)
+    groups = group_runs(runs, strict=strict)
+    reportable = [g for g in groups if g.runs]
+    if not reportable:
+        raise ReportError(f"none of the {len(runs)} runs has finished (no summary.json); nothing to report")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    table = table_cells(reportable, source, bins)
+    profiles = sorted({g.profile for g in reportable})
+    methods = [m for m in METHODS if any(g.method == m for g in reportable)]
+    ylabel = "return (sum over agents)"
+    lines = [f"# {title}", ""]
+    lines.append(
+        f"{len(runs)} runs ({sum(r.finished for r in runs)} finished). Returns are {'training episodes (stochastic behaviour policy)' if source == 'train' else source.replace('-', ' ') + ' evaluations'}; "
+        f"the final return of a seed is {'its last of ' + str(bins) + ' windows' if source == 'train' else 'its last evaluation'}. "
+        "Cells: IQM ± standard deviation across seeds; bold: the highest IQM and every IQM within one standard deviation of it. "
+        f"Curves: IQM across seeds with stratified-bootstrap 95 % CIs ({n_resamples:,} resamples)."
+    )
+    results: dict[str, Any] = {"source": source, "bins": bins, "groups": []}
+    curve_rows: list[list[Any]] = []
+    for profile in profiles:
+        lines += ["", f"## Fine-tuning (profile `{profile}`)", ""]
+        if any(k[0] == profile for k in table):
+            lines.append(markdown_table(table, profile, methods))
+            if paper is not None:
+                lines += [
+                    "",
+                    f"### Against the published Table 1 ({Path(str(compare)).name})",
+                    "",
+                    comparison_table(table, paper, profile, methods),
+                ]
+        else:
+            lines.append("(no finished testing-phase runs)")
+        for phase in ("test", "train"):
+            panels: list[tuple[str, dict[str, Curve]]] = []
+            keys = sorted(
+                {(g.train_task, g.test_task) for g in reportable if g.profile == profile and g.phase == phase},
+                key=lambda k: _row_order(("", k[0], k[1] or "")),
+            )
+            for tt, te in keys:
+                curves: dict[str, Curve] = {}
+                for g in reportable:
+                    if (g.profile, g.phase, g.train_task, g.test_task) == (profile, phase, tt, te):
+                        c = group_curve(g, source, bins, n_resamples)
+                        curves[g.method] = c
+                        results["groups"].append(
+                            {
+                                "profile": profile,
+                                "phase": phase,
+                                "train_task": tt,
+                                "test_task": te,
+                                "method": g.method,
+                                "seeds": [r.seed for r in g.runs],
+                                "unfinished": [str(r.path) for r in g.unfinished],
+                                "total_steps": g.total_steps,
+                                "final_returns": final_returns(g, source, bins).tolist(),
+                            }
+                        )
+                        for i in range(len(c.x)):
+                            curve_rows.append(
+                                [profile, phase, tt, te, g.method, float(c.x[i]), float(c.iqm[i]), float(c.low[i]), float(c.high[i])]
+                            )
+                curves = {m: curves[m] for m in METHODS if m in curves}
+                panel_title = f"{tt} → {te}" if phase == "test" and tt else str(te if phase == "test" else tt)
+                panels.append((panel_title, curves))
+            if panels:
+                name = f"{'finetune' if phase == 'test' else 'train'}-{profile}"
+                plot_curves(panels, out / name, ylabel)
+                what = "Fine-tuning" if phase == "test" else "Training"
+                lines += ["", f"### {what} curves", "", f"![{what} curves, profile {profile}]({name}.png) ([PDF]({name}.pdf))"]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    with open(out / "curves.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["profile", "phase", "train_task", "test_task", "method", "step", "iqm", "ci_low", "ci_high"])
+        w.writerows(curve_rows)
+    return out / "report.md"

@@ -1,0 +1,49 @@
+"""`mate report`: Table 1 and learning curves (IQM, bootstrap CIs) from run folders."""
+
+from __future__ import annotations
+
+import argparse
+
+from mate.report import SOURCES
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from mate.report import write_report
+
+    path = write_report(
+        args.runs,
+        args.out,
+        source=args.source,
+        bins=args.bins,
+        n_resamples=args.bootstrap_samples,
+        strict=args.strict,
+        title=args.title,
+        compare=args.compare,
+    )
+    print(path.read_text())
+    print(f"wrote {path} and its figures, results.json and curves.csv in {path.parent}")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    r = subparsers.add_parser(
+        "report",
+        help="Table 1 (IQM ± std across seeds, best in bold) and learning curves with bootstrap CIs from run folders",
+        description="Report runs: pass run folders or roots holding them (e.g. a `mate grid` --out folder).",
+    )
+    r.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders, or folders to search for runs")
+    r.add_argument("--out", default="out/report", help="output folder (default out/report)")
+    r.add_argument(
+        "--source",
+        choices=SOURCES,
+        default="train",
+        help="returns to report: training episodes as the paper (default), or the greedy / stochastic evaluations",
+    )
+    r.add_argument("--bins", type=int, default=100, help="windows per learning curve; the final return is the last (default 100)")
+    r.add_argument("--bootstrap-samples", type=int, default=20_000, help="bootstrap resamples per CI (default 20000; the paper 100000)")
+    r.add_argument("--strict", action="store_true", help="fail on unfinished runs instead of a report marked partial")
+    r.add_argument(
+        "--compare", metavar="CSV", default=None, help="a published table to set beside ours (e.g. docs/results/paper-table1.csv)"
+    )
+    r.add_argument("--title", default="MATE report", help="title of report.md")
+    r.set_defaults(func=cmd_report)

@@ -1,0 +1,167 @@
+"""`mate grid`: the phase graph, the scheduler, skip and resume, and both backends on tiny budgets."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+from mate import grid
+from mate.cli import main
+from mate.config import TrainingError
+from mate.experiments import Phase
+from mate.maa2c import train
+
+ROW = "lbf-8x8-2p-2f/lbf-10x10-2p-2f-coop"
+TINY = (("eval_episodes", 2), ("log_interval", 10**9), ("tensorboard", False))
+
+
+def _spec(out: Path, methods=("scratch", "fine-tune", "mix-mate"), seeds=(0,), steps=600, **kw) -> grid.GridSpec:
+    return grid.GridSpec(rows=(ROW,), methods=methods, seeds=seeds, out=str(out), train_steps=steps, test_steps=steps, overrides=TINY, **kw)
+
+
+def _logs(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): p.read_text() for p in sorted(root.rglob("episodes.csv"))}
+
+
+def test_select_rows_blocks_and_errors():
+    assert len(grid.select_rows(["bpush"])) == 4 and len(grid.select_rows(["lbf"])) == 6
+    assert len(grid.select_rows(["all"])) == 18
+    assert grid.select_rows(["lbf-15x15-4p-6f", "lbf"])[0] == "lbf-8x8-4p-4f/lbf-15x15-4p-6f"
+    with pytest.raises(TrainingError, match="valid rows"):
+        grid.select_rows(["nope"])
+    with pytest.raises(TrainingError, match="no rows"):
+        grid.GridSpec(rows=())
+    with pytest.raises(TrainingError, match="unknown method"):
+        grid.GridSpec(rows=(ROW,), methods=("maml",))
+
+
+def test_phases_share_training_runs():
+    spec = grid.GridSpec(rows=tuple(grid.select_rows(["bpush"])), seeds=(0, 1), out="/tmp/x")
+    phases = spec.phases()
+    trains = [p for p in phases if p.kind == "train"]
+    tests = [p for p in phases if p.kind == "test"]
+    assert len(trains) == 4 * 2 and len(tests) == 4 * 5 * 2  # one training run per method and seed
+    order = {p.run_dir: i for i, p in enumerate(phases)}
+    assert len(order) == len(phases)
+    for p in tests:
+        dep = p.depends_on
+        assert (dep is None) == (p.method == "scratch")
+        if dep is not None:  # the training run shared by the rows (same folder), scheduled earlier
+            assert dep.run_dir in order and order[dep.run_dir] < order[p.run_dir]
+    assert [p.seed for p in phases] == sorted(p.seed for p in phases)  # seed-major
+
+
+def test_scheduler_respects_dependencies_capacity_and_failures(tmp_path):
+    spec = _spec(tmp_path, methods=("scratch", "fine-tune", "ind-mate", "cen-mate"), seeds=(0, 1))
+    phases = spec.phases()
+    failing = {p.run_dir for p in phases if p.kind == "train" and p.method == "ind-mate" and p.seed == 1}
+    started: list[Phase] = []
+    finished: set[Path] = set()
+    in_flight: list[Phase] = []
+    peak = 0
+
+    def submit(p: Phase) -> Phase:
+        nonlocal peak
+        dep = p.depends_on
+        assert dep is None or dep.run_dir in finished, f"{p.label} started before {dep.label}"
+        started.append(p)
+        in_flight.append(p)
+        peak = max(peak, len(in_flight))
+        return p
+
+    def wait_any(handles):
+        first = handles[0]
+        in_flight.remove(first)
+        finished.add(first.run_dir)
+        return [first], handles[1:]
+
+    def result_of(p: Phase) -> grid.Outcome:
+        return grid.Outcome(p.label, "failed" if p.run_dir in failing else "done", error="boom" if p.run_dir in failing else "")
+
+    report = grid.schedule(phases, submit, wait_any, result_of, capacity=3)
+    assert peak == 3
+    assert report.count("failed") == 1 and report.count("blocked") == 1  # the ind-mate test phase of seed 1
+    blocked = next(o for o in report.outcomes if o.status == "blocked")
+    assert "test/" in blocked.label and "ind-mate/seed1" in blocked.label
+    assert report.count("done") == len(phases) - 2 and not report.ok
+
+
+def test_local_grid_runs_skips_and_resumes(tmp_path):
+    spec = _spec(tmp_path / "a")
+    phases = spec.phases()
+    grid.record_spec(spec)
+    # interrupt the mix-mate training phase part-way: the grid must resume it, not restart it
+    mix_train = next(p for p in phases if p.kind == "train" and p.method == "mix-mate")
+    with pytest.raises(KeyboardInterrupt):
+        cfg = mix_train.config()
+        cfg.save_interval = 200
+        train(cfg, mix_train.run_dir, _interrupt_at_step=400)
+    assert (mix_train.run_dir / "checkpoint.pt").exists() and not mix_train.is_finished()
+    assert dict(grid.status_table(phases))[mix_train.label] == "interrupted"
+    report = grid.run_local(phases, workers=2)
+    assert report.ok and report.count("done") == len(phases), report.outcomes
+    assert all(p.is_finished() for p in phases)
+    again = grid.run_local(phases, workers=1)
+    assert again.count("skipped") == len(phases)
+    # the same grid uninterrupted, in one process, gives the same episodes for every run
+    ref = _spec(tmp_path / "b")
+    assert grid.run_local(ref.phases(), workers=1).ok
+    a, b = _logs(tmp_path / "a"), _logs(tmp_path / "b")
+    assert a.keys() == b.keys() and len(a) == len(phases)
+    assert a == b
+
+
+def test_grid_settings_must_match(tmp_path):
+    spec = _spec(tmp_path, methods=("scratch",))
+    grid.record_spec(spec)
+    grid.record_spec(_spec(tmp_path, methods=("fine-tune",), seeds=(3,)))  # more rows/methods/seeds: fine
+    recorded = json.loads((tmp_path / "grid.json").read_text())
+    assert recorded["methods"] == ["scratch", "fine-tune"] and recorded["seeds"] == [0, 3]
+    with pytest.raises(TrainingError, match="test_steps: 600 there, 900 asked"):
+        grid.record_spec(grid.GridSpec(rows=(ROW,), out=str(tmp_path), train_steps=600, test_steps=900, overrides=TINY))
+
+
+def test_finished_run_with_other_settings_is_not_reused(tmp_path):
+    spec = _spec(tmp_path, methods=("scratch",))
+    (p,) = spec.phases()
+    assert grid.execute(p).status == "done"
+    other = Phase("test", ROW, "scratch", 0, str(tmp_path), 600, 600, "paper", (), (*TINY, ("lr", 0.1)))
+    o = grid.execute(other)
+    assert o.status == "failed" and "other settings" in o.error and "lr" in o.error
+    longer = Phase("test", ROW, "scratch", 0, str(tmp_path), 600, 1200, "paper", (), TINY)
+    assert "finished at 600, asked for 1200" in grid.execute(longer).error
+
+
+def test_ray_address_errors_are_fast_and_clear():
+    start = time.perf_counter()
+    with pytest.raises(TrainingError, match="unreachable"):
+        grid.check_ray_address("127.0.0.1:1", timeout_s=2)
+    with pytest.raises(TrainingError, match="HOST:PORT"):
+        grid.check_ray_address("nonsense")
+    with pytest.raises(TrainingError, match="valid port"):
+        grid.check_ray_address("10.0.0.1:abc")
+    assert time.perf_counter() - start < 10
+    grid.check_ray_address("auto")
+
+
+def test_cli_grid_dry_run_and_bad_ray(tmp_path, capsys):
+    out = tmp_path / "g"
+    assert main(["grid", "--rows", "bpush-large-2ag", "--seeds", "2", "--out", str(out), "--dry-run"]) == 0
+    text = capsys.readouterr().out
+    assert "1 rows x 5 methods x 2 seeds = 18 phases, 18 to run" in text and "to run       train/bpush-small-2ag/mix-mate/seed1" in text
+    assert not out.exists()
+    assert main(["grid", "--rows", "bpush-large-2ag", "--out", str(out), "--ray", "127.0.0.1:1"]) == 2
+    assert "unreachable" in capsys.readouterr().err and not out.exists()
+
+
+def test_ray_backend_on_a_tiny_grid(tmp_path):
+    pytest.importorskip("ray")
+    spec = _spec(tmp_path / "ray", methods=("scratch", "fine-tune"))
+    report = grid.run_ray(spec.phases(), "local", cpus_per_run=1, num_cpus=2)
+    assert report.ok and report.count("done") == 3, report.outcomes
+    ref = _spec(tmp_path / "local", methods=("scratch", "fine-tune"))
+    assert grid.run_local(ref.phases(), workers=1).ok
+    assert _logs(tmp_path / "ray") == _logs(tmp_path / "local")
