@@ -149,44 +149,22 @@ class Phase:
     def config(self) -> TrainConfig:
         """The run's config; a fine-tuning phase reads its source run, which must be finished."""
         row = self.table_row
-        algorithm = method_algorithm(self.method)
-        common: dict[str, Any] = dict(self.overrides)  # explicit settings win over the row's lr and entropy
-        prof = dict(self.profile_overrides)
-        if self.kind == "train":
-            spec = row.train[self.method]
-            steps = self.train_steps if self.train_steps is not None else spec.steps
-            return make_config(
-                row.train_task,
-                algorithm,
-                profile=self.profile,
-                profile_overrides=prof,
-                total_steps=steps,
-                seed=self.seed,
-                **{"lr": spec.lr, "entropy_coef": spec.entropy_coef, **common},
-            )
-        spec = row.test[self.method]
-        steps = self.test_steps if self.test_steps is not None else spec.steps
-        if self.method == "scratch":
-            return make_config(
-                row.test_task,
-                algorithm,
-                profile=self.profile,
-                profile_overrides=prof,
-                total_steps=steps,
-                seed=self.seed,
-                **{"lr": spec.lr, "entropy_coef": spec.entropy_coef, **common},
-            )
-        source = self.depends_on
-        assert source is not None
-        return fine_tune_config(
-            source.run_dir,
-            row.test_task,
-            total_steps=steps,
+        training = self.kind == "train"
+        spec = (row.train if training else row.test)[self.method]
+        budget = self.train_steps if training else self.test_steps
+        task = row.train_task if training else row.test_task
+        # explicit settings win over the row's learning rate and entropy coefficient
+        settings: dict[str, Any] = {"lr": spec.lr, "entropy_coef": spec.entropy_coef, **dict(self.overrides)}
+        common: dict[str, Any] = dict(
+            total_steps=budget if budget is not None else spec.steps,
             seed=self.seed,
             profile=self.profile,
-            profile_overrides=prof,
-            **{"lr": spec.lr, "entropy_coef": spec.entropy_coef, **common},
+            profile_overrides=dict(self.profile_overrides),
         )
+        source = self.depends_on
+        if source is None:  # a training phase, or scratch
+            return make_config(task, method_algorithm(self.method), **common, **settings)
+        return fine_tune_config(source.run_dir, task, **common, **settings)
 
     def is_finished(self) -> bool:
         return (self.run_dir / "summary.json").exists()
