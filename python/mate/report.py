@@ -147,17 +147,22 @@ def read_run(path: str | Path) -> Run:
             phase, test_task = "test", config["task"]
         else:
             phase, train_task = "train", config["task"]
-    eps_path = path / "episodes.csv"
-    rows = _read_csv(eps_path, ("step", "return"))
-    episodes = _floats(rows, ("step", "return"), eps_path)
-    evals: dict[str, np.ndarray] = {}
-    eval_path = path / "eval.csv"
-    if eval_path.exists():
-        erows = _read_csv(eval_path, ("step", "mode", "mean_return"))
-        for mode in ("greedy", "stochastic"):
-            sel = [r for r in erows if r["mode"] == mode]
-            evals[mode] = _floats(sel, ("step", "mean_return"), eval_path)
     finished = (path / "summary.json").exists()
+    eps_path = path / "episodes.csv"
+    evals: dict[str, np.ndarray] = {}
+    try:
+        rows = _read_csv(eps_path, ("step", "return"))
+        episodes = _floats(rows, ("step", "return"), eps_path)
+        eval_path = path / "eval.csv"
+        if eval_path.exists():
+            erows = _read_csv(eval_path, ("step", "mode", "mean_return"))
+            for mode in ("greedy", "stochastic"):
+                sel = [r for r in erows if r["mode"] == mode]
+                evals[mode] = _floats(sel, ("step", "mean_return"), eval_path)
+    except ReportError:
+        if finished:
+            raise
+        episodes = np.zeros((0, 2))  # a run still starting: its logs may not be written yet
     return Run(path, config, phase, method, train_task, test_task, finished, episodes, evals)
 
 
@@ -347,7 +352,15 @@ def _row_order(key: tuple[str, str | None, str]) -> tuple[int, str]:
         return len(names), f"{key[1]}/{key[2]}"
 
 
-def markdown_table(table: dict[tuple[str, str | None, str], dict[str, Cell]], profile: str, methods: Sequence[str]) -> str:
+def markdown_table(
+    table: dict[tuple[str, str | None, str], dict[str, Cell]],
+    profile: str,
+    methods: Sequence[str],
+    unstarted: dict[tuple[str, str | None, str, str], int] | None = None,
+) -> str:
+    """The Table-1 block of one profile; `unstarted` counts the runs of groups none of whose runs
+    has finished, so those cells are marked rather than silently empty."""
+    unstarted = unstarted or {}
     lines = [
         "| training task (N_train) | testing task (N_test) | " + " | ".join(METHOD_LABELS.get(m, m) for m in methods) + " |",
         "| --- | --- | " + " | ".join("---:" for _ in methods) + " |",
@@ -367,7 +380,10 @@ def markdown_table(table: dict[tuple[str, str | None, str], dict[str, Cell]], pr
         for m in methods:
             cell = cells.get(m)
             if cell is None:
-                row.append("–")
+                waiting = unstarted.get((key[0], key[1], key[2], m), 0)
+                row.append(f"unfinished (0/{waiting} seeds)" if waiting else "–")
+                if waiting:
+                    notes.append(f"{METHOD_LABELS.get(m, m)} on {key[2]}: no finished run yet")
                 continue
             c = cell
             text = f"{c.iqm:.2f} ± {c.std:.2f}"
@@ -523,7 +539,10 @@ def write_report(
     for profile in profiles:
         lines += ["", f"## Fine-tuning (profile `{profile}`)", ""]
         if any(k[0] == profile for k in table):
-            lines.append(markdown_table(table, profile, methods))
+            unstarted = {
+                (g.profile, g.train_task, str(g.test_task), g.method): len(g.unfinished) for g in groups if g.phase == "test" and not g.runs
+            }
+            lines.append(markdown_table(table, profile, methods, unstarted))
             if paper is not None:
                 lines += [
                     "",

@@ -88,6 +88,16 @@ def test_partial_runs_are_marked_and_strict_fails(tmp_path):
     assert "(2/3 seeds)" in md and "**Partial report**" in md and "Cen-MATE on lbf-15x15-2p-4f: 1 unfinished" in md
     with pytest.raises(ReportError, match="unfinished runs"):
         write_report([root], tmp_path / "rep2", strict=True)
+    # a group none of whose runs has finished (one of them just started, its log still empty)
+    for seed in range(3):
+        run = root / f"test/lbf-8x8-2p-2f--lbf-10x10-2p-2f-coop/ind-mate/seed{seed}"
+        (run / "summary.json").unlink()
+    (root / "test/lbf-8x8-2p-2f--lbf-10x10-2p-2f-coop/ind-mate/seed2/episodes.csv").write_text("")
+    md = write_report([root], tmp_path / "rep3", n_resamples=200).read_text()
+    assert "unfinished (0/3 seeds)" in md and "Ind-MATE on lbf-10x10-2p-2f-coop: no finished run yet" in md
+    (root / "test/lbf-8x8-2p-2f--lbf-10x10-2p-2f-coop/ind-mate/seed2/summary.json").write_text("{}")
+    with pytest.raises(ReportError, match="lacks the columns"):  # a finished run must have its logs
+        write_report([root], tmp_path / "rep4")
 
 
 def test_inconsistent_runs_are_refused(tmp_path):
