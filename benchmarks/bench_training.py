@@ -14,6 +14,11 @@ is busy). `--repeats K` keeps the fastest of K runs of each configuration, the u
 through noise from other processes. Torch runs on one thread (`torch.set_num_threads(1)`), the
 training default.
 
+`--baseline DIR` also times the package found in DIR (e.g. an older `python/` tree: `git
+worktree add /tmp/old HEAD~3`, then `--baseline /tmp/old/python`), alternating baseline and
+current runs configuration by configuration, each in a fresh process with its own warm-up, and
+prints the speed-up beside each row: on a shared machine only ratios measured this way compare.
+
 This is a benchmark that prints figures, not a test; `--json PATH` also writes them as JSON.
 """
 
@@ -21,7 +26,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
@@ -54,14 +61,66 @@ def run_once(task: str, algorithm: str, steps: int, num_envs: int, root: Path, s
     return {"wall_s": time.perf_counter() - wall0, "cpu_s": time.process_time() - cpu0, "steps": result.global_step}
 
 
-def bench(tasks: list[str], algorithms: list[str], steps: int, num_envs: int, repeats: int, root: Path, seed: int) -> list[dict[str, Any]]:
+_CHILD = """
+import json, sys, tempfile, time, torch
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+sys.path.insert(0, sys.argv[2])
+import bench_training as b
+torch.set_num_threads(1)
+root = Path(tempfile.mkdtemp(prefix="mate-bench-"))
+b.run_once(sys.argv[3], "mix-mate", 1000, b.PAPER_ENVS, root, int(sys.argv[7]))  # warm-up
+print(json.dumps(b.run_once(sys.argv[3], sys.argv[4], int(sys.argv[5]), int(sys.argv[6]), root, int(sys.argv[7]))))
+"""
+
+
+def run_in_process(package_dir: str, task: str, algorithm: str, steps: int, num_envs: int, seed: int) -> dict[str, float]:
+    """`run_once` in a fresh interpreter that imports `mate` from `package_dir`."""
+    here = str(Path(__file__).resolve().parent)
+    cmd = [sys.executable, "-c", _CHILD, here, package_dir, task, algorithm, str(steps), str(num_envs), str(seed)]
+    env = dict(os.environ, PYTHONPATH=package_dir)
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def _best(runs: list[dict[str, float]]) -> dict[str, float]:
+    return {"wall_s": min(r["wall_s"] for r in runs), "cpu_s": min(r["cpu_s"] for r in runs), "steps": runs[0]["steps"]}
+
+
+def bench(
+    tasks: list[str],
+    algorithms: list[str],
+    steps: int,
+    num_envs: int,
+    repeats: int,
+    root: Path,
+    seed: int,
+    baseline: str | None = None,
+) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
+    current = str(Path(__file__).resolve().parents[1] / "python")
     for task in tasks:
         base: dict[str, float] | None = None
+        old_base: dict[str, float] | None = None
         for algorithm in algorithms:
-            runs = [run_once(task, algorithm, steps, num_envs, root, seed) for _ in range(repeats)]
-            best = {"wall_s": min(r["wall_s"] for r in runs), "cpu_s": min(r["cpu_s"] for r in runs), "steps": runs[0]["steps"]}
+            old: dict[str, float] | None = None
+            if baseline is None:
+                runs = [run_once(task, algorithm, steps, num_envs, root, seed) for _ in range(repeats)]
+            else:
+                runs, old_runs = [], []
+                for _ in range(repeats):
+                    old_runs.append(run_in_process(baseline, task, algorithm, steps, num_envs, seed))
+                    runs.append(run_in_process(current, task, algorithm, steps, num_envs, seed))
+                old = _best(old_runs)
+            best = _best(runs)
             row: dict[str, Any] = {"task": task, "algorithm": algorithm, "num_envs": num_envs, **best}
+            if old is not None:
+                row["baseline_wall_s"], row["baseline_cpu_s"] = old["wall_s"], old["cpu_s"]
+                row["speedup_wall"], row["speedup_cpu"] = old["wall_s"] / best["wall_s"], old["cpu_s"] / best["cpu_s"]
+                if algorithm == "maa2c":
+                    old_base = old
+                if old_base is not None and algorithm != "maa2c":
+                    row["baseline_overhead_wall_pct"] = 100.0 * (old["wall_s"] / old_base["wall_s"] - 1.0)
             row["steps_per_s"] = best["steps"] / best["wall_s"]
             row["steps_per_cpu_s"] = best["steps"] / best["cpu_s"]
             if algorithm == "maa2c":
@@ -81,9 +140,14 @@ def print_row(r: dict[str, Any], flush: bool = False) -> None:
     over = ""
     if "overhead_wall_pct" in r:
         over = f"{r['overhead_wall_pct']:+.0f}% / {r['overhead_cpu_pct']:+.0f}%"
+    extra = ""
+    if "speedup_wall" in r:
+        extra = f"   baseline {r['baseline_wall_s']:.2f} s wall, {r['baseline_cpu_s']:.2f} s cpu: {r['speedup_wall']:.2f}x / {r['speedup_cpu']:.2f}x"
+        if "baseline_overhead_wall_pct" in r:
+            extra += f", baseline overhead {r['baseline_overhead_wall_pct']:+.0f}%"
     print(
         f"{r['task']:<16} {r['algorithm']:<9} {r['num_envs']:>4} {r['steps']:>7} {r['wall_s']:>7.2f} {r['cpu_s']:>7.2f} "
-        f"{r['steps_per_s']:>8.0f} {r['steps_per_cpu_s']:>11.0f} {over:>22}",
+        f"{r['steps_per_s']:>8.0f} {r['steps_per_cpu_s']:>11.0f} {over:>22}{extra}",
         flush=flush,
     )
 
@@ -106,6 +170,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=1, help="runs per configuration; the fastest is reported (default 1)")
     p.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
     p.add_argument("--json", default=None, help="also write the rows as JSON to this file")
+    p.add_argument(
+        "--baseline",
+        default=None,
+        metavar="DIR",
+        help="also time the `mate` package in DIR (e.g. an old checkout's python/), alternating with this one, each run in a fresh process",
+    )
     args = p.parse_args(argv)
 
     torch.set_num_threads(1)
@@ -116,12 +186,12 @@ def main(argv: list[str] | None = None) -> int:
         run_once(args.tasks[0], "mix-mate", 1000, PAPER_ENVS, root, args.seed)  # warm-up: imports, allocator, caches
         print(f"\npaper settings: {PAPER_ENVS} envs x 5 steps, {args.steps} env steps per run, best of {args.repeats}")
         print(HEADER)
-        rows = bench(args.tasks, algorithms, args.steps, PAPER_ENVS, args.repeats, root, args.seed)
+        rows = bench(args.tasks, algorithms, args.steps, PAPER_ENVS, args.repeats, root, args.seed, args.baseline)
         if args.throughput_envs:
             thr_algs = sorted(args.throughput_algorithms, key=lambda a: a != "maa2c")
             print(f"\nthroughput setting: {args.throughput_envs} envs x 5 steps")
             print(HEADER)
-            rows += bench(args.tasks, thr_algs, args.steps, args.throughput_envs, args.repeats, root, args.seed)
+            rows += bench(args.tasks, thr_algs, args.steps, args.throughput_envs, args.repeats, root, args.seed, args.baseline)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
     return 0

@@ -31,7 +31,7 @@ import torch
 from torch import nn
 
 from mate.config import MateConfig, ProfileConfig, TrainingError
-from mate.networks import MixingNetwork, TaskDecoder, VaeEncoders, adam_step, clip_grad_norm, make_adam
+from mate.networks import MixingNetwork, RecurrentCache, TaskDecoder, VaeEncoders, adam_step, clip_grad_norm, make_adam, outputs_from_cache
 
 
 def gaussian_kl(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
@@ -110,6 +110,16 @@ class TaskEmbedding(nn.Module):
         packed, h = self.encoders.forward_packed(self.encoder_inputs(obs, actions, rewards), hidden)
         return self.packed_embedding(packed), h
 
+    def embed_cached(self, obs, actions, rewards, hidden, slot: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """`embed` (under no_grad / inference mode) storing the encoders' activations in `slot`
+        (a step of a `RecurrentCache`) for the MATE update; bit-identical outputs."""
+        packed, h = self.encoders.forward_cached(self.encoder_inputs(obs, actions, rewards), hidden, slot)
+        return self.packed_embedding(packed), h
+
+    def make_cache(self, t_len: int, num_envs: int) -> RecurrentCache:
+        """A cache for `embed_cached` over a rollout of `t_len` steps × `num_envs` envs."""
+        return RecurrentCache(self.n_encoders, t_len, num_envs, self.cfg.encoder_hidden, self.emb_dim)
+
     def packed_embedding(self, packed: torch.Tensor) -> torch.Tensor:
         """`[μ, log σ²]  # (encoders, B, 2d)` → the agents' embeddings  # (B, N, 2d)."""
         return packed.transpose(0, 1)
@@ -139,9 +149,13 @@ class TaskEmbedding(nn.Module):
         rewards: torch.Tensor,  # (M, N) raw rewards
         next_obs: torch.Tensor,  # (M, N, D)
         hidden: torch.Tensor,  # (encoders, M, H) encoder state before the transition
+        packed: torch.Tensor | None = None,  # (encoders, M, 2d) [μ, log σ²] when already computed
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """MATE loss `obs + rew + β KL` on valid transitions."""
-        mu, logvar, _ = self.encode(obs, actions, rewards, hidden)
+        if packed is None:
+            mu, logvar, _ = self.encode(obs, actions, rewards, hidden)
+        else:
+            mu, logvar = packed.chunk(2, dim=-1)
         z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar)
         obs_loss, rew_loss = self.decoder_losses(z, obs, actions, next_obs, rewards)
         kl = reduce_kl(gaussian_kl(mu, logvar), self.profile.kl_reduction)
@@ -153,6 +167,18 @@ class TaskEmbedding(nn.Module):
 
         All inputs are (T, E, ...) rollout tensors; hidden is (T, encoders, E, H).
         """
+        return {k: v.item() for k, v in self.update_lazy(obs, actions, rewards, next_obs, hidden, valid).items()}
+
+    def update_lazy(
+        self, obs, actions, rewards, next_obs, hidden, valid: torch.Tensor, cache: RecurrentCache | None = None
+    ) -> dict[str, torch.Tensor]:
+        """`update` with the metrics left as 0-d tensors (converted only when logged).
+
+        `cache`: the encoders' activations of exactly these transitions from these hidden states
+        (`EmbeddingRollout` fills it under the paper profile, where acting encodes each
+        transition as the update does): the update then runs no encoder forward, only the
+        hand-written backward (`CachedRecurrentMlp.backward_cached`). Used only when it is
+        marked valid and every transition is."""
         if self.frozen:
             return {}
         if self.optimiser is None:
@@ -161,13 +187,22 @@ class TaskEmbedding(nn.Module):
         batch = self.flatten_batch(obs, actions, rewards, next_obs, hidden, valid)
         if batch is None:
             return {}
-        total, metrics = self.loss(*batch)
+        packed = None
+        use_cache = cache is not None and cache.valid and bool(valid.all())
+        if use_cache:
+            assert cache is not None
+            m_obs, m_act, m_rew, _, m_hidden = batch
+            packed = outputs_from_cache(self.encoders, self.encoder_inputs(m_obs, m_act, m_rew), m_hidden, cache)
+        total, metrics = self.loss(*batch, packed=packed)
         if not torch.isfinite(total):
             raise FloatingPointError(f"non-finite MATE loss {total.item()}")
-        self.optimiser.zero_grad(set_to_none=True)
+        for p in self.optimiser.param_groups[0]["params"]:
+            p.grad = None
         total.backward()
+        if cache is not None:
+            cache.valid = False  # the parameters change now
         self.step()
-        return {k: v.item() for k, v in metrics.items()}
+        return {k: v.detach() for k, v in metrics.items()}
 
     def flatten_batch(self, obs, actions, rewards, next_obs, hidden, valid: torch.Tensor) -> tuple[torch.Tensor, ...] | None:
         """(T, E, ...) rollout tensors → the `loss` arguments over the valid transitions
@@ -238,7 +273,7 @@ class MixMate(TaskEmbedding):
 
     def mixing_weights(self, obs: torch.Tensor) -> torch.Tensor:
         """obs  # (B, N, D) → w  # (B, N), one weight per agent's embedding."""
-        return self.mixer(obs.reshape(obs.shape[0], -1))
+        return self.mixer.forward(obs.reshape(obs.shape[0], -1))
 
     def decoder_losses(self, z, obs, actions, next_obs, rewards):
         if self.profile.mixer_training == "expected_loss":
@@ -293,7 +328,27 @@ class EmbeddingRollout:
         # In evaluation the released loop encodes after each step (like the paper mode).
         self.encode_after_step = not self.reference or evaluation
         self.state: dict[str, torch.Tensor] = {}
+        # the encoders' activations of the current rollout (training loop, paper alignment):
+        # after_step(..., step=t) fills step t; see TaskEmbedding.update_lazy
+        self.cache: RecurrentCache | None = None
         self.reset()
+
+    def attach_cache(self, t_len: int) -> RecurrentCache | None:
+        """Give this rollout a `RecurrentCache` of `t_len` steps where the update can use one:
+        the encoder consumes each transition after the step (paper alignment) from the
+        carried state, i.e. exactly the update's encoder input. None otherwise."""
+        if self.mate is None or self.mate.frozen or not self.encode_after_step or not self.carried or self.evaluation:
+            self.cache = None
+        else:
+            self.cache = self.mate.make_cache(t_len, self.num_envs)
+        return self.cache
+
+    def release_cache(self) -> None:
+        """End of a rollout: the carried state stops pointing into the cache (which the next
+        rollout overwrites) and the cache becomes valid for the update."""
+        if self.cache is not None:
+            self.state = {k: v.clone() for k, v in self.state.items()}
+            self.cache.valid = True
 
     def reset(self) -> None:
         e, n = self.num_envs, self.n_agents
@@ -328,12 +383,18 @@ class EmbeddingRollout:
         return emb, h_in
 
     def after_step(
-        self, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, done: torch.Tensor, any_done: bool | None = None
+        self,
+        obs: torch.Tensor,
+        actions: torch.Tensor,
+        rewards: torch.Tensor,
+        done: torch.Tensor,
+        any_done: bool | None = None,
+        step: int | None = None,
     ) -> torch.Tensor | None:
         """Consume transition t. Returns (paper) the embedding of the trajectory including it.
 
         `any_done` (optional) is `done.any()` when the caller knows it already; with no episode
-        end the resets are skipped.
+        end the resets are skipped. `step`: the batch step t, to fill the attached cache.
         """
         if self.mate is None:
             return None
@@ -343,7 +404,10 @@ class EmbeddingRollout:
         final_emb = None
         if self.encode_after_step:
             h_in = self._hidden_in(1)
-            emb, h_new = self.mate.embed(obs, actions, rewards, h_in)
+            if self.cache is not None and step is not None:
+                emb, h_new = self.mate.embed_cached(obs, actions, rewards, h_in, self.cache.step(step))
+            else:
+                emb, h_new = self.mate.embed(obs, actions, rewards, h_in)
             final_emb = emb
             if not self.reference and any_done:
                 emb = emb.masked_fill(done_b[:, None, None], 0.0)

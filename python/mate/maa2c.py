@@ -28,7 +28,16 @@ from torch.nn import functional as F
 from mate.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from mate.config import Maa2cConfig, ProfileConfig, TrainConfig, TrainingError
 from mate.embeddings import EmbeddingRollout, TaskEmbedding, make_mate
-from mate.networks import Critics, RecurrentActors, adam_step, clip_grad_norm, make_adam, soft_update
+from mate.networks import (
+    Critics,
+    RecurrentActors,
+    RecurrentCache,
+    adam_step,
+    clip_grad_norm,
+    lerp_params,
+    make_adam,
+    outputs_from_cache,
+)
 
 
 class NonFiniteLossError(TrainingError):
@@ -107,6 +116,65 @@ def a2c_losses(
     return per_agent.sum(), {"actor_loss": actor_loss, "value_loss": value_loss, "entropy": entropy}
 
 
+class _A2cLoss(torch.autograd.Function):
+    """`a2c_losses(...)[0]` (the total) with its gradient in closed form.
+
+    With `p = softmax(logits)`, `Â = stopgrad(R − V)` and per-agent means over B samples:
+    `∂/∂logits = [Â (p − onehot(a)) + c_ent p (log p + H)] / B` and
+    `∂/∂V = −2 c_v (R − V) / B`. About 20 fewer autograd nodes than the composed formula
+    (per-op overhead dominates at these sizes); tested equal to autograd through `a2c_losses`.
+    """
+
+    @staticmethod
+    def forward(ctx, logits, actions, values, returns, value_coef: float, entropy_coef: float):  # type: ignore[override]
+        logp_all = F.log_softmax(logits, dim=-1)  # (N, B, K)
+        p = logp_all.exp()
+        idx = actions.unsqueeze(-1)
+        logp = logp_all.gather(-1, idx).squeeze(-1)  # (N, B)
+        plogp = p * logp_all
+        entropy = plogp.sum(-1).neg_()  # (N, B)
+        adv = returns - values  # (N, B)
+        b = logits.shape[1]
+        total = (torch.sum(adv * logp).neg_() + value_coef * torch.sum(adv * adv) - entropy_coef * entropy.sum()) / b
+        ctx.save_for_backward(p, logp_all, entropy, adv, idx)
+        ctx.coefs = (value_coef, entropy_coef, b)
+        ctx.mark_non_differentiable(logp, entropy, adv)
+        return total, logp, entropy, adv
+
+    @staticmethod
+    def backward(ctx, grad_total, _g_logp, _g_ent, _g_adv):  # type: ignore[override]
+        p, logp_all, entropy, adv, idx = ctx.saved_tensors
+        value_coef, entropy_coef, b = ctx.coefs
+        scale = grad_total / b
+        # c_ent p (log p + H) + Â p − Â onehot(a)
+        d_logits = torch.addcmul((logp_all + entropy.unsqueeze(-1)).mul_(p).mul_(entropy_coef), p, adv.unsqueeze(-1))
+        d_logits.scatter_add_(-1, idx, adv.unsqueeze(-1).neg())
+        d_values = adv * (-2.0 * value_coef)
+        return d_logits.mul_(scale), None, d_values.mul_(scale), None, None, None
+
+
+def a2c_loss_fused(
+    logits: torch.Tensor,  # (N, B, K)
+    actions: torch.Tensor,  # (N, B) long
+    values: torch.Tensor,  # (N, B)
+    returns: torch.Tensor,  # (N, B)
+    value_coef: float,
+    entropy_coef: float,
+) -> tuple[torch.Tensor, Any]:
+    """The total of `a2c_losses` (same maths, closed-form gradient) and a function returning its
+    per-agent parts (computed only when asked for: they are needed only for logging)."""
+    total, logp, entropy, adv = _A2cLoss.apply(logits, actions, values, returns, value_coef, entropy_coef)
+
+    def parts() -> dict[str, torch.Tensor]:
+        return {
+            "actor_loss": (adv * logp).mean(-1).neg(),
+            "value_loss": (adv * adv).mean(-1),
+            "entropy": entropy.mean(-1),
+        }
+
+    return total, parts
+
+
 # ---------------------------------------------------------------------------------------------
 # the agents
 
@@ -124,6 +192,15 @@ class Maa2c(nn.Module):
         self.target_critics.requires_grad_(False)
         params = list(self.actors.parameters()) + list(self.critics.parameters())
         self.optimiser = make_adam(params, lr=cfg.lr, eps=profile.adam_eps)
+        # parameter lists built once (walking the modules costs tens of µs per update)
+        self._params = params
+        self._critic_params = list(self.critics.parameters())
+        self._target_params = list(self.target_critics.parameters())
+
+    def zero_grad_fast(self) -> None:
+        """`optimiser.zero_grad(set_to_none=True)` over the cached parameter list."""
+        for p in self._params:
+            p.grad = None
 
     def initial_hidden(self, batch: int) -> torch.Tensor:
         return torch.zeros(self.n_agents, batch, self.cfg.actor_hidden)
@@ -161,14 +238,18 @@ class Maa2c(nn.Module):
         """
         return self.sample_actions(obs, emb, hidden, greedy, generator, noise)
 
-    def sample_actions(self, obs, emb, hidden, greedy=False, generator=None, noise=None) -> tuple[torch.Tensor, torch.Tensor]:
-        """`act` without the `inference_mode` wrapper, for loops that already run under it."""
+    def sample_actions(
+        self, obs, emb, hidden, greedy=False, generator=None, noise=None, out: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """`act` without the `inference_mode` wrapper, for loops that already run under it.
+        `out  # (B, N)` long: write the actions there (the rollout buffer) instead of a new tensor."""
         logits, h_new = self.actors.forward(self.actor_inputs(obs, emb), hidden)
-        if greedy:
+        if not greedy:
+            logits.add_(noise if noise is not None else gumbel_noise(logits.shape, generator))
+        if out is None:
             return logits.argmax(-1).t(), h_new
-        if noise is None:
-            noise = gumbel_noise(logits.shape, generator)
-        return (logits + noise).argmax(-1).t(), h_new
+        torch.argmax(logits, -1, out=out.t())
+        return out, h_new
 
     @torch.no_grad()
     def target_values(self, obs: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
@@ -181,7 +262,7 @@ class Maa2c(nn.Module):
         if self.cfg.max_grad_norm:
             clip_grad_norm(self.optimiser.param_groups[0]["params"], self.cfg.max_grad_norm)
         adam_step(self.optimiser)
-        soft_update(self.target_critics, self.critics, self.cfg.tau)
+        lerp_params(self._target_params, self._critic_params, self.cfg.tau)
 
 
 def gumbel_noise(shape: tuple[int, ...] | torch.Size, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -204,6 +285,8 @@ class Rollout:
     truncated: torch.Tensor  # (T, E) bool
     actor_hidden: torch.Tensor  # (T, N, E, H) actor state fed into step t
     encoder_hidden: torch.Tensor  # (T, encoders, E, He) encoder state before transition t
+    # the actors' activations while acting (training loop only): the update's actor forward
+    actor_cache: RecurrentCache | None = None
 
     def __post_init__(self) -> None:
         # numpy views of the buffers the env results are copied into (numpy copies of these
@@ -216,7 +299,8 @@ class Rollout:
         self.truncated_np = self.truncated.numpy()
 
     @classmethod
-    def allocate(cls, t: int, e: int, n: int, d: int, emb_dim: int, h: int, n_enc: int, he: int) -> Rollout:
+    def allocate(cls, t: int, e: int, n: int, d: int, emb_dim: int, h: int, n_enc: int, he: int, n_actions: int = 0) -> Rollout:
+        """Zeroed buffers; with `n_actions`, also the `RecurrentCache` the training loop fills."""
         return cls(
             obs=torch.zeros(t + 1, e, n, d),
             next_obs=torch.zeros(t, e, n, d),
@@ -228,28 +312,43 @@ class Rollout:
             truncated=torch.zeros(t, e, dtype=torch.bool),
             actor_hidden=torch.zeros(t, n, e, h),
             encoder_hidden=torch.zeros(t, n_enc, e, he),
+            actor_cache=RecurrentCache(n, t, e, h, n_actions) if n_actions else None,
         )
 
 
 def maa2c_update(agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor, prev_done: torch.Tensor) -> dict[str, Any]:
     """One MAA2C optimiser step on a rollout, then the soft update of the target critics."""
-    loss, parts = maa2c_loss(agent, batch, bootstrap_emb, prev_done)
+    return maa2c_update_lazy(agent, batch, bootstrap_emb, prev_done)()
+
+
+def maa2c_update_lazy(agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor, prev_done: torch.Tensor) -> Any:
+    """`maa2c_update`, returning a function that builds the metrics dict when called (the
+    training loop asks only at its logging steps; the float conversions cost per update)."""
+    loss, parts = maa2c_loss(agent, batch, bootstrap_emb, prev_done, fused=True)
     if not torch.isfinite(loss):
         raise NonFiniteLossError(f"non-finite MAA2C loss {loss.item()}")
-    agent.optimiser.zero_grad(set_to_none=True)
+    agent.zero_grad_fast()
     loss.backward()
+    if batch.actor_cache is not None:
+        batch.actor_cache.valid = False  # the parameters change now
     agent.step()
-    metrics: dict[str, Any] = {"loss": loss.item()}
-    for key, per_agent in parts.items():
-        for i, v in enumerate(per_agent.detach().tolist()):
-            metrics[f"agent_{i}/{key}"] = v
+    loss = loss.detach()
+
+    def metrics() -> dict[str, Any]:
+        out: dict[str, Any] = {"loss": loss.item()}
+        for key, per_agent in parts().items():
+            for i, v in enumerate(per_agent.detach().tolist()):
+                out[f"agent_{i}/{key}"] = v
+        return out
+
     return metrics
 
 
 def maa2c_loss(
-    agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor, prev_done: torch.Tensor
-) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """The MAA2C loss of a rollout (summed over agents) and its per-agent parts."""
+    agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor, prev_done: torch.Tensor, fused: bool = False
+) -> tuple[torch.Tensor, Any]:
+    """The MAA2C loss of a rollout (summed over agents) and its per-agent parts (a dict; with
+    `fused`, the closed-form-gradient loss and a function returning that dict)."""
     cfg, profile = agent.cfg, agent.profile
     t_len, e, n = batch.rewards.shape
     rewards = standardise_rewards(batch.rewards) if cfg.standardise_rewards else batch.rewards
@@ -273,10 +372,16 @@ def maa2c_loss(
     b = t_len * e
     obs = batch.obs[:t_len].reshape(b, n, -1)
     emb = batch.emb.reshape(b, n, -1)
-    hidden = batch.actor_hidden.transpose(1, 2).reshape(b, n, -1).transpose(0, 1)  # (N, B, H)
-    logits, _ = agent.actors(agent.actor_inputs(obs, emb), hidden.contiguous())
-    values = agent.critics(agent.critic_inputs(obs, emb))
-    return a2c_losses(
+    hidden = batch.actor_hidden.transpose(1, 2).reshape(b, n, -1).transpose(0, 1).contiguous()  # (N, B, H)
+    x = agent.actor_inputs(obs, emb)
+    cache = batch.actor_cache
+    if fused and cache is not None and cache.valid and not x.requires_grad:
+        # the rollout's acting forward, by the same parameters: only the backward is left to do
+        logits = outputs_from_cache(agent.actors, x, hidden, cache)
+    else:
+        logits, _ = agent.actors.forward(x, hidden)
+    values = agent.critics.forward(agent.critic_inputs(obs, emb))
+    return (a2c_loss_fused if fused else a2c_losses)(
         logits,
         batch.actions.reshape(b, n).t(),
         values,
@@ -527,7 +632,8 @@ def train(
     t_len, e = p.n_steps, p.num_envs
     n_enc = mate.n_encoders if mate is not None else 0
     enc_hidden = mate.cfg.encoder_hidden if mate is not None else 0
-    batch = Rollout.allocate(t_len, e, n, d, agent.emb_dim, p.actor_hidden, n_enc, enc_hidden)
+    batch = Rollout.allocate(t_len, e, n, d, agent.emb_dim, p.actor_hidden, n_enc, enc_hidden, n_actions=k)
+    cache = batch.actor_cache
     embed = EmbeddingRollout(mate, e, n, d, cfg.profile_settings)
 
     # state carried between rollouts
@@ -563,6 +669,7 @@ def train(
         (run_dir / "config.json").write_text(cfg.to_json() + "\n")
         next_log, next_eval, next_save = cfg.log_interval, cfg.eval_interval, cfg.save_interval
 
+    enc_cache = embed.attach_cache(t_len)
     log = RunLog(run_dir, n, cfg.tensorboard, offsets=ckpt["log_offsets"] if ckpt else None)
 
     def checkpoint() -> None:
@@ -654,8 +761,11 @@ def train(
                     if agent.emb_dim:
                         batch.emb[t].copy_(emb)
                     batch.actor_hidden[t].copy_(actor_hidden)
-                    actions, actor_hidden = agent.sample_actions(obs_t, emb, actor_hidden, noise=noise[t])
-                    batch.actions[t].copy_(actions)
+                    if cache is not None:
+                        logits, actor_hidden = agent.actors.forward_cached(agent.actor_inputs(obs_t, emb), actor_hidden, cache.step(t))
+                        torch.argmax(torch.add(logits, noise[t]), -1, out=batch.actions[t].t())
+                    else:
+                        _, actor_hidden = agent.sample_actions(obs_t, emb, actor_hidden, noise=noise[t], out=batch.actions[t])
                     next_obs, rewards, term, trunc = env.step(batch.actions_np[t])
                     np.copyto(batch.rewards_np[t], rewards)
                     np.copyto(batch.terminated_np[t], term)
@@ -669,7 +779,7 @@ def train(
                         batch.next_obs_np[t][done_np] = np.asarray(env.final_obs)[done_np]
                         done = torch.from_numpy(done_np)
                         actor_hidden = actor_hidden.masked_fill(done[None, :, None], 0.0)
-                    final_emb = embed.after_step(obs_t, batch.actions[t], batch.rewards[t], done, any_done=any_done)
+                    final_emb = embed.after_step(obs_t, batch.actions[t], batch.rewards[t], done, any_done=any_done, step=t)
                     if final_emb is not None and any_done:
                         batch.final_emb[t].copy_(final_emb)
                     global_step += e
@@ -678,21 +788,30 @@ def train(
                         recent = (recent + [ep["return"]])[-100:]
                         log.row("episodes.csv", [global_step, ep["env"], ep["variant"], ep["length"], ep["return"], *ep["agent_returns"]])
                 obs = batch.obs[t_len].clone()
+                actor_hidden = actor_hidden.clone()  # not a view of the cache, which the next rollout overwrites
+                if cache is not None:
+                    cache.valid = True
+                embed.release_cache()
 
             # ---- MAA2C update, then the MATE update on the same batch ----------------------
-            metrics = maa2c_update(agent, batch, embed.bootstrap_embedding(), prev_done)
+            rl_metrics = maa2c_update_lazy(agent, batch, embed.bootstrap_embedding(), prev_done)
+            mate_metrics: dict[str, torch.Tensor] = {}
             if mate is not None and not mate.frozen:
                 if cfg.profile_settings.mate_terminal_transitions == "include":
                     valid = all_valid
                 else:
                     valid = (batch.terminated | batch.truncated).logical_not()
-                metrics.update(mate.update(batch.obs[:t_len], batch.actions, batch.rewards, batch.next_obs, batch.encoder_hidden, valid))
+                mate_metrics = mate.update_lazy(
+                    batch.obs[:t_len], batch.actions, batch.rewards, batch.next_obs, batch.encoder_hidden, valid, cache=enc_cache
+                )
             prev_done = batch.terminated[-1] | batch.truncated[-1]
             updates += 1
 
             # ---- logging, evaluation, checkpoints -----------------------------------------
             if global_step >= next_log:
                 next_log += max(cfg.log_interval, 1)
+                metrics = rl_metrics()
+                metrics.update({key: value.item() for key, value in mate_metrics.items()})
                 for key, value in metrics.items():
                     log.row("metrics.csv", [global_step, updates, key, repr(value)])
                     log.scalar(f"train/{key}", value, global_step)

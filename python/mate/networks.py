@@ -87,7 +87,70 @@ class StackedGRUCell(nn.Module):
         return torch.addcmul(n, z, h - n)
 
 
-class RecurrentActors(nn.Module):
+class CachedRecurrentMlp(nn.Module):
+    """FC+ReLU → GRUCell → FC+ReLU → FC, stacked over agents (the actors and the VAE encoders):
+    `forward` plus the cached forward / hand-written backward used by the training update.
+    Subclasses define `input_fc`, `gru`, `output_fc1`, `output_fc2` and `hidden`."""
+
+    input_fc: StackedLinear
+    gru: StackedGRUCell
+    output_fc1: StackedLinear
+    output_fc2: StackedLinear
+    hidden: int
+
+    def forward_cached(self, x: torch.Tensor, h: torch.Tensor, slot: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """`forward` under no_grad/inference mode, writing the activations the backward needs
+        into `slot` (one step of a `RecurrentCache`, see `RecurrentCache.step`). The same ops as
+        `forward` (the outputs are bit-identical); returns views of the cache: logits, new h."""
+        hsz = self.gru._gate_sizes
+        a1 = torch.baddbmm(self.input_fc.bias, x, self.input_fc.weight, out=slot["a1"]).relu_()
+        gi_rz, gi_n = torch.baddbmm(self.gru.bias_ih, a1, self.gru.weight_ih).split_with_sizes(hsz, dim=-1)
+        gh_rz, gh_n = torch.baddbmm(self.gru.bias_hh, h, self.gru.weight_hh, out=slot["gh"]).split_with_sizes(hsz, dim=-1)
+        rz = torch.add(gi_rz, gh_rz, out=slot["rz"]).sigmoid_()
+        r, z = rz.chunk(2, dim=-1)
+        n = torch.addcmul(gi_n, r, gh_n, out=slot["n"]).tanh_()
+        h_new = torch.addcmul(n, z, h - n, out=slot["h_new"])
+        a2 = torch.baddbmm(self.output_fc1.bias, h_new, self.output_fc1.weight, out=slot["a2"]).relu_()
+        logits = torch.baddbmm(self.output_fc2.bias, a2, self.output_fc2.weight, out=slot["logits"])
+        return logits, h_new
+
+    def backward_cached(
+        self, x: torch.Tensor, h: torch.Tensor, cache: dict[str, torch.Tensor], d_logits: torch.Tensor
+    ) -> list[torch.Tensor]:
+        """Gradients of `Σ d_logits · logits` w.r.t. the parameters (in `parameters()` order) from
+        the activations `forward_cached` stored; x, h  # (agents, B, ·) the inputs of those steps.
+
+        The hand-written backward of `forward` (the GRU as `h' = n + z (h − n)`,
+        `n = tanh(gi_n + r gh_n)`, `(r, z) = σ(gi_rz + gh_rz)`); with the forward already done at
+        acting time, the update evaluates no forward. Tested equal to autograd."""
+        hs = self.hidden
+        a1, gh_n, rz, n, h_new, a2 = (cache[k] for k in ("a1", "gh", "rz", "n", "h_new", "a2"))
+        if gh_n.shape[-1] != hs:  # the full (r, z, n) hidden-side pre-activations
+            gh_n = gh_n[..., 2 * hs :]
+        r, z = rz.chunk(2, dim=-1)
+        w_ih, w3, w4 = self.gru.weight_ih, self.output_fc1.weight, self.output_fc2.weight
+        with torch.no_grad():
+            g_w4, g_b4 = torch.bmm(a2.mT, d_logits), d_logits.sum(1, keepdim=True)
+            d_a2 = _relu_backward(torch.bmm(d_logits, w4.mT), a2)
+            g_w3, g_b3 = torch.bmm(h_new.mT, d_a2), d_a2.sum(1, keepdim=True)
+            d_h = torch.bmm(d_a2, w3.mT)
+            # d_gi = [d_pre_rz, d_pre_n], d_gh = [d_pre_rz, d_pre_n · r]
+            d_gi = torch.empty(a1.shape[0], a1.shape[1], 3 * hs)
+            d_rz, d_pre_n = d_gi.split_with_sizes([2 * hs, hs], dim=-1)
+            d_r, d_z = d_rz.chunk(2, dim=-1)
+            torch.mul(d_h - d_h * z, 1.0 - n * n, out=d_pre_n)  # ∂/∂(gi_n + r gh_n)
+            torch.mul(d_h, h - n, out=d_z)
+            torch.mul(d_pre_n, gh_n, out=d_r)
+            d_rz.mul_(rz - rz * rz)  # through σ
+            d_gh = torch.cat([d_rz, d_pre_n * r], dim=-1)
+            g_wih, g_bih = torch.bmm(a1.mT, d_gi), d_gi.sum(1, keepdim=True)
+            g_whh, g_bhh = torch.bmm(h.mT, d_gh), d_gh.sum(1, keepdim=True)
+            d_a1 = _relu_backward(torch.bmm(d_gi, w_ih.mT), a1)
+            g_w1, g_b1 = torch.bmm(x.mT, d_a1), d_a1.sum(1, keepdim=True)
+        return [g_w1, g_b1, g_wih, g_whh, g_bih, g_bhh, g_w3, g_b3, g_w4, g_b4]
+
+
+class RecurrentActors(CachedRecurrentMlp):
     """One recurrent actor per agent: FC128+ReLU → GRUCell128 → FC128+ReLU → FC(actions).
 
     There is no nonlinearity between the GRU output and the next linear layer (spec §1.1).
@@ -110,6 +173,68 @@ class RecurrentActors(nn.Module):
         return logits, h_new
 
 
+def _relu_backward(grad: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+    """`grad · 1[out > 0]` for `out = relu(·)` (autograd's own kernel)."""
+    return torch.ops.aten.threshold_backward(grad, out, 0)
+
+
+class RecurrentCache:
+    """Per-step activations of one rollout, stored by `CachedRecurrentMlp.forward_cached` while
+    acting (the actors, or the MATE encoders; `logits` holds the last layer's output).
+
+    Buffers are `(T, agents, E, ·)`, so each step writes one contiguous block (the batched
+    matmuls write straight into it); `flat()` gathers the `(agents, T·E, ·)` batch of the update
+    (steps major, then envs: the rollout's sample order), one copy per activation. `valid` says
+    whether the buffers hold the current rollout under the current parameters."""
+
+    def __init__(self, n_agents: int, t_len: int, num_envs: int, hidden: int, out_dim: int):
+        sizes = {"a1": hidden, "gh": 3 * hidden, "rz": 2 * hidden, "n": hidden, "h_new": hidden, "a2": hidden, "logits": out_dim}
+        self.buffers = {k: torch.zeros(t_len, n_agents, num_envs, f) for k, f in sizes.items()}
+        self.n_agents, self.t_len, self.num_envs, self.hidden = n_agents, t_len, num_envs, hidden
+        self.valid = False  # set by the rollout that filled it; cleared by the update using it
+        self._steps = [{k: b[t] for k, b in self.buffers.items()} for t in range(t_len)]
+
+    def step(self, t: int) -> dict[str, torch.Tensor]:
+        return self._steps[t]
+
+    def flat(self) -> dict[str, torch.Tensor]:
+        """`(agents, T·E, ·)` copies of the activations (`gh` reduced to its n-gate part)."""
+        n, b = self.n_agents, self.t_len * self.num_envs
+        out = {}
+        for k, buf in self.buffers.items():
+            if k == "gh":
+                buf = buf[..., 2 * self.hidden :]
+            out[k] = buf.transpose(0, 1).reshape(n, b, buf.shape[-1])
+        return out
+
+
+def outputs_from_cache(net: CachedRecurrentMlp, x: torch.Tensor, h: torch.Tensor, cache: RecurrentCache) -> torch.Tensor:
+    """Outputs  # (agents, T·E, out) of the cached rollout for a loss to backpropagate through.
+
+    They are a leaf whose gradient hook runs `net.backward_cached` and accumulates the parameter
+    gradients into `.grad`, as autograd through `net.forward` would (a hook, not an
+    `autograd.Function`: that costs about 0.1 ms more per call here). x, h: the rollout's inputs
+    and input hidden states (not differentiated). Use `loss.backward()`; a `torch.autograd.grad`
+    over the parameters does not reach them.
+    """
+    flat = cache.flat()
+    logits = flat["logits"]
+    if logits.data_ptr() == cache.buffers["logits"].data_ptr():  # a view (T = 1 or one agent)
+        logits = logits.clone()
+    logits.requires_grad_()
+    params = list(net.parameters())
+
+    def hook(d_out: torch.Tensor) -> None:
+        for p, g in zip(params, net.backward_cached(x, h, flat, d_out.contiguous()), strict=True):
+            if p.grad is None:
+                p.grad = g
+            else:
+                p.grad.add_(g)
+
+    logits.register_hook(hook)
+    return logits
+
+
 class Critics(nn.Module):
     """One centralised critic per agent on the joint observation plus the agent's own task
     embedding: Linear → ReLU → Linear(128) → ReLU → Linear(1)."""
@@ -125,7 +250,7 @@ class Critics(nn.Module):
         return self.fc3.forward(torch.relu(self.fc2.forward(torch.relu(self.fc1.forward(x))))).squeeze(-1)
 
 
-class VaeEncoders(nn.Module):
+class VaeEncoders(CachedRecurrentMlp):
     """`n` VAE task encoders: FC64+ReLU → GRU64 → FC64+ReLU → FC(2d) = (μ, log σ²).
 
     Ind/Mix-MATE use one per agent on `[o^i, onehot(a^i), r^i]`; Cen-MATE uses one on the joint
@@ -192,7 +317,8 @@ class MixingNetwork(nn.Module):
         self.net = mlp([joint_obs_dim, hidden, n_agents])
 
     def forward(self, joint_obs: torch.Tensor) -> torch.Tensor:
-        return torch.softmax(self.net(joint_obs), dim=-1)
+        first, out_layer = cast(nn.Linear, self.net[0]), cast(nn.Linear, self.net[2])
+        return torch.softmax(out_layer.forward(torch.relu(first.forward(joint_obs))), dim=-1)
 
 
 def make_adam(params: list[nn.Parameter], lr: float, eps: float) -> torch.optim.Adam:
@@ -255,5 +381,10 @@ def clip_grad_norm(params: list[nn.Parameter], max_norm: float) -> torch.Tensor:
 
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """`θ' ← (1 − τ) θ' + τ θ` for every parameter pair."""
+    lerp_params(list(target.parameters()), list(source.parameters()), tau)
+
+
+def lerp_params(target: list[nn.Parameter], source: list[nn.Parameter], tau: float) -> None:
+    """`soft_update` on parameter lists built once by the caller."""
     with torch.no_grad():
-        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
+        torch._foreach_lerp_(target, source, tau)

@@ -29,7 +29,9 @@ def _write_run(path: Path, task: str, method: str, seed: int, *, finished=True, 
         ret = level * step / STEPS
         lines.append(f"{step},0,0,50,{ret},{ret / 2},{ret / 2}")
     (path / "episodes.csv").write_text("\n".join(lines) + "\n")
-    (path / "eval.csv").write_text(f"step,mode,episodes,mean_return,std_return,mean_length,returns\n{STEPS},greedy,2,{level},0,50,{level};{level}\n")
+    (path / "eval.csv").write_text(
+        f"step,mode,episodes,mean_return,std_return,mean_length,returns\n{STEPS},greedy,2,{level},0,50,{level};{level}\n"
+    )
     if finished:
         (path / "summary.json").write_text(json.dumps({"global_step": STEPS}) + "\n")
 
@@ -44,7 +46,15 @@ def make_grid(root: Path, seeds=(0, 1, 2), **kw) -> Path:
                     if not src.exists():
                         _write_run(src, train_task, method, seed, level=0.5)
                 level = LEVEL[method] + 0.01 * seed
-                _write_run(root / "test" / f"{train_task}--{test_task}" / method / f"seed{seed}", test_task, method, seed, source=src, level=level, **kw)
+                _write_run(
+                    root / "test" / f"{train_task}--{test_task}" / method / f"seed{seed}",
+                    test_task,
+                    method,
+                    seed,
+                    source=src,
+                    level=level,
+                    **kw,
+                )
     return root
 
 
@@ -59,7 +69,9 @@ def test_table_values_bold_and_files(tmp_path):
     row = next(line for line in md.splitlines() if line.startswith("| lbf-8x8-2p-2f (1k) | lbf-10x10-2p-2f-coop"))
     cells = [c.strip() for c in row.strip("|").split("|")][2:]
     assert cells[0] == "0.21 ± 0.01"  # scratch: IQM of 0.20, 0.21, 0.22
-    assert cells[1] == "**0.81 ± 0.01**" and cells[4].startswith("**0.80 ± 0.01**") or cells[4].startswith("**0.81 ± 0.01**")  # best, and within one std of it
+    assert (
+        cells[1] == "**0.81 ± 0.01**" and cells[4].startswith("**0.80 ± 0.01**") or cells[4].startswith("**0.81 ± 0.01**")
+    )  # best, and within one std of it
     assert not cells[2].startswith("**") and not cells[3].startswith("**")
     for name in ("finetune-paper", "train-paper"):
         assert (out / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -158,3 +158,40 @@ def test_reference_cen_carries_state_only_into_batch_first_step():
     _, hs = _run_rollout(mate, "reference", trans, [False] * (T + 1))
     assert all(torch.all(h == 0) for h in hs[1:T])
     assert hs[T].abs().sum() > 0  # step 0 of the next batch starts from the previous state
+
+
+@pytest.mark.parametrize("variant", ["ind-mate", "cen-mate", "mix-mate"])
+def test_update_from_the_encoder_cache_equals_re_encoding(variant):
+    """Under the paper alignment the update takes the encoders' forward from the acting-time
+    cache (`EmbeddingRollout.attach_cache`) and backpropagates by hand: the same loss and the
+    same parameters after the step as re-encoding the transitions with autograd."""
+    torch.manual_seed(0)
+    mates = [make_mate(variant, N, D, K, MateConfig(), make_profile("paper")) for _ in range(2)]
+    mates[1].load_state_dict(mates[0].state_dict())
+    agent = Maa2c(N, D, K, mates[0].emb_dim, Maa2cConfig(num_envs=E), make_profile("paper"))
+    b = _batch(mates[0], agent)
+    roll = EmbeddingRollout(mates[0], E, N, D, make_profile("paper"))
+    cache = roll.attach_cache(T)
+    assert cache is not None
+    with torch.inference_mode():
+        for t in range(T):
+            _, h_in = roll.before_act(b.obs[t], t)
+            b.encoder_hidden[t].copy_(h_in)
+            done = b.terminated[t]
+            roll.after_step(b.obs[t], b.actions[t], b.rewards[t], done, step=t)
+    roll.release_cache()
+    assert cache.valid
+    args = (b.obs[:T], b.actions, b.rewards, b.next_obs, b.encoder_hidden, torch.ones(T, E, dtype=torch.bool))
+    torch.manual_seed(1)
+    got = mates[0].update_lazy(*args, cache=cache)
+    assert not cache.valid
+    torch.manual_seed(1)
+    ref = mates[1].update_lazy(*args)
+    for key, value in ref.items():
+        assert torch.allclose(got[key], value, rtol=1e-5, atol=1e-6), key
+    for p, q in zip(mates[0].parameters(), mates[1].parameters(), strict=True):
+        assert torch.allclose(p, q, rtol=1e-5, atol=1e-6)
+    # no cache where acting does not encode as the update does (released alignment), or frozen
+    assert EmbeddingRollout(mates[0], E, N, D, make_profile("reference")).attach_cache(T) is None
+    mates[1].freeze()
+    assert EmbeddingRollout(mates[1], E, N, D, make_profile("paper")).attach_cache(T) is None

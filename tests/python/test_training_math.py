@@ -258,3 +258,78 @@ def test_clip_grad_norm_equals_torch():
         got = clip_grad_norm(b, 0.5)
         assert torch.equal(ref, got)
         assert all(torch.equal(p.grad, q.grad) for p, q in zip(a, b, strict=True))
+
+
+@pytest.mark.parametrize("entropy_coef", [0.01, 1e-4])
+def test_fused_a2c_loss_equals_the_composed_formula(entropy_coef):
+    """The closed-form-gradient loss used by the update equals `a2c_losses` and autograd
+    through it: the total, every gradient, and the per-agent parts logged."""
+    from mate.maa2c import a2c_loss_fused
+
+    g = torch.Generator().manual_seed(0)
+    n, b, k = 3, 50, 5
+    logits = torch.randn(n, b, k, generator=g, dtype=torch.float64, requires_grad=True)
+    values = torch.randn(n, b, generator=g, dtype=torch.float64, requires_grad=True)
+    actions = torch.randint(0, k, (n, b), generator=g)
+    returns = torch.randn(n, b, generator=g, dtype=torch.float64)
+    ref, ref_parts = a2c_losses(logits, actions, values, returns, 0.5, entropy_coef)
+    got, got_parts = a2c_loss_fused(logits, actions, values, returns, 0.5, entropy_coef)
+    assert torch.allclose(got, ref, rtol=0, atol=1e-12)
+    for a, c in zip(torch.autograd.grad(ref, (logits, values)), torch.autograd.grad(got, (logits, values)), strict=True):
+        assert torch.allclose(a, c, rtol=0, atol=1e-12)
+    parts = got_parts()
+    assert set(parts) == set(ref_parts)
+    for key, value in ref_parts.items():
+        assert torch.allclose(parts[key], value, rtol=0, atol=1e-12)
+    # float32, as in training: equal to rounding
+    got32, _ = a2c_loss_fused(
+        logits.detach().float().requires_grad_(), actions, values.detach().float(), returns.float(), 0.5, entropy_coef
+    )
+    assert abs(got32.item() - ref.item()) < 1e-5
+
+
+@pytest.mark.parametrize("emb_dim", [0, 6])
+def test_update_from_the_acting_cache_equals_recomputing_the_actors(emb_dim):
+    """The update takes the actors' forward from the acting-time cache and backpropagates by hand
+    (`RecurrentActors.backward_cached`): same loss and gradients as autograd through a fresh
+    forward; the cached forward gives bit-identical logits and hidden states to `forward`."""
+    from mate.config import Maa2cConfig
+    from mate.maa2c import Maa2c, Rollout, maa2c_loss
+
+    torch.manual_seed(0)
+    n, d, k, e, t_len = 3, 7, 5, 4, 5
+    agent = Maa2c(n, d, k, emb_dim, Maa2cConfig(num_envs=e), make_profile("paper"))
+    b = Rollout.allocate(t_len, e, n, d, emb_dim, agent.cfg.actor_hidden, 0, 0, n_actions=k)
+    g = torch.Generator().manual_seed(1)
+    b.obs.copy_(torch.rand(t_len + 1, e, n, d, generator=g))
+    b.emb.copy_(torch.randn(t_len, e, n, emb_dim, generator=g))
+    b.rewards.copy_(torch.rand(t_len, e, n, generator=g))
+    b.terminated[2, 1] = True
+    h = torch.randn(n, e, agent.cfg.actor_hidden, generator=g)
+    with torch.inference_mode():
+        for step in range(t_len):
+            b.actor_hidden[step].copy_(h)
+            x = agent.actor_inputs(b.obs[step], b.emb[step])
+            ref_logits, ref_h = agent.actors.forward(x, h)
+            logits, h = agent.actors.forward_cached(x, h, b.actor_cache.step(step))
+            assert torch.equal(logits, ref_logits) and torch.equal(h, ref_h)
+            b.actions[step].copy_(logits.argmax(-1).t())
+            h = h.clone()
+    b.actor_cache.valid = True
+    boot, prev = b.emb[-1], torch.zeros(e, dtype=torch.bool)
+    params = list(agent.actors.parameters()) + list(agent.critics.parameters())
+
+    def grads(loss):
+        agent.zero_grad_fast()
+        loss.backward()
+        return [p.grad.clone() for p in params]
+
+    ref, _ = maa2c_loss(agent, b, boot, prev)
+    ref_grads = grads(ref)
+    got, parts = maa2c_loss(agent, b, boot, prev, fused=True)
+    got_grads = grads(got)
+    assert torch.allclose(got, ref, rtol=1e-6, atol=1e-6)
+    for a, c in zip(ref_grads, got_grads, strict=True):
+        assert a.shape == c.shape
+        assert torch.allclose(a, c, rtol=1e-4, atol=1e-6), (a - c).abs().max()
+    assert set(parts()) == {"actor_loss", "value_loss", "entropy"}
