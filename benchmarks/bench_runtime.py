@@ -151,13 +151,20 @@ def main() -> int:
         f"{args.variant} team on {args.task} ({n} agents, actor 128, encoder 64), encoder + policy per agent-step; env stepping not timed"
     )
     batched = f"b={args.batch} agent-steps/s"
-    print(f"{'implementation':<22} {'b=1 mean µs':>11} {'p50':>8} {'p90':>8} {'p99':>8} {batched:>20} {'speed-up b=1':>13}")
-    base = rows[0]["batch1_us"]["mean"]
+    print(f"{'implementation':<22} {'b=1 mean µs':>11} {'p50':>8} {'p90':>8} {'p99':>8} {batched:>20} {'speed-up b=1 mean':>18} {'p50':>6}")
+    base = rows[0]["batch1_us"]
     for r in rows:
         b1 = r["batch1_us"]
         cols = f"{b1['mean']:>11.2f} {b1['p50']:>8.2f} {b1['p90']:>8.2f} {b1['p99']:>8.2f}"
-        print(f"{r['name']:<22} {cols} {r['batched_agent_steps_per_s']:>20,.0f} {base / b1['mean']:>12.2f}x")
-    print("targets (issue 4): <= 20 µs per agent-step at batch 1 and >= 3x torch eager; >= 1M agent-steps/s batched (stretch)")
+        ups = f"{base['mean'] / b1['mean']:>17.2f}x {base['p50'] / b1['p50']:>5.2f}x"
+        print(f"{r['name']:<22} {cols} {r['batched_agent_steps_per_s']:>20,.0f} {ups}")
+    rust = rows[-1]
+    met = {
+        "<= 20 µs per agent-step (p50)": rust["batch1_us"]["p50"] <= 20.0,
+        ">= 3x torch eager (p50)": base["p50"] / rust["batch1_us"]["p50"] >= 3.0,
+        ">= 1M agent-steps/s batched (stretch)": rust["batched_agent_steps_per_s"] >= 1e6,
+    }
+    print("targets (issue 4): " + "; ".join(f"{k}: {'met' if v else 'not met'}" for k, v in met.items()))
     return 0
 
 

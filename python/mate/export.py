@@ -15,6 +15,16 @@ parameter of a per-agent module carries the agent axis first (checked, with a cl
 Models are exported with a batch of 3 (a batch-1 example can freeze the batch dimension), with a
 dynamic `batch` axis on every input and output, as single files (no external-data sidecars), and
 checked with `onnx.checker`.
+
+Speed: at acting sizes (batch 1, widths 64-128) ONNX Runtime's cost is per node and per weight
+byte read, not arithmetic. Traced with its agent axis of one, a module's `baddbmm` layers become
+3-D `MatMul` + `Add` wrapped in `Unsqueeze`/`Squeeze`, which ONNX Runtime cannot fuse into `Gemm`
+(28 nodes per policy after its optimisations). So agent slices are traced on 2-D
+`(batch, features)` tensors instead, with every `torch.baddbmm(bias, x, weight)` whose bias and
+weight carry the agent axis of one and whose `x` is 2-D run as `torch.addmm(bias[0, 0], x, weight[0])` (`_AgentAxisDropped`): the same arithmetic,
+one `Gemm` per layer, 17 nodes per policy and about 40% less time per call at batch 1. This again
+needs no knowledge of the layers; a module that does not run that way (or gives other values) is
+traced the 3-D way, as before.
 """
 
 from __future__ import annotations
@@ -86,15 +96,69 @@ def agent_slice(module: nn.Module, index: int, n: int) -> nn.Module:
     return one.eval()
 
 
-class PolicyModel(nn.Module):
+class _AgentAxisDropped(torch.overrides.TorchFunctionMode):
+    """Run a one-agent slice (`agent_slice`) on 2-D tensors: `torch.baddbmm(bias, x, weight)` with
+    `bias  # (1, 1, out)`, `weight  # (1, in, out)` and a 2-D `x  # (batch, in)` becomes
+    `torch.addmm(bias[0, 0], x, weight[0])`, which exports as one ONNX `Gemm`. `chunk` along the
+    last axis becomes a `split` with the sizes written out (the same views): the exporter loses
+    the feature width after a `Gemm` and would otherwise compute the chunk bounds at run time
+    (`Shape`, `Gather`, `Div`, `Slice` nodes). Any other call runs unchanged."""
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        if func is torch.baddbmm and not kwargs and len(args) == 3:
+            bias, x, weight = args
+            if x.dim() == 2 and weight.dim() == 3 and weight.shape[0] == 1 and bias.dim() == 3 and bias.shape[0] == 1:
+                return torch.addmm(bias[0, 0], x, weight[0])
+        if func in (torch.chunk, torch.Tensor.chunk) and len(args) == 2 and set(kwargs) <= {"dim"}:
+            x, chunks = args
+            dim = kwargs.get("dim", 0)
+            if isinstance(x, torch.Tensor) and isinstance(chunks, int) and chunks > 0 and dim in (-1, x.dim() - 1):
+                width = int(x.shape[-1])  # a constant of the graph (under tracing, a Python int)
+                size = max(-(-width // chunks), 1)
+                sizes = [size] * (width // size) + ([width % size] if width % size else [])
+                return torch.split(x, sizes, dim=-1)
+        return func(*args, **kwargs)
+
+
+class _AgentModel(nn.Module):
+    """Calls a one-agent slice either on 2-D tensors (`_AgentAxisDropped`, the fast graph) or, when
+    the slice does not run that way, with the agent axis of one added and removed around it."""
+
+    def __init__(self, module: nn.Module):
+        super().__init__()
+        self.module = module
+        self.flat = False
+
+    def call(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        if self.flat:
+            with _AgentAxisDropped():
+                return tuple(self.module(x, h))
+        return tuple(out.squeeze(0) for out in self.module(x.unsqueeze(0), h.unsqueeze(0)))
+
+    def choose_flat(self, args: tuple[torch.Tensor, ...]) -> None:
+        """Use the 2-D graph if it runs on `args` and gives the 3-D graph's values."""
+        with torch.no_grad():
+            self.flat = False
+            reference = self(*args)
+            self.flat = True
+            try:
+                flat = self(*args)
+                self.flat = len(flat) == len(reference) and all(
+                    a.shape == b.shape and torch.allclose(a, b, rtol=1e-5, atol=1e-6) for a, b in zip(flat, reference, strict=True)
+                )
+            except (RuntimeError, ValueError, TypeError, IndexError):
+                self.flat = False
+
+
+class PolicyModel(_AgentModel):
     """Agent `i`'s recurrent policy: (obs, task_embedding, state_in) → (logits, state_out)."""
 
     def __init__(self, actors: nn.Module, index: int, n: int, with_embedding: bool):
-        super().__init__()
-        self.actor = agent_slice(actors, index, n)
+        super().__init__(agent_slice(actors, index, n))
         self.with_embedding = with_embedding
 
-    def forward(self, obs: torch.Tensor, *rest: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, obs: torch.Tensor, *rest: torch.Tensor) -> tuple[torch.Tensor, ...]:
         # obs  # (B, D); task_embedding  # (B, 2d); state_in  # (B, H)
         if self.with_embedding:
             emb, h = rest
@@ -102,39 +166,32 @@ class PolicyModel(nn.Module):
         else:
             (h,) = rest
             x = obs
-        logits, h_new = self.actor(x.unsqueeze(0), h.unsqueeze(0))
-        return logits.squeeze(0), h_new.squeeze(0)
+        return self.call(x, h)  # logits, state_out
 
 
-class EncoderModel(nn.Module):
+class EncoderModel(_AgentModel):
     """Agent `i`'s task encoder: (obs, action one-hot, reward, state_in) → (μ, log σ², state_out).
 
     The input layout `[o, onehot(a), r]` is the one `TaskEmbedding.encoder_inputs` builds."""
 
     def __init__(self, encoders: nn.Module, index: int, n: int):
-        super().__init__()
-        self.encoder = agent_slice(encoders, index, n)
+        super().__init__(agent_slice(encoders, index, n))
 
     def forward(self, obs, action, reward, h):
         # obs  # (B, D); action  # (B, K) one-hot; reward  # (B, 1); state_in  # (B, He)
-        x = torch.cat([obs, action, reward], dim=-1)
-        mu, logvar, h_new = self.encoder(x.unsqueeze(0), h.unsqueeze(0))
-        return mu.squeeze(0), logvar.squeeze(0), h_new.squeeze(0)
+        return self.call(torch.cat([obs, action, reward], dim=-1), h)  # mu, logvar, state_out
 
 
-class JointEncoderModel(nn.Module):
+class JointEncoderModel(_AgentModel):
     """Cen-MATE's single encoder on the joint transition (team level, not decentralised)."""
 
     def __init__(self, encoders: nn.Module):
-        super().__init__()
-        self.encoder = agent_slice(encoders, 0, 1)
+        super().__init__(agent_slice(encoders, 0, 1))
 
     def forward(self, obs, action, reward, h):
         # obs  # (B, N, D); action  # (B, N, K) one-hot; reward  # (B, N); state_in  # (B, He)
-        b = obs.shape[0]
-        x = torch.cat([obs.reshape(b, -1), action.reshape(b, -1), reward], dim=-1)
-        mu, logvar, h_new = self.encoder(x.unsqueeze(0), h.unsqueeze(0))
-        return mu.squeeze(0), logvar.squeeze(0), h_new.squeeze(0)
+        # `flatten(1)` is one ONNX `Flatten`; `reshape(b, -1)` would compute the shape at run time
+        return self.call(torch.cat([obs.flatten(1), action.flatten(1), reward], dim=-1), h)
 
 
 class MixerModel(nn.Module):
@@ -280,6 +337,8 @@ def export_team(
     entries: list[dict[str, Any]] = []
 
     def add(role: str, agent_index: int | None, file: str, model: nn.Module, args, inputs, outputs) -> None:
+        if isinstance(model, _AgentModel):
+            model.choose_flat(args)
         _export_one(model.eval(), args, out / file, inputs, outputs, opset)
         entry: dict[str, Any] = {"role": role, "file": file}
         if agent_index is not None:

@@ -160,3 +160,56 @@ def test_agent_slice_requires_a_leading_agent_axis():
     assert torch.allclose(logits[0], full_logits[1]) and torch.allclose(h1[0], full_h[1])
     with pytest.raises(ExportError, match="leading agent axis of 4"):
         agent_slice(actors, 0, 4)
+
+
+@pytest.mark.parametrize("algorithm,profile", [("cen-mate", "paper"), ("mix-mate", "paper"), ("maa2c", "paper")])
+def test_policies_and_encoders_export_as_flat_gemm_graphs(runs, algorithm, profile):
+    """Agent slices trace on 2-D tensors: one `Gemm` per layer, no agent axis added and removed,
+    no 3-D `MatMul`, and no chunk bounds computed at run time (see `_AgentAxisDropped`)."""
+    _, bundle = runs[(algorithm, profile)]
+    for m in bundle.manifest["models"]:
+        if m["role"] == "mixer":
+            continue
+        ops = [n.op_type for n in onnx.load(str(bundle.path / m["file"])).graph.node]
+        assert ops.count("Gemm") == 5, (m["file"], ops)
+        assert not {"MatMul", "Unsqueeze", "Squeeze", "Shape", "Gather", "Div"} & set(ops), (m["file"], ops)
+
+
+def test_modules_that_need_the_agent_axis_export_the_3d_way(tmp_path):
+    """A stacked module that does not run on 2-D tensors falls back to the traced agent axis of
+    one, and still matches torch."""
+    from mate.export import PolicyModel, _export_one
+
+    class Needs3d(RecurrentActors):
+        def forward(self, x, h):
+            if x.dim() != 3:
+                raise RuntimeError("expects (agents, batch, features)")
+            return super().forward(x, h)
+
+    torch.manual_seed(0)
+    model = PolicyModel(Needs3d(2, 4, 3, hidden=8), 1, 2, with_embedding=False).eval()
+    args = (torch.randn(3, 4), torch.randn(3, 8))
+    model.choose_flat(args)
+    assert model.flat is False
+    inputs = [{"name": "obs", "shape": ["batch", 4], "dtype": "float32"}, {"name": "state_in", "shape": ["batch", 8], "dtype": "float32"}]
+    outputs = [
+        {"name": "logits", "shape": ["batch", 3], "dtype": "float32"},
+        {"name": "state_out", "shape": ["batch", 8], "dtype": "float32"},
+    ]
+    _export_one(model, args, tmp_path / "p.onnx", inputs, outputs, 17)
+    assert "MatMul" in [n.op_type for n in onnx.load(str(tmp_path / "p.onnx")).graph.node]
+    sess = ort.InferenceSession(str(tmp_path / "p.onnx"), providers=["CPUExecutionProvider"])
+    obs, h = torch.randn(5, 4), torch.randn(5, 8)
+    logits, h_new = sess.run(None, {"obs": obs.numpy(), "state_in": h.numpy()})
+    with torch.no_grad():
+        ref_logits, ref_h = model(obs, h)
+    assert np.abs(logits - ref_logits.numpy()).max() <= TOL and np.abs(h_new - ref_h.numpy()).max() <= TOL
+    # the same module without the restriction takes the flat graph, with the same values
+    flat = PolicyModel(RecurrentActors(2, 4, 3, hidden=8), 1, 2, with_embedding=False).eval()
+    flat.choose_flat(args)
+    assert flat.flat is True
+    with torch.no_grad():
+        a = flat(obs, h)
+        flat.flat = False
+        b = flat(obs, h)
+    assert all(torch.allclose(x, y, atol=1e-6) for x, y in zip(a, b, strict=True))

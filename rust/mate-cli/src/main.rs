@@ -4,6 +4,7 @@
 //! `tasks` and `render` work on the environments alone; `eval`, `embed`, `render --bundle`,
 //! `inspect` and `bench` run a trained team bundle (`mate export`) through `mate-runtime`.
 
+mod embed_parquet;
 mod play;
 mod stats;
 
@@ -48,10 +49,12 @@ struct PlayArgs {
     greedy: bool,
 }
 
-#[derive(Debug, Clone, Copy, ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum EmbedFormat {
     Csv,
     Jsonl,
+    /// Apache Parquet: the CSV's columns, typed (INT64 ids, FLOAT values), uncompressed.
+    Parquet,
 }
 
 #[derive(Debug, Subcommand)]
@@ -103,7 +106,7 @@ enum Command {
         /// Output file.
         #[arg(long)]
         out: PathBuf,
-        /// Output format (default: from the extension, .jsonl or else CSV).
+        /// Output format (default: from the extension, .jsonl, .parquet or else CSV).
         #[arg(long, value_enum)]
         format: Option<EmbedFormat>,
     },
@@ -212,7 +215,11 @@ fn cmd_embed(reg: &Registry, p: PlayArgs, out: PathBuf, format: Option<EmbedForm
     if m.embedding_dim == 0 {
         bail!("bundle {} is a {} team without task embeddings; nothing to embed", p.bundle.display(), m.variant);
     }
-    let format = format.unwrap_or(if out.extension().is_some_and(|e| e == "jsonl") { EmbedFormat::Jsonl } else { EmbedFormat::Csv });
+    let format = format.unwrap_or(match out.extension().and_then(|e| e.to_str()) {
+        Some("jsonl") => EmbedFormat::Jsonl,
+        Some("parquet") => EmbedFormat::Parquet,
+        _ => EmbedFormat::Csv,
+    });
     let mut team = Team::load(&bundle, p.episodes, selection(p.greedy, p.seed))?;
     create_parent(&out)?;
     let file = std::fs::File::create(&out).with_context(|| format!("cannot create {}", out.display()))?;
@@ -228,6 +235,7 @@ fn cmd_embed(reg: &Registry, p: PlayArgs, out: PathBuf, format: Option<EmbedForm
         }
         writeln!(w, "{}", cols.join(","))?;
     }
+    let mut table = embed_parquet::Columns::new(l, mix);
     let mut emb = vec![0f32; p.episodes * n * e];
     let mut weights = vec![0f32; p.episodes * n];
     let mut rows = 0usize;
@@ -259,12 +267,19 @@ fn cmd_embed(reg: &Registry, p: PlayArgs, out: PathBuf, format: Option<EmbedForm
                         }
                         writeln!(w, "{rec}")?;
                     }
+                    EmbedFormat::Parquet => {
+                        let weight = if mix { Some(weights[env * n + agent]) } else { None };
+                        table.push([env as i64, i64::from(step), agent as i64, variant as i64, action], x, weight);
+                    }
                 }
                 rows += 1;
             }
         }
         Ok(())
     })?;
+    if format == EmbedFormat::Parquet {
+        table.write(&mut w).with_context(|| format!("cannot write {}", out.display()))?;
+    }
     w.flush().with_context(|| format!("cannot write {}", out.display()))?;
     println!(
         "wrote {}: {rows} rows ({} episodes × steps × {n} agents) of {} embeddings on {}",

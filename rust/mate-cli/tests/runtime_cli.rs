@@ -74,6 +74,51 @@ fn embed_writes_csv_and_jsonl() {
     assert!(first.get("mixing_weight").is_none());
 }
 
+/// Parquet (by extension, and by `--format`) read back with the `parquet` crate's reader: the
+/// CSV's columns with their types, and the CSV's values row for row.
+#[test]
+fn embed_writes_parquet_with_the_csv_values() {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    use parquet::record::RowAccessor;
+
+    let dir = tempfile::tempdir().unwrap();
+    let (csv, pq) = (dir.path().join("emb.csv"), dir.path().join("emb.parquet"));
+    for out in [&csv, &pq] {
+        bin().arg("embed").arg(fixture("mix")).args(["--episodes", "2", "--seed", "3", "--out"]).arg(out).assert().success();
+    }
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+
+    let reader = SerializedFileReader::new(std::fs::File::open(&pq).unwrap()).unwrap();
+    let schema = reader.metadata().file_metadata().schema_descr();
+    let names: Vec<&str> = schema.columns().iter().map(|c| c.name()).collect();
+    assert_eq!(names, header);
+    assert_eq!(reader.metadata().file_metadata().num_rows() as usize, rows.len());
+    let mut n = 0;
+    for (row, want) in reader.get_row_iter(None).unwrap().zip(&rows) {
+        let row = row.unwrap();
+        for j in 0..5 {
+            assert_eq!(row.get_long(j).unwrap().to_string(), want[j], "row {n} column {}", header[j]);
+        }
+        for j in 5..header.len() {
+            // the CSV prints the shortest text that reads back as the same f32
+            assert_eq!(row.get_float(j).unwrap(), want[j].parse::<f32>().unwrap(), "row {n} column {}", header[j]);
+        }
+        n += 1;
+    }
+    assert_eq!(n, 2 * 25 * 3);
+
+    // --format wins over the extension; no mixing weight without a mixer
+    let forced = dir.path().join("emb.out");
+    bin().arg("embed").arg(fixture("ind")).args(["--episodes", "1", "--format", "parquet", "--out"]).arg(&forced).assert().success();
+    let reader = SerializedFileReader::new(std::fs::File::open(&forced).unwrap()).unwrap();
+    let names: Vec<String> = reader.metadata().file_metadata().schema_descr().columns().iter().map(|c| c.name().to_string()).collect();
+    assert_eq!(names, ["episode", "step", "agent", "variant", "action", "mu_0", "mu_1", "logvar_0", "logvar_1"]);
+    assert_eq!(reader.metadata().file_metadata().num_rows(), 25 * 3);
+}
+
 #[test]
 fn render_plays_a_trained_team() {
     let dir = tempfile::tempdir().unwrap();

@@ -1,22 +1,52 @@
 //! One ONNX model of a bundle: an `ort` session whose inputs and outputs were checked against
 //! the manifest entry, run on caller-owned `f32` buffers.
+//!
+//! At acting sizes (batch 1, a few hundred floats per tensor) a call costs microseconds, so
+//! everything that can be done once is done at load: each model is built for one batch size, its
+//! input tensors are allocated once by ONNX Runtime, and its outputs are allocated once and
+//! handed to every run as preallocated outputs (`RunOptions` with an `OutputSelector`). A call
+//! copies the caller's values into the input tensors, runs (ONNX Runtime writes straight into the
+//! output tensors), and copies the outputs back: no tensor or output is created per call.
+//! (`IoBinding` would do the same, but `ort` then queries and rebuilds every output value after
+//! each run: about 1.5 µs more per call, as much as running a one-node graph.)
 
 use crate::error::{Result, RuntimeError};
 use crate::manifest::{Bundle, Dim, ModelEntry, TensorSpec};
 use crate::ortlib;
 use ort::session::builder::GraphOptimizationLevel;
-use ort::session::{Session, SessionInputValue};
-use ort::value::{TensorElementType, TensorRef, ValueType};
-use std::borrow::Cow;
+use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session, SessionInputValue, SessionOutputs};
+use ort::value::{Tensor, TensorElementType, ValueType};
 use std::path::{Path, PathBuf};
 
-/// A loaded, contract-checked model.
-#[derive(Debug)]
+/// A loaded, contract-checked model with its tensors allocated for `batch` rows.
 pub(crate) struct Model {
     path: PathBuf,
+    batch: usize,
     session: Session,
-    inputs: Vec<TensorSpec>,
-    outputs: Vec<TensorSpec>,
+    /// Selects every output, in the contract's order, each preallocated.
+    run_options: RunOptions<HasSelectedOutputs>,
+    inputs: Vec<Slot>,
+    outputs: Vec<Slot>,
+}
+
+impl std::fmt::Debug for Model {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Model")
+            .field("path", &self.path)
+            .field("batch", &self.batch)
+            .field("inputs", &self.inputs.iter().map(|s| s.spec.name.as_str()).collect::<Vec<_>>())
+            .field("outputs", &self.outputs.iter().map(|s| s.spec.name.as_str()).collect::<Vec<_>>())
+            .finish_non_exhaustive()
+    }
+}
+
+/// One input tensor, or one output's contract and size.
+#[derive(Debug)]
+struct Slot {
+    spec: TensorSpec,
+    len: usize,
+    /// Owned for inputs; outputs live in `run_options`.
+    tensor: Option<Tensor<f32>>,
 }
 
 fn outlet_shape(dtype: &ValueType) -> Option<(TensorElementType, Vec<i64>)> {
@@ -55,26 +85,60 @@ fn check_outlets(path: &Path, kind: &str, got: &[ort::value::Outlet], want: &[Te
 }
 
 impl Model {
-    /// Build the session for `entry` (single-threaded: small models, many calls) and check it.
-    pub(crate) fn load(bundle: &Bundle, entry: &ModelEntry) -> Result<Model> {
+    /// Build the session for `entry`, check it against the contract, and bind its tensors for
+    /// `batch` rows.
+    ///
+    /// Session settings: one thread, no spinning, sequential execution (small models, many calls:
+    /// a thread pool would only add wake-ups), every graph optimisation.
+    pub(crate) fn load(bundle: &Bundle, entry: &ModelEntry, batch: usize) -> Result<Model> {
         let path = bundle.file(entry);
         let env = ortlib::environment()?;
-        let model_err = |message: String| RuntimeError::Model { path: path.clone(), message };
+        let session = Self::session(env, &path)?;
+        check_outlets(&path, "input", session.inputs(), &entry.inputs)?;
+        check_outlets(&path, "output", session.outputs(), &entry.outputs)?;
+
+        let fail = |message: String| RuntimeError::Model { path: path.clone(), message };
+        let tensor = |spec: &TensorSpec| -> Result<(usize, Tensor<f32>)> {
+            let shape: Vec<usize> = spec.shape.iter().map(|d| if let Dim::Fixed(n) = d { *n as usize } else { batch }).collect();
+            let len = shape.iter().product();
+            let mut tensor = Tensor::<f32>::new(session.allocator(), shape).map_err(|e| fail(e.to_string()))?;
+            // ONNX Runtime hands out uninitialised memory
+            tensor.try_extract_tensor_mut::<f32>().map_err(|e| fail(e.to_string()))?.1.fill(0.0);
+            Ok((len, tensor))
+        };
+        let mut inputs = Vec::with_capacity(entry.inputs.len());
+        for spec in &entry.inputs {
+            let (len, t) = tensor(spec)?;
+            inputs.push(Slot { spec: spec.clone(), len, tensor: Some(t) });
+        }
+        let mut selector = OutputSelector::no_default();
+        let mut outputs = Vec::with_capacity(entry.outputs.len());
+        for spec in &entry.outputs {
+            let (len, t) = tensor(spec)?;
+            selector = selector.with(spec.name.as_str()).preallocate(spec.name.as_str(), t);
+            outputs.push(Slot { spec: spec.clone(), len, tensor: None });
+        }
+        let run_options = RunOptions::new().map_err(|e| fail(e.to_string()))?.with_outputs(selector);
+        Ok(Model { path, batch, session, run_options, inputs, outputs })
+    }
+
+    fn session(env: &ort::environment::Environment, path: &Path) -> Result<Session> {
+        let model_err = |message: String| RuntimeError::Model { path: path.to_path_buf(), message };
         let builder = Session::builder(env)
             .map_err(|e| model_err(e.to_string()))?
-            .with_optimization_level(GraphOptimizationLevel::Level3)
+            .with_optimization_level(GraphOptimizationLevel::All)
             .map_err(|e| model_err(e.to_string()))?
             .with_intra_threads(1)
             .map_err(|e| model_err(e.to_string()))?
             .with_inter_threads(1)
             .map_err(|e| model_err(e.to_string()))?
+            .with_parallel_execution(false)
+            .map_err(|e| model_err(e.to_string()))?
             .with_intra_op_spinning(false)
+            .map_err(|e| model_err(e.to_string()))?
+            .with_inter_op_spinning(false)
             .map_err(|e| model_err(e.to_string()));
-        let mut builder = builder?;
-        let session = builder.commit_from_file(&path).map_err(|e| model_err(e.to_string()))?;
-        check_outlets(&path, "input", session.inputs(), &entry.inputs)?;
-        check_outlets(&path, "output", session.outputs(), &entry.outputs)?;
-        Ok(Model { path, session, inputs: entry.inputs.clone(), outputs: entry.outputs.clone() })
+        builder?.commit_from_file(path).map_err(|e| model_err(e.to_string()))
     }
 
     /// The model file.
@@ -82,14 +146,11 @@ impl Model {
         &self.path
     }
 
-    fn shape(spec: &TensorSpec, batch: usize) -> Vec<usize> {
-        spec.shape.iter().map(|d| if let Dim::Fixed(n) = d { *n as usize } else { batch }).collect()
-    }
-
     /// Run on `inputs` (in the contract's order, each `batch × row` values) and copy the outputs
     /// into `outputs` (same order). Lengths are checked; a mismatch is an error, not a panic.
-    pub(crate) fn run(&mut self, batch: usize, inputs: &[&[f32]], outputs: &mut [&mut [f32]]) -> Result<()> {
-        let fail = |message: String| RuntimeError::Inference { path: self.path.clone(), message };
+    pub(crate) fn run(&mut self, inputs: &[&[f32]], outputs: &mut [&mut [f32]]) -> Result<()> {
+        let path = &self.path;
+        let fail = |message: String| RuntimeError::Inference { path: path.clone(), message };
         if inputs.len() != self.inputs.len() || outputs.len() != self.outputs.len() {
             return Err(fail(format!(
                 "called with {} inputs and {} outputs, the model has {} and {}",
@@ -99,29 +160,46 @@ impl Model {
                 self.outputs.len()
             )));
         }
-        let mut feeds: Vec<(Cow<'_, str>, SessionInputValue<'_>)> = Vec::with_capacity(inputs.len());
-        for (spec, data) in self.inputs.iter().zip(inputs) {
-            let shape = Self::shape(spec, batch);
-            let len: usize = shape.iter().product();
-            if data.len() != len {
+        for (slot, data) in self.inputs.iter_mut().zip(inputs) {
+            if data.len() != slot.len {
                 return Err(RuntimeError::input(
-                    format!("{} input {}", self.path.display(), spec.name),
-                    format!("{len} values {shape:?}"),
+                    format!("{} input {}", path.display(), slot.spec.name),
+                    format!("{} values ({} rows)", slot.len, self.batch),
                     format!("{} values", data.len()),
                 ));
             }
-            let tensor = TensorRef::from_array_view((shape, *data)).map_err(|e| fail(e.to_string()))?;
-            feeds.push((Cow::Borrowed(spec.name.as_str()), tensor.into()));
-        }
-        let path = self.path.clone();
-        let fail = |message: String| RuntimeError::Inference { path: path.clone(), message };
-        let result = self.session.run(feeds).map_err(|e| fail(e.to_string()))?;
-        for (i, (spec, dst)) in self.outputs.iter().zip(outputs.iter_mut()).enumerate() {
-            let (_, data) = result[i].try_extract_tensor::<f32>().map_err(|e| fail(e.to_string()))?;
-            if data.len() != dst.len() {
-                return Err(fail(format!("output {} has {} values, expected {}", spec.name, data.len(), dst.len())));
+            if let Some(t) = slot.tensor.as_mut() {
+                t.try_extract_tensor_mut::<f32>().map_err(|e| fail(e.to_string()))?.1.copy_from_slice(data);
             }
-            dst.copy_from_slice(data);
+        }
+        for (slot, dst) in self.outputs.iter().zip(outputs.iter()) {
+            if dst.len() != slot.len {
+                return Err(fail(format!("output {} has {} values, the caller's buffer {}", slot.spec.name, slot.len, dst.len())));
+            }
+        }
+        let feed = |i: usize| -> Result<SessionInputValue<'_>> {
+            match self.inputs.get(i).and_then(|s| s.tensor.as_ref()) {
+                Some(t) => Ok(t.into()),
+                None => Err(fail(format!("input {i} has no tensor"))),
+            }
+        };
+        // A fixed-size array per arity: no `Vec` of feeds per call (contract models have 1-4 inputs).
+        let result: ort::Result<SessionOutputs<'_>> = match self.inputs.len() {
+            1 => self.session.run_with_options([feed(0)?], &self.run_options),
+            2 => self.session.run_with_options([feed(0)?, feed(1)?], &self.run_options),
+            3 => self.session.run_with_options([feed(0)?, feed(1)?, feed(2)?], &self.run_options),
+            4 => self.session.run_with_options([feed(0)?, feed(1)?, feed(2)?, feed(3)?], &self.run_options),
+            n => {
+                let feeds = (0..n).map(feed).collect::<Result<Vec<_>>>()?;
+                self.session.run_with_options(feeds.as_slice(), &self.run_options)
+            }
+        };
+        let result = result.map_err(|e| fail(e.to_string()))?;
+        if result.len() != outputs.len() {
+            return Err(fail(format!("returned {} outputs, the model has {}", result.len(), outputs.len())));
+        }
+        for (i, dst) in outputs.iter_mut().enumerate() {
+            dst.copy_from_slice(result[i].try_extract_tensor::<f32>().map_err(|e| fail(e.to_string()))?.1);
         }
         Ok(())
     }

@@ -64,9 +64,11 @@ fn argmax(row: &[f32]) -> usize {
     best
 }
 
-fn sample(row: &[f32], rng: &mut SplitMix64) -> usize {
+/// `weights` is scratch space (one row's worth), reused so that sampling allocates nothing.
+fn sample(row: &[f32], rng: &mut SplitMix64, weights: &mut Vec<f64>) -> usize {
     let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let weights: Vec<f64> = row.iter().map(|&v| f64::from(v - max).exp()).collect();
+    weights.clear();
+    weights.extend(row.iter().map(|&v| f64::from(v - max).exp()));
     let total: f64 = weights.iter().sum();
     if !total.is_finite() || total <= 0.0 {
         return argmax(row);
@@ -81,9 +83,11 @@ fn sample(row: &[f32], rng: &mut SplitMix64) -> usize {
     row.len() - 1
 }
 
-fn check_len(what: &str, expected: usize, got: usize) -> Result<()> {
+/// `what` is only formatted on a mismatch (`format_args!` at the call site): these checks run on
+/// every call, and a call is a few microseconds.
+fn check_len(what: impl std::fmt::Display, expected: usize, got: usize) -> Result<()> {
     if expected != got {
-        return Err(RuntimeError::input(what, format!("{expected} values"), format!("{got} values")));
+        return Err(RuntimeError::input(what.to_string(), format!("{expected} values"), format!("{got} values")));
     }
     Ok(())
 }
@@ -129,6 +133,7 @@ pub struct Agent {
     embedding: Vec<f32>,     // (B, 2d)
     logits: Vec<f32>,        // (B, K)
     // scratch
+    weights: Vec<f64>, // (K,) sampling
     state_out: Vec<f32>,
     onehot: Vec<f32>,
     mu: Vec<f32>,
@@ -153,6 +158,7 @@ impl Agent {
             encoder_state: vec![0.0; batch * s.enc_hidden],
             embedding: vec![0.0; batch * s.emb],
             logits: vec![0.0; batch * s.actions],
+            weights: Vec::with_capacity(s.actions),
             state_out: vec![0.0; batch * s.hidden.max(s.enc_hidden)],
             onehot: vec![0.0; batch * s.actions],
             mu: vec![0.0; batch * s.latent],
@@ -177,22 +183,22 @@ impl Agent {
     /// Pick actions  # (B,) for observations  # (B, D); advances the policy state.
     pub fn act(&mut self, obs: &[f32], actions: &mut [i64]) -> Result<()> {
         let (b, s) = (self.batch, self.sizes);
-        check_len(&format!("agent {} observations", self.index), b * s.obs, obs.len())?;
-        check_len(&format!("agent {} actions", self.index), b, actions.len())?;
+        check_len(format_args!("agent {} observations", self.index), b * s.obs, obs.len())?;
+        check_len(format_args!("agent {} actions", self.index), b, actions.len())?;
         let out_len = b * s.hidden;
         {
             let state_out = &mut self.state_out[..out_len];
             if s.emb > 0 {
-                self.policy.run(b, &[obs, &self.embedding, &self.actor_state], &mut [&mut self.logits, state_out])?;
+                self.policy.run(&[obs, &self.embedding, &self.actor_state], &mut [&mut self.logits, state_out])?;
             } else {
-                self.policy.run(b, &[obs, &self.actor_state], &mut [&mut self.logits, state_out])?;
+                self.policy.run(&[obs, &self.actor_state], &mut [&mut self.logits, state_out])?;
             }
         }
         self.actor_state.copy_from_slice(&self.state_out[..out_len]);
         for (row, a) in self.logits.chunks_exact(s.actions).zip(actions.iter_mut()) {
             *a = match self.selection {
                 ActionSelection::Greedy => argmax(row),
-                ActionSelection::Sample { .. } => sample(row, &mut self.rng),
+                ActionSelection::Sample { .. } => sample(row, &mut self.rng, &mut self.weights),
             } as i64;
         }
         Ok(())
@@ -213,10 +219,10 @@ impl Agent {
     pub fn observe(&mut self, obs: &[f32], actions: &[i64], rewards: &[f32], done: &[bool]) -> Result<()> {
         let (b, s) = (self.batch, self.sizes);
         let who = self.index;
-        check_len(&format!("agent {who} observations"), b * s.obs, obs.len())?;
-        check_len(&format!("agent {who} actions"), b, actions.len())?;
-        check_len(&format!("agent {who} rewards"), b, rewards.len())?;
-        check_len(&format!("agent {who} done flags"), b, done.len())?;
+        check_len(format_args!("agent {who} observations"), b * s.obs, obs.len())?;
+        check_len(format_args!("agent {who} actions"), b, actions.len())?;
+        check_len(format_args!("agent {who} rewards"), b, rewards.len())?;
+        check_len(format_args!("agent {who} done flags"), b, done.len())?;
         if let Some(encoder) = self.encoder.as_mut() {
             self.onehot.fill(0.0);
             for (e, &a) in actions.iter().enumerate() {
@@ -230,11 +236,8 @@ impl Agent {
                 _ => self.enc_in.copy_from_slice(&self.encoder_state),
             }
             let out_len = b * s.enc_hidden;
-            encoder.run(
-                b,
-                &[obs, &self.onehot, rewards, &self.enc_in],
-                &mut [&mut self.mu, &mut self.logvar, &mut self.state_out[..out_len]],
-            )?;
+            encoder
+                .run(&[obs, &self.onehot, rewards, &self.enc_in], &mut [&mut self.mu, &mut self.logvar, &mut self.state_out[..out_len]])?;
             self.encoder_state.copy_from_slice(&self.state_out[..out_len]);
             let l = s.latent;
             for e in 0..b {
@@ -320,15 +323,15 @@ impl Team {
         let encoders = m.models_of(Role::Encoder);
         let mut agents = Vec::with_capacity(m.n_agents);
         for (i, entry) in m.models_of(Role::Policy).into_iter().enumerate() {
-            let policy = Model::load(bundle, entry)?;
-            let encoder = encoders.get(i).map(|e| Model::load(bundle, e)).transpose()?;
+            let policy = Model::load(bundle, entry, batch)?;
+            let encoder = encoders.get(i).map(|e| Model::load(bundle, e, batch)).transpose()?;
             agents.push(Agent::new(i, batch, m, policy, encoder, selection));
         }
         let joint = match m.models_of(Role::JointEncoder).first() {
             Some(entry) => {
                 let (n, k, he, l) = (m.n_agents, m.n_actions, m.encoder_hidden, m.latent_dim);
                 Some(JointEncoder {
-                    model: Model::load(bundle, entry)?,
+                    model: Model::load(bundle, entry, batch)?,
                     state: vec![0.0; batch * he],
                     state_in: vec![0.0; batch * he],
                     state_out: vec![0.0; batch * he],
@@ -339,7 +342,7 @@ impl Team {
             }
             None => None,
         };
-        let mixer = m.models_of(Role::Mixer).first().map(|e| Model::load(bundle, e)).transpose()?;
+        let mixer = m.models_of(Role::Mixer).first().map(|e| Model::load(bundle, e, batch)).transpose()?;
         let d = m.obs_dim;
         Ok(Team {
             bundle: bundle.clone(),
@@ -447,11 +450,9 @@ impl Team {
                 EncoderState::ResetEveryStep => joint.state_in.fill(0.0),
                 _ => joint.state_in.copy_from_slice(&joint.state),
             }
-            joint.model.run(
-                b,
-                &[obs, &joint.onehot, rewards, &joint.state_in],
-                &mut [&mut joint.mu, &mut joint.logvar, &mut joint.state_out],
-            )?;
+            joint
+                .model
+                .run(&[obs, &joint.onehot, rewards, &joint.state_in], &mut [&mut joint.mu, &mut joint.logvar, &mut joint.state_out])?;
             let he = joint.state.len() / b;
             joint.state.copy_from_slice(&joint.state_out);
             let l = joint.mu.len() / b;
@@ -506,7 +507,7 @@ impl Team {
         check_len("mixing weights buffer (envs × agents)", b * n, out.len())?;
         match self.mixer.as_mut() {
             Some(mixer) => {
-                mixer.run(b, &[obs], &mut [out])?;
+                mixer.run(&[obs], &mut [out])?;
                 Ok(true)
             }
             None => Ok(false),
