@@ -10,7 +10,25 @@ OUT="${OUT:-runs}"
 COMMON=(--seeds 3 --workers 2 --no-tensorboard --no-progress --eval-interval 50k --save-interval 50k)
 $MATE grid --rows lbf --train-steps 150k --test-steps 150k --out "$OUT/repro-lbf" "${COMMON[@]}"
 $MATE grid --rows bpush --train-steps 150k --test-steps 450k --out "$OUT/repro-bpush" "${COMMON[@]}"
-for block in lbf bpush; do
+# the `reference` profile (the released code's behaviour) on two LBF rows, where affordable
+$MATE grid --rows lbf-8x8-2p-2f/lbf-10x10-2p-2f-coop lbf-8x8-2p-2f/lbf-15x15-2p-4f --profile reference \
+  --train-steps 150k --test-steps 150k --out "$OUT/repro-lbf-reference" "${COMMON[@]}"
+for block in lbf bpush lbf-reference; do
   $MATE report "$OUT/repro-$block" --out "docs/results/$block" --compare docs/results/paper-table1.csv \
-    --bootstrap-samples 100000 --title "Reduced-budget reproduction: ${block^^} block of Table 1"
+    --bootstrap-samples 100000 --title "Reduced-budget reproduction: $block rows of Table 1"
 done
+# The embedding analysis (docs/results/analysis/): seed-0 teams trained on lbf-8x8-2p-2f.
+cargo build --release -p mate-cli
+for m in cen-mate mix-mate; do
+  $MATE export "$OUT/repro-lbf/train/lbf-8x8-2p-2f/$m/seed0" --out "$OUT/bundles/lbf2p-$m"
+done
+TASKS=(lbf-8x8-2p-2f lbf-10x10-2p-2f-coop lbf-15x15-2p-4f lbf-15x15-2p-2f-pen)
+FILES=(); TASK_ARGS=()
+for t in "${TASKS[@]}"; do
+  target/release/mate-rt embed "$OUT/bundles/lbf2p-cen-mate" --task "$t" --episodes 8 --seed 0 --greedy --out "$OUT/analysis/cen-$t.csv"
+  FILES+=("$OUT/analysis/cen-$t.csv"); TASK_ARGS+=(--task "$t")
+done
+$MATE tsne "${FILES[@]}" "${TASK_ARGS[@]}" --per step --out docs/results/analysis --name tsne-cen-mate-lbf
+$MATE analyse "$OUT/bundles/lbf2p-mix-mate" --task lbf-15x15-2p-4f --episodes 8 --seed 0 --out "$OUT/analysis/mix"
+cp "$OUT/analysis/mix/mixing.png" docs/results/analysis/mixing-mix-mate-lbf-15x15-2p-4f.png
+cp "$OUT/analysis/mix/mixing.pdf" docs/results/analysis/mixing-mix-mate-lbf-15x15-2p-4f.pdf
