@@ -448,17 +448,18 @@ def comparison_table(
         ours = {m: (c.iqm, c.std) for m, c in cells.items() if not math.isnan(c.iqm)}
         best = max(ours, key=lambda m: ours[m][0]) if ours else None
         bold = _bold_set({m: v for m, v in pub.items() if m in cells})
-        ok = best in bold if best and bold else None
+        tied = len(ours) > 1 and _bold_set(ours) == set(ours)  # every method within one std: no winner
+        ok = None if tied else (best in bold if best and bold else None)
         if ok is not None:
             rows += 1
             agree_count += bool(ok)
         row += [
-            METHOD_LABELS.get(best, "–") if best else "–",
+            "all tied" if tied else METHOD_LABELS.get(best, "–") if best else "–",
             ", ".join(METHOD_LABELS.get(m, m) for m in methods if m in bold) or "–",
             {True: "yes", False: "no", None: "–"}[ok],
         ]
         lines.append("| " + " | ".join(row) + " |")
-    lines += ["", f"Our best method is bold in the paper in {agree_count} of {rows} rows."]
+    lines += ["", f"Our best method is bold in the paper in {agree_count} of {rows} rows (rows where all our methods tie are not counted)."]
     return "\n".join(lines)
 
 
@@ -468,6 +469,7 @@ def plot_curves(panels: list[tuple[str, dict[str, Curve]]], path: Path, ylabel: 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
     n = len(panels)
     ncols = max(1, min(ncols, n))
@@ -479,6 +481,7 @@ def plot_curves(panels: list[tuple[str, dict[str, Curve]]], path: Path, ylabel: 
             ax.plot(c.x, c.iqm, label=METHOD_LABELS.get(method, method), color=colour, lw=1.5)
             ax.fill_between(c.x, c.low, c.high, color=colour, alpha=0.2, lw=0)
         ax.set_title(title, fontsize=9)
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _pos: format_steps(int(v)) if v >= 0 else ""))
         ax.set_xlabel("environment steps")
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)

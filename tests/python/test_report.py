@@ -90,7 +90,13 @@ def test_eval_source_and_comparison(tmp_path):
         + "".join(f"lbf-8x8-2p-2f,lbf-15x15-2p-4f,{m},{1 - v},0.01\n" for m, v in LEVEL.items())
     )
     md = write_report([root], tmp_path / "rep", source="eval-greedy", n_resamples=200, compare=paper).read_text()
-    assert "0.21 / 0.20" in md and "Our best method is bold in the paper in 1 of 2 rows." in md
+    assert "0.21 / 0.20" in md and "Our best method is bold in the paper in 1 of 2 rows" in md
+    # all methods within one std of each other: no winner, the row is not counted
+    flat = make_grid(tmp_path / "flat", seeds=(0, 1, 2))
+    for run in (flat / "test").rglob("episodes.csv"):
+        run.write_text("step,env,variant,length,return\n1000,0,0,50,0.0\n")
+    md = write_report([flat], tmp_path / "rep-flat", n_resamples=200, compare=paper).read_text()
+    assert "| all tied |" in md and "in 0 of 0 rows" in md
 
 
 def test_partial_runs_are_marked_and_strict_fails(tmp_path):
