@@ -32,3 +32,6 @@ $MATE tsne "${FILES[@]}" "${TASK_ARGS[@]}" --per step --out docs/results/analysi
 $MATE analyse "$OUT/bundles/lbf2p-mix-mate" --task lbf-15x15-2p-4f --episodes 8 --seed 0 --out "$OUT/analysis/mix"
 cp "$OUT/analysis/mix/mixing.png" docs/results/analysis/mixing-mix-mate-lbf-15x15-2p-4f.png
 cp "$OUT/analysis/mix/mixing.pdf" docs/results/analysis/mixing-mix-mate-lbf-15x15-2p-4f.pdf
+# When does BPUSH start to learn? One longer MAA2C run on the training task (2M steps).
+$MATE train --task bpush-small-2ag --algorithm maa2c --steps 2M --seed 0 --lr 3e-4 \
+  --run-dir "$OUT/bpush-long/fine-tune/seed0" --no-tensorboard --no-progress --eval-interval 500k
