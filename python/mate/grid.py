@@ -258,10 +258,6 @@ def schedule(
 # backends
 
 
-def _worker_init() -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-
-
 def run_local(phases: Sequence[Phase], workers: int, on_outcome: Callable[[Outcome], None] | None = None) -> GridReport:
     """Run on a process pool of `workers` processes (1: in this process, no pool)."""
     if workers < 1:
@@ -274,7 +270,8 @@ def run_local(phases: Sequence[Phase], workers: int, on_outcome: Callable[[Outco
             return len(outcomes) - 1
 
         return schedule(phases, submit, lambda handles: (handles, []), outcomes.__getitem__, 1, on_outcome)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_worker_init) as pool:
+    # each run sets its own torch thread count (TrainConfig.torch_threads, 1 by default)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
 
         def submit_pool(p: Phase) -> Future[Outcome]:
             return pool.submit(execute, p)

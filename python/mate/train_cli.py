@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import os
 import sys
@@ -246,8 +247,10 @@ def cmd_grid(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     total = len(phases)
 
+    counter = itertools.count(1)
+
     def show(o: grid.Outcome) -> None:
-        seen = show.count = getattr(show, "count", 0) + 1  # type: ignore[attr-defined]
+        seen = next(counter)
         line = f"[{seen}/{total} {time.perf_counter() - started:7.0f}s] {o.status:<8} {o.label} ({o.wall_s:.0f}s)"
         print(line + (f"\n    {o.error}" if o.error else ""), flush=True)
 
