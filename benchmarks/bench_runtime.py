@@ -116,33 +116,37 @@ def main() -> int:
             args.batch,
         )
     )
-    res = subprocess.run(
-        [
-            *find_mate_rt(),
-            "bench",
-            str(bundle.path),
-            "--task",
-            args.task,
-            "--steps",
-            str(args.steps),
-            "--batch",
-            str(args.batch),
-            "--seed",
-            str(args.seed),
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    rust = json.loads(res.stdout)
-    rows.append(
-        {
-            "name": "mate-runtime (Rust)",
-            "batch1_us": rust["batch1"]["per_agent_step_us"],
-            "batched_agent_steps_per_s": rust["batched"]["agent_steps_per_s"],
-        }
-    )
+    mate_rt = find_mate_rt()
+    for backend, name in (("ort", "mate-runtime ort"), ("native", "mate-runtime native")):
+        res = subprocess.run(
+            [
+                *mate_rt,
+                "bench",
+                str(bundle.path),
+                "--task",
+                args.task,
+                "--steps",
+                str(args.steps),
+                "--batch",
+                str(args.batch),
+                "--seed",
+                str(args.seed),
+                "--backend",
+                backend,
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        rust = json.loads(res.stdout)
+        rows.append(
+            {
+                "name": name if backend == "ort" else f"{name} ({rust['kernels']})",
+                "batch1_us": rust["batch1"]["per_agent_step_us"],
+                "batched_agent_steps_per_s": rust["batched"]["agent_steps_per_s"],
+            }
+        )
 
     if args.json:
         print(json.dumps({"task": args.task, "variant": args.variant, "n_agents": n, "batch": args.batch, "results": rows}, indent=2))
@@ -151,18 +155,20 @@ def main() -> int:
         f"{args.variant} team on {args.task} ({n} agents, actor 128, encoder 64), encoder + policy per agent-step; env stepping not timed"
     )
     batched = f"b={args.batch} agent-steps/s"
-    print(f"{'implementation':<22} {'b=1 mean µs':>11} {'p50':>8} {'p90':>8} {'p99':>8} {batched:>20} {'speed-up b=1 mean':>18} {'p50':>6}")
+    print(f"{'implementation':<30} {'b=1 mean µs':>11} {'p50':>8} {'p90':>8} {'p99':>8} {batched:>20} {'speed-up b=1 mean':>18} {'p50':>6}")
     base = rows[0]["batch1_us"]
     for r in rows:
         b1 = r["batch1_us"]
         cols = f"{b1['mean']:>11.2f} {b1['p50']:>8.2f} {b1['p90']:>8.2f} {b1['p99']:>8.2f}"
         ups = f"{base['mean'] / b1['mean']:>17.2f}x {base['p50'] / b1['p50']:>5.2f}x"
-        print(f"{r['name']:<22} {cols} {r['batched_agent_steps_per_s']:>20,.0f} {ups}")
-    rust = rows[-1]
+        print(f"{r['name']:<30} {cols} {r['batched_agent_steps_per_s']:>20,.0f} {ups}")
+    rust = min(rows[2:], key=lambda r: r["batch1_us"]["p50"])
+    fastest = max(rows[2:], key=lambda r: r["batched_agent_steps_per_s"])
+    print(f"best mate-runtime backend: {rust['name']} at batch 1, {fastest['name']} batched")
     met = {
         "<= 20 µs per agent-step (p50)": rust["batch1_us"]["p50"] <= 20.0,
         ">= 3x torch eager (p50)": base["p50"] / rust["batch1_us"]["p50"] >= 3.0,
-        ">= 1M agent-steps/s batched (stretch)": rust["batched_agent_steps_per_s"] >= 1e6,
+        ">= 1M agent-steps/s batched (stretch)": fastest["batched_agent_steps_per_s"] >= 1e6,
     }
     print("targets (issue 4): " + "; ".join(f"{k}: {'met' if v else 'not met'}" for k, v in met.items()))
     return 0

@@ -11,7 +11,7 @@ mod stats;
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use mate_envs::{Frame, Registry, Rng, TaskEnv, TaskSpec};
-use mate_runtime::{ActionSelection, Bundle, Team};
+use mate_runtime::{ActionSelection, Backend, Bundle, Team};
 use serde_json::json;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -47,6 +47,27 @@ struct PlayArgs {
     /// Greedy actions (argmax of the logits) instead of sampling.
     #[arg(long)]
     greedy: bool,
+    /// Inference engine.
+    #[arg(long, value_enum, default_value_t = BackendArg::Ort)]
+    backend: BackendArg,
+}
+
+/// `--backend`: which engine runs the bundle's models.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum BackendArg {
+    /// ONNX Runtime (the shared library of the onnxruntime wheel, or ORT_DYLIB_PATH).
+    Ort,
+    /// mate-runtime's own interpreter: no ONNX Runtime needed, lowest latency; agrees with ONNX Runtime within 1e-5.
+    Native,
+}
+
+impl From<BackendArg> for Backend {
+    fn from(b: BackendArg) -> Backend {
+        match b {
+            BackendArg::Ort => Backend::OnnxRuntime,
+            BackendArg::Native => Backend::Native,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -72,6 +93,9 @@ enum Command {
         /// Greedy team actions (with --bundle).
         #[arg(long)]
         greedy: bool,
+        /// Inference engine (with --bundle).
+        #[arg(long, value_enum, default_value_t = BackendArg::Ort)]
+        backend: BackendArg,
         /// Maximum steps (stops earlier at the episode's end).
         #[arg(long, default_value_t = 100)]
         steps: u32,
@@ -114,9 +138,13 @@ enum Command {
     Inspect {
         /// Team bundle folder.
         bundle: PathBuf,
-        /// Check the manifest and hashes only; do not load ONNX Runtime.
+        /// Check the manifest and hashes only; do not load the models.
         #[arg(long)]
         no_load: bool,
+        /// Load the models with this engine only (default: both; the native check may report an
+        /// unsupported operator without failing).
+        #[arg(long, value_enum)]
+        backend: Option<BackendArg>,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -137,6 +165,9 @@ enum Command {
         /// Seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Inference engine.
+        #[arg(long, value_enum, default_value_t = BackendArg::Ort)]
+        backend: BackendArg,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -177,7 +208,7 @@ fn check_episodes(n: usize) -> Result<()> {
 fn cmd_eval(reg: &Registry, p: PlayArgs, as_json: bool) -> Result<()> {
     check_episodes(p.episodes)?;
     let (bundle, spec) = open_team_task(reg, &p.bundle, p.task.as_deref())?;
-    let mut team = Team::load(&bundle, p.episodes, selection(p.greedy, p.seed))?;
+    let mut team = Team::load_with(&bundle, p.episodes, selection(p.greedy, p.seed), p.backend.into())?;
     let bar = play::progress(p.episodes as u64, "episodes");
     let start = Instant::now();
     let eps = play::first_episodes(&mut team, &spec, p.episodes, p.seed, &bar, |_, _| Ok(()))?;
@@ -190,7 +221,7 @@ fn cmd_eval(reg: &Registry, p: PlayArgs, as_json: bool) -> Result<()> {
     if as_json {
         let out = json!({
             "bundle": p.bundle, "task": spec.id, "variant": m.variant.to_string(), "episodes": returns.len(), "seed": p.seed,
-            "greedy": p.greedy, "mean": mean, "iqm": iqm, "ci95": [lo, hi], "returns": returns, "lengths": lengths,
+            "greedy": p.greedy, "backend": Backend::from(p.backend).name(), "mean": mean, "iqm": iqm, "ci95": [lo, hi], "returns": returns, "lengths": lengths,
             "agent_returns": eps.iter().map(|e| e.agent_returns.clone()).collect::<Vec<_>>(),
             "variants": eps.iter().map(|e| e.variant).collect::<Vec<_>>(), "wall_s": wall,
         });
@@ -220,7 +251,7 @@ fn cmd_embed(reg: &Registry, p: PlayArgs, out: PathBuf, format: Option<EmbedForm
         Some("parquet") => EmbedFormat::Parquet,
         _ => EmbedFormat::Csv,
     });
-    let mut team = Team::load(&bundle, p.episodes, selection(p.greedy, p.seed))?;
+    let mut team = Team::load_with(&bundle, p.episodes, selection(p.greedy, p.seed), p.backend.into())?;
     create_parent(&out)?;
     let file = std::fs::File::create(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut w = std::io::BufWriter::new(file);
@@ -297,6 +328,7 @@ fn cmd_render(
     task: Option<String>,
     bundle: Option<PathBuf>,
     greedy: bool,
+    backend: Backend,
     steps: u32,
     seed: u64,
     variant: Option<usize>,
@@ -311,7 +343,7 @@ fn cmd_render(
         Some(dir) => {
             let (b, spec) = open_team_task(reg, dir, task.as_deref())?;
             let who = format!("the {} team {}", b.manifest().variant, dir.display());
-            (Some(Team::load(&b, 1, selection(greedy, seed))?), spec, who)
+            (Some(Team::load_with(&b, 1, selection(greedy, seed), backend)?), spec, who)
         }
         None => (None, reg.get(task.as_deref().unwrap_or("rware-tiny-2ag"))?, "random play".to_string()),
     };
@@ -360,17 +392,30 @@ fn cmd_render(
     Ok(())
 }
 
-fn cmd_inspect(dir: PathBuf, no_load: bool, as_json: bool) -> Result<()> {
+fn cmd_inspect(dir: PathBuf, no_load: bool, backend: Option<BackendArg>, as_json: bool) -> Result<()> {
     let bundle = Bundle::open(&dir)?;
-    let loaded = if no_load {
+    let wants = |b: BackendArg| !no_load && backend.is_none_or(|x| x == b);
+    let loaded = if wants(BackendArg::Ort) {
+        Team::load_with(&bundle, 2, ActionSelection::Greedy, Backend::OnnxRuntime)?;
+        Some(mate_runtime::loaded_library().map(|p| p.display().to_string()).unwrap_or_default())
+    } else {
+        None
+    };
+    // Only an explicit `--backend native` makes a native failure an error: an operator outside
+    // its set does not make the bundle invalid.
+    let native = if !wants(BackendArg::Native) {
         None
     } else {
-        Team::load(&bundle, 2, ActionSelection::Greedy)?;
-        Some(mate_runtime::loaded_library().map(|p| p.display().to_string()).unwrap_or_default())
+        match Team::load_with(&bundle, 2, ActionSelection::Greedy, Backend::Native) {
+            Ok(_) => Some("ok".to_string()),
+            Err(e) if backend.is_none() => Some(format!("not supported: {e}")),
+            Err(e) => return Err(e.into()),
+        }
     };
     let m = bundle.manifest();
     if as_json {
-        let out = json!({"bundle": dir, "manifest": m, "checks": {"manifest": "ok", "sha256": "ok", "models": if loaded.is_some() { "ok" } else { "not loaded" }}, "onnxruntime": loaded});
+        let models = if loaded.is_some() || native.as_deref() == Some("ok") { "ok" } else { "not loaded" };
+        let out = json!({"bundle": dir, "manifest": m, "checks": {"manifest": "ok", "sha256": "ok", "models": models, "native": native}, "onnxruntime": loaded});
         println!("{}", serde_json::to_string_pretty(&out)?);
         return Ok(());
     }
@@ -402,17 +447,23 @@ fn cmd_inspect(dir: PathBuf, no_load: bool, as_json: bool) -> Result<()> {
             &e.sha256[..16]
         );
     }
-    match loaded {
-        Some(lib) => println!("checks: manifest ok, sha256 ok, every model loads and matches the manifest (ONNX Runtime {lib})"),
-        None => println!("checks: manifest ok, sha256 ok (models not loaded: --no-load)"),
+    match (&loaded, &native) {
+        (Some(lib), _) => println!("checks: manifest ok, sha256 ok, every model loads and matches the manifest (ONNX Runtime {lib})"),
+        (None, Some(n)) if n == "ok" => {
+            println!("checks: manifest ok, sha256 ok, every model loads and matches the manifest (native backend)")
+        }
+        _ => println!("checks: manifest ok, sha256 ok (models not loaded: --no-load)"),
+    }
+    if let (Some(n), Some(_)) = (&native, &loaded) {
+        println!("native backend: {n}");
     }
     Ok(())
 }
 
 /// Time `steps` calls of act + observe on real observations of `task`, batch `batch`.
-fn bench_inference(bundle: &Bundle, spec: &Arc<TaskSpec>, batch: usize, steps: usize, seed: u64) -> Result<Vec<f64>> {
+fn bench_inference(bundle: &Bundle, spec: &Arc<TaskSpec>, batch: usize, steps: usize, seed: u64, backend: Backend) -> Result<Vec<f64>> {
     let d = spec.dims;
-    let mut team = Team::load(bundle, batch, ActionSelection::Sample { seed })?;
+    let mut team = Team::load_with(bundle, batch, ActionSelection::Sample { seed }, backend)?;
     let mut env = mate_envs::VecEnv::new(spec.clone(), batch, seed, mate_envs::AutoReset::SameStep)?;
     let (n, row) = (d.n_agents, d.n_agents * d.obs_dim);
     let mut obs = vec![0f32; batch * row];
@@ -452,15 +503,25 @@ fn bench_inference(bundle: &Bundle, spec: &Arc<TaskSpec>, batch: usize, steps: u
     Ok(times)
 }
 
-fn cmd_bench(reg: &Registry, dir: PathBuf, task: Option<String>, steps: usize, batch: usize, seed: u64, as_json: bool) -> Result<()> {
+#[allow(clippy::too_many_arguments)]
+fn cmd_bench(
+    reg: &Registry,
+    dir: PathBuf,
+    task: Option<String>,
+    steps: usize,
+    batch: usize,
+    seed: u64,
+    backend: Backend,
+    as_json: bool,
+) -> Result<()> {
     if steps == 0 || batch == 0 {
         bail!("--steps and --batch must be at least 1");
     }
     let (bundle, spec) = open_team_task(reg, &dir, task.as_deref())?;
     let n = spec.dims.n_agents as f64;
-    let single = bench_inference(&bundle, &spec, 1, steps, seed)?;
+    let single = bench_inference(&bundle, &spec, 1, steps, seed, backend)?;
     let per_agent_us: Vec<f64> = single.iter().map(|t| t * 1e6 / n).collect();
-    let batched = bench_inference(&bundle, &spec, batch, (steps / 4).max(10), seed)?;
+    let batched = bench_inference(&bundle, &spec, batch, (steps / 4).max(10), seed, backend)?;
     let batched_total: f64 = batched.iter().sum();
     let batched_rate = batched.len() as f64 * batch as f64 * n / batched_total;
     let single_rate = single.len() as f64 * n / single.iter().sum::<f64>();
@@ -469,13 +530,20 @@ fn cmd_bench(reg: &Registry, dir: PathBuf, task: Option<String>, steps: usize, b
     let m = bundle.manifest();
     if as_json {
         let out = json!({
-            "bundle": dir, "task": spec.id, "variant": m.variant.to_string(), "n_agents": m.n_agents,
+            "bundle": dir, "task": spec.id, "variant": m.variant.to_string(), "n_agents": m.n_agents, "backend": backend.name(),
+            "kernels": if backend == Backend::Native { mate_runtime::native_kernels() } else { "onnxruntime" },
             "batch1": {"steps": single.len(), "per_agent_step_us": {"mean": stats::mean(&per_agent_us), "p50": p50, "p90": p90, "p99": p99}, "agent_steps_per_s": single_rate},
             "batched": {"envs": batch, "steps": batched.len(), "agent_steps_per_s": batched_rate, "per_step_ms": stats::mean(&batched) * 1e3},
         });
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
-        println!("{} team on {} ({} agents), encoder + policy inference per step (env stepping not timed)", m.variant, spec.id, m.n_agents);
+        println!(
+            "{} team on {} ({} agents), encoder + policy inference per step with the {backend} backend{} (env stepping not timed)",
+            m.variant,
+            spec.id,
+            m.n_agents,
+            if backend == Backend::Native { format!(" ({} kernels)", mate_runtime::native_kernels()) } else { String::new() }
+        );
         println!("  batch 1: per agent-step mean {:.2} µs, p50 {p50:.2}, p90 {p90:.2}, p99 {p99:.2} µs ({single_rate:.0} agent-steps/s, {} steps)", stats::mean(&per_agent_us), single.len());
         println!(
             "  batch {batch}: {batched_rate:.0} agent-steps/s ({:.3} ms per step of {batch} envs, {} steps)",
@@ -508,13 +576,15 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Render { task, bundle, greedy, steps, seed, variant, out, delay, text } => {
-            cmd_render(&reg, task, bundle, greedy, steps, seed, variant, out, delay, text)
+        Command::Render { task, bundle, greedy, backend, steps, seed, variant, out, delay, text } => {
+            cmd_render(&reg, task, bundle, greedy, backend.into(), steps, seed, variant, out, delay, text)
         }
         Command::Eval { play, json } => cmd_eval(&reg, play, json),
         Command::Embed { play, out, format } => cmd_embed(&reg, play, out, format),
-        Command::Inspect { bundle, no_load, json } => cmd_inspect(bundle, no_load, json),
-        Command::Bench { bundle, task, steps, batch, seed, json } => cmd_bench(&reg, bundle, task, steps, batch, seed, json),
+        Command::Inspect { bundle, no_load, backend, json } => cmd_inspect(bundle, no_load, backend, json),
+        Command::Bench { bundle, task, steps, batch, seed, backend, json } => {
+            cmd_bench(&reg, bundle, task, steps, batch, seed, backend.into(), json)
+        }
     }
 }
 

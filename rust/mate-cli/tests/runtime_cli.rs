@@ -273,3 +273,97 @@ fn committed_trained_team_evaluates_out_of_the_box() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(v["mean"].as_f64().unwrap() > 0.5, "the trained team collects most food: {}", v["mean"]);
 }
+
+fn eval_json(bundle: &Path, backend: &str, extra: &[&str]) -> serde_json::Value {
+    let out = bin()
+        .arg("eval")
+        .arg(bundle)
+        .args(["--episodes", "6", "--seed", "3", "--json", "--backend", backend])
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{backend}: {}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn native_backend_plays_the_same_episodes_as_onnxruntime() {
+    let committed = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/lbf-8x8-2p-2f-mix-mate");
+    for bundle in [fixture("mix"), fixture("cen"), fixture("ind"), committed] {
+        for extra in [&["--greedy"][..], &[][..]] {
+            let (ort, native) = (eval_json(&bundle, "ort", extra), eval_json(&bundle, "native", extra));
+            assert_eq!(native["backend"], "native");
+            // the same actions every step (no logit differs by more than 1e-5, and sampling
+            // draws from the same seeded streams), hence the same episodes
+            assert_eq!(ort["returns"], native["returns"], "{} {extra:?}", bundle.display());
+            assert_eq!(ort["lengths"], native["lengths"], "{} {extra:?}", bundle.display());
+        }
+    }
+}
+
+#[test]
+fn native_backend_needs_no_onnx_runtime() {
+    // with the ONNX Runtime library pointed at nothing, the native backend still runs every command
+    let dir = tempfile::tempdir().unwrap();
+    let no_ort = ("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so");
+    bin().env(no_ort.0, no_ort.1).arg("eval").arg(fixture("mix")).args(["--episodes", "2", "--backend", "native"]).assert().success();
+    let csv = dir.path().join("e.csv");
+    bin()
+        .env(no_ort.0, no_ort.1)
+        .arg("embed")
+        .arg(fixture("mix"))
+        .args(["--episodes", "2", "--backend", "native", "--out"])
+        .arg(&csv)
+        .assert()
+        .success();
+    assert!(std::fs::read_to_string(&csv).unwrap().lines().count() > 2);
+    let gif = dir.path().join("t.gif");
+    bin()
+        .env(no_ort.0, no_ort.1)
+        .args(["render", "--backend", "native", "--steps", "5", "--bundle"])
+        .arg(fixture("ind"))
+        .arg("--out")
+        .arg(&gif)
+        .assert()
+        .success();
+    bin()
+        .env(no_ort.0, no_ort.1)
+        .arg("inspect")
+        .arg(fixture("cen"))
+        .args(["--backend", "native"])
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("(native backend)"));
+    let out = bin()
+        .env(no_ort.0, no_ort.1)
+        .arg("bench")
+        .arg(fixture("mix"))
+        .args(["--steps", "30", "--batch", "4", "--json", "--backend", "native"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["backend"], "native");
+    assert!(v["batch1"]["per_agent_step_us"]["p50"].as_f64().unwrap() > 0.0);
+    // and the ONNX Runtime backend fails with the library's error
+    fails_with(bin().env(no_ort.0, no_ort.1).arg("eval").arg(fixture("mix")).args(["--backend", "ort"]), "ORT_DYLIB_PATH");
+}
+
+#[test]
+fn inspect_reports_both_backends_and_bad_backend_names_fail() {
+    bin().arg("inspect").arg(fixture("mix")).assert().success().stdout(predicate::str::contains("native backend: ok"));
+    bin().arg("eval").arg(fixture("mix")).args(["--backend", "tensorrt"]).assert().code(2).stderr(predicate::str::contains("native"));
+    // a corrupt model fails the native backend with the file named
+    let dir = copy_fixture("mix");
+    std::fs::write(dir.path().join("encoder_0.onnx"), b"\x0a\x05garbage").unwrap();
+    let digest = mate_runtime::sha256_file(&dir.path().join("encoder_0.onnx")).unwrap();
+    let mpath = dir.path().join("manifest.json");
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&mpath).unwrap()).unwrap();
+    for m in v["models"].as_array_mut().unwrap() {
+        if m["file"] == "encoder_0.onnx" {
+            m["sha256"] = digest.clone().into();
+        }
+    }
+    std::fs::write(&mpath, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    fails_with(bin().arg("eval").arg(dir.path()).args(["--backend", "native"]), "encoder_0.onnx");
+}

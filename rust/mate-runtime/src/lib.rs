@@ -27,6 +27,7 @@
 mod error;
 mod manifest;
 mod model;
+mod native;
 mod ortlib;
 mod team;
 
@@ -35,5 +36,7 @@ pub use manifest::{
     describe, sha256_file, Bundle, Dim, EmbeddingAfterDone, EncoderState, Manifest, ModelEntry, Role, Semantics, TensorSpec, Variant,
     BATCH_DIM, BUNDLE_FORMAT, BUNDLE_FORMAT_VERSION, MANIFEST_NAME,
 };
+pub use model::Backend;
+pub use native::{kernels_name as native_kernels, KERNELS_ENV as NATIVE_KERNELS_ENV};
 pub use ortlib::{find_library, loaded_library, ORT_DYLIB_ENV};
 pub use team::{ActionSelection, Agent, Team};

@@ -1,6 +1,9 @@
-//! One ONNX model of a bundle: an `ort` session whose inputs and outputs were checked against
-//! the manifest entry, run on caller-owned `f32` buffers.
+//! One ONNX model of a bundle, loaded by one of two backends and run on caller-owned `f32`
+//! buffers: an `ort` session ([`Backend::OnnxRuntime`], the default) or the crate's own
+//! interpreter ([`Backend::Native`], see `native/`). Both check the model's inputs and outputs
+//! against the manifest entry at load.
 //!
+//! The ONNX Runtime backend:
 //! At acting sizes (batch 1, a few hundred floats per tensor) a call costs microseconds, so
 //! everything that can be done once is done at load: each model is built for one batch size, its
 //! input tensors are allocated once by ONNX Runtime, and its outputs are allocated once and
@@ -12,14 +15,90 @@
 
 use crate::error::{Result, RuntimeError};
 use crate::manifest::{Bundle, Dim, ModelEntry, TensorSpec};
+use crate::native::NativeModel;
 use crate::ortlib;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session, SessionInputValue, SessionOutputs};
 use ort::value::{Tensor, TensorElementType, ValueType};
 use std::path::{Path, PathBuf};
 
-/// A loaded, contract-checked model with its tensors allocated for `batch` rows.
-pub(crate) struct Model {
+/// Which engine runs a bundle's models.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Backend {
+    /// ONNX Runtime through `ort` (the library found as described in the crate docs).
+    #[default]
+    OnnxRuntime,
+    /// The crate's own interpreter for the operators `mate export` emits: no shared library,
+    /// several times lower latency at small batches; outputs agree with ONNX Runtime within 1e-5.
+    Native,
+}
+
+impl Backend {
+    /// Every backend, for listings.
+    pub const ALL: [Backend; 2] = [Backend::OnnxRuntime, Backend::Native];
+
+    /// The name used on the command line (`ort`, `native`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::OnnxRuntime => "ort",
+            Backend::Native => "native",
+        }
+    }
+}
+
+impl std::fmt::Display for Backend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Backend {
+    type Err = RuntimeError;
+    fn from_str(s: &str) -> Result<Backend> {
+        match s {
+            "ort" | "onnxruntime" => Ok(Backend::OnnxRuntime),
+            "native" => Ok(Backend::Native),
+            other => Err(RuntimeError::input("backend", "one of: ort, native", format!("{other:?}"))),
+        }
+    }
+}
+
+/// A loaded, contract-checked model.
+#[derive(Debug)]
+pub(crate) enum Model {
+    Ort(OrtModel),
+    Native(NativeModel),
+}
+
+impl Model {
+    /// Load `entry` of `bundle` for `batch` rows with `backend`.
+    pub(crate) fn load(bundle: &Bundle, entry: &ModelEntry, batch: usize, backend: Backend) -> Result<Model> {
+        match backend {
+            Backend::OnnxRuntime => OrtModel::load(bundle, entry, batch).map(Model::Ort),
+            Backend::Native => NativeModel::load(&bundle.file(entry), entry, batch).map(Model::Native),
+        }
+    }
+
+    /// The model file.
+    pub(crate) fn path(&self) -> &Path {
+        match self {
+            Model::Ort(m) => m.path(),
+            Model::Native(m) => m.path(),
+        }
+    }
+
+    /// Run on `inputs` (in the contract's order, each `batch × row` values) and copy the outputs
+    /// into `outputs` (same order). Lengths are checked; a mismatch is an error, not a panic.
+    pub(crate) fn run(&mut self, inputs: &[&[f32]], outputs: &mut [&mut [f32]]) -> Result<()> {
+        match self {
+            Model::Ort(m) => m.run(inputs, outputs),
+            Model::Native(m) => m.run(inputs, outputs),
+        }
+    }
+}
+
+/// An `ort` session with its tensors allocated for `batch` rows.
+pub(crate) struct OrtModel {
     path: PathBuf,
     batch: usize,
     session: Session,
@@ -29,9 +108,9 @@ pub(crate) struct Model {
     outputs: Vec<Slot>,
 }
 
-impl std::fmt::Debug for Model {
+impl std::fmt::Debug for OrtModel {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Model")
+        f.debug_struct("OrtModel")
             .field("path", &self.path)
             .field("batch", &self.batch)
             .field("inputs", &self.inputs.iter().map(|s| s.spec.name.as_str()).collect::<Vec<_>>())
@@ -84,13 +163,13 @@ fn check_outlets(path: &Path, kind: &str, got: &[ort::value::Outlet], want: &[Te
     Ok(())
 }
 
-impl Model {
+impl OrtModel {
     /// Build the session for `entry`, check it against the contract, and bind its tensors for
     /// `batch` rows.
     ///
     /// Session settings: one thread, no spinning, sequential execution (small models, many calls:
     /// a thread pool would only add wake-ups), every graph optimisation.
-    pub(crate) fn load(bundle: &Bundle, entry: &ModelEntry, batch: usize) -> Result<Model> {
+    fn load(bundle: &Bundle, entry: &ModelEntry, batch: usize) -> Result<OrtModel> {
         let path = bundle.file(entry);
         let env = ortlib::environment()?;
         let session = Self::session(env, &path)?;
@@ -119,7 +198,7 @@ impl Model {
             outputs.push(Slot { spec: spec.clone(), len, tensor: None });
         }
         let run_options = RunOptions::new().map_err(|e| fail(e.to_string()))?.with_outputs(selector);
-        Ok(Model { path, batch, session, run_options, inputs, outputs })
+        Ok(OrtModel { path, batch, session, run_options, inputs, outputs })
     }
 
     fn session(env: &ort::environment::Environment, path: &Path) -> Result<Session> {
@@ -141,14 +220,11 @@ impl Model {
         builder?.commit_from_file(path).map_err(|e| model_err(e.to_string()))
     }
 
-    /// The model file.
-    pub(crate) fn path(&self) -> &Path {
+    fn path(&self) -> &Path {
         &self.path
     }
 
-    /// Run on `inputs` (in the contract's order, each `batch × row` values) and copy the outputs
-    /// into `outputs` (same order). Lengths are checked; a mismatch is an error, not a panic.
-    pub(crate) fn run(&mut self, inputs: &[&[f32]], outputs: &mut [&mut [f32]]) -> Result<()> {
+    fn run(&mut self, inputs: &[&[f32]], outputs: &mut [&mut [f32]]) -> Result<()> {
         let path = &self.path;
         let fail = |message: String| RuntimeError::Inference { path: path.clone(), message };
         if inputs.len() != self.inputs.len() || outputs.len() != self.outputs.len() {

@@ -16,7 +16,7 @@
 
 use crate::error::{Result, RuntimeError};
 use crate::manifest::{Bundle, EmbeddingAfterDone, EncoderState, Manifest, Role, Semantics, Variant};
-use crate::model::Model;
+use crate::model::{Backend, Model};
 
 /// How actions are picked from the policy logits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -314,8 +314,13 @@ pub struct Team {
 
 impl Team {
     /// Build the sessions of every model of `bundle` for `batch` environments, checking each
-    /// model's inputs and outputs against the manifest.
+    /// model's inputs and outputs against the manifest (ONNX Runtime; see [`Team::load_with`]).
     pub fn load(bundle: &Bundle, batch: usize, selection: ActionSelection) -> Result<Team> {
+        Team::load_with(bundle, batch, selection, Backend::OnnxRuntime)
+    }
+
+    /// [`Team::load`] with the models run by `backend`.
+    pub fn load_with(bundle: &Bundle, batch: usize, selection: ActionSelection, backend: Backend) -> Result<Team> {
         if batch == 0 {
             return Err(RuntimeError::input("batch", "at least 1", 0));
         }
@@ -323,15 +328,15 @@ impl Team {
         let encoders = m.models_of(Role::Encoder);
         let mut agents = Vec::with_capacity(m.n_agents);
         for (i, entry) in m.models_of(Role::Policy).into_iter().enumerate() {
-            let policy = Model::load(bundle, entry, batch)?;
-            let encoder = encoders.get(i).map(|e| Model::load(bundle, e, batch)).transpose()?;
+            let policy = Model::load(bundle, entry, batch, backend)?;
+            let encoder = encoders.get(i).map(|e| Model::load(bundle, e, batch, backend)).transpose()?;
             agents.push(Agent::new(i, batch, m, policy, encoder, selection));
         }
         let joint = match m.models_of(Role::JointEncoder).first() {
             Some(entry) => {
                 let (n, k, he, l) = (m.n_agents, m.n_actions, m.encoder_hidden, m.latent_dim);
                 Some(JointEncoder {
-                    model: Model::load(bundle, entry, batch)?,
+                    model: Model::load(bundle, entry, batch, backend)?,
                     state: vec![0.0; batch * he],
                     state_in: vec![0.0; batch * he],
                     state_out: vec![0.0; batch * he],
@@ -342,7 +347,7 @@ impl Team {
             }
             None => None,
         };
-        let mixer = m.models_of(Role::Mixer).first().map(|e| Model::load(bundle, e, batch)).transpose()?;
+        let mixer = m.models_of(Role::Mixer).first().map(|e| Model::load(bundle, e, batch, backend)).transpose()?;
         let d = m.obs_dim;
         Ok(Team {
             bundle: bundle.clone(),

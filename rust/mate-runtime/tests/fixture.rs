@@ -2,7 +2,7 @@
 //! by its `make_tiny_bundle.py`): replays a rollout recorded with onnxruntime in Python and checks
 //! every logit, action, embedding and mixing weight, then every kind of bad bundle and bad input.
 
-use mate_runtime::{ActionSelection, Bundle, RuntimeError, Team};
+use mate_runtime::{ActionSelection, Backend, Bundle, RuntimeError, Team};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
@@ -53,11 +53,11 @@ fn assert_close(what: &str, t: usize, got: &[f32], want: &[f32]) {
     }
 }
 
-fn replay_team(name: &str) {
+fn replay_team(name: &str, backend: Backend) {
     let (envs, steps) = expected(name);
     let bundle = Bundle::open(fixture(name)).unwrap();
     let m = bundle.manifest().clone();
-    let mut team = Team::load(&bundle, envs, ActionSelection::Greedy).unwrap();
+    let mut team = Team::load_with(&bundle, envs, ActionSelection::Greedy, backend).unwrap();
     let (n, k, e) = (m.n_agents, m.n_actions, m.embedding_dim);
     let mut actions = vec![0i64; envs * n];
     let mut emb = vec![0f32; envs * n * e];
@@ -86,17 +86,91 @@ fn replay_team(name: &str) {
 
 #[test]
 fn mix_mate_team_matches_onnxruntime_python() {
-    replay_team("mix");
+    replay_team("mix", Backend::OnnxRuntime);
 }
 
 #[test]
 fn cen_mate_team_matches_onnxruntime_python() {
-    replay_team("cen");
+    replay_team("cen", Backend::OnnxRuntime);
 }
 
 #[test]
 fn ind_mate_team_with_per_step_encoder_reset_matches() {
-    replay_team("ind");
+    replay_team("ind", Backend::OnnxRuntime);
+}
+
+#[test]
+fn native_backend_matches_onnxruntime_python() {
+    for name in ["mix", "cen", "ind"] {
+        replay_team(name, Backend::Native);
+    }
+}
+
+/// A deterministic stream of test inputs.
+struct Lcg(u64);
+impl Lcg {
+    fn uniform(&mut self) -> f32 {
+        self.0 = self.0.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+        (self.0 >> 40) as f32 / (1u64 << 24) as f32
+    }
+}
+
+/// Both backends on the same 1000-step rollout with recurrent state carried (episode ends every
+/// 97 steps): every logit, embedding and mixing weight within 1e-5 of each other, and the same
+/// greedy actions.
+fn backends_agree(dir: &Path, envs: usize) {
+    let bundle = Bundle::open(dir).unwrap();
+    let m = bundle.manifest().clone();
+    let (n, d, k, e) = (m.n_agents, m.obs_dim, m.n_actions, m.embedding_dim);
+    let mut ort = Team::load_with(&bundle, envs, ActionSelection::Greedy, Backend::OnnxRuntime).unwrap();
+    let mut native = Team::load_with(&bundle, envs, ActionSelection::Greedy, Backend::Native).unwrap();
+    let mut rng = Lcg(3);
+    let (mut a_ort, mut a_nat) = (vec![0i64; envs * n], vec![0i64; envs * n]);
+    let (mut emb_ort, mut emb_nat) = (vec![0f32; envs * n * e], vec![0f32; envs * n * e]);
+    let (mut w_ort, mut w_nat) = (vec![0f32; envs * n], vec![0f32; envs * n]);
+    let mut worst = 0.0f32;
+    for t in 0..1000 {
+        let obs: Vec<f32> = (0..envs * n * d).map(|_| rng.uniform() * 2.0 - 1.0).collect();
+        ort.act(&obs, &mut a_ort).unwrap();
+        native.act(&obs, &mut a_nat).unwrap();
+        for env in 0..envs {
+            for i in 0..n {
+                let (lo, ln) = (ort.logits(i, env).to_vec(), native.logits(i, env).to_vec());
+                assert_eq!(lo.len(), k);
+                for (x, y) in lo.iter().zip(&ln) {
+                    worst = worst.max((x - y).abs());
+                    assert!((x - y).abs() <= 1e-5 * (1.0 + x.abs()), "{}: logits at step {t}: ort {x} vs native {y}", dir.display());
+                }
+            }
+        }
+        if ort.mixing_weights(&obs, &mut w_ort).unwrap() {
+            native.mixing_weights(&obs, &mut w_nat).unwrap();
+            assert_close("mixing weights", t, &w_nat, &w_ort);
+        }
+        // act on the ONNX Runtime team's actions in both, so a tie cannot make them diverge
+        let rewards: Vec<f32> = (0..envs * n).map(|_| rng.uniform()).collect();
+        let done: Vec<bool> = (0..envs).map(|env| (t + 13 * env) % 97 == 96).collect();
+        ort.observe(&obs, &a_ort, &rewards, &done).unwrap();
+        native.observe(&obs, &a_ort, &rewards, &done).unwrap();
+        ort.embeddings(&mut emb_ort).unwrap();
+        native.embeddings(&mut emb_nat).unwrap();
+        for (x, y) in emb_ort.iter().zip(&emb_nat) {
+            worst = worst.max((x - y).abs());
+            assert!((x - y).abs() <= 1e-5 * (1.0 + x.abs()), "{}: embedding at step {t}: ort {x} vs native {y}", dir.display());
+        }
+    }
+    eprintln!("{}: largest native/ort difference over 1000 steps: {worst:e}", dir.display());
+}
+
+#[test]
+fn native_backend_matches_onnxruntime_over_long_rollouts() {
+    for name in ["mix", "cen", "ind"] {
+        backends_agree(&fixture(name), 3);
+    }
+    // the committed paper-size team (exported as 3-D `MatMul` graphs) at batch 1 and batched
+    let committed = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/lbf-8x8-2p-2f-mix-mate");
+    backends_agree(&committed, 1);
+    backends_agree(&committed, 5);
 }
 
 #[test]
@@ -254,9 +328,33 @@ fn corrupt_onnx_is_a_model_error() {
     std::fs::write(dir.path().join("mixer.onnx"), b"this is not an onnx model").unwrap();
     set_hash(dir.path(), "mixer.onnx");
     let bundle = Bundle::open(dir.path()).unwrap();
-    let err = Team::load(&bundle, 1, ActionSelection::Greedy).unwrap_err();
-    assert!(matches!(err, RuntimeError::Model { .. }), "{err}");
-    assert!(err.to_string().contains("mixer.onnx"), "{err}");
+    for backend in Backend::ALL {
+        let err = Team::load_with(&bundle, 1, ActionSelection::Greedy, backend).unwrap_err();
+        assert!(matches!(err, RuntimeError::Model { .. }), "{backend}: {err}");
+        assert!(err.to_string().contains("mixer.onnx"), "{backend}: {err}");
+    }
+}
+
+#[test]
+fn truncated_onnx_is_an_error_for_the_native_backend_never_a_panic() {
+    let bytes = std::fs::read(fixture("mix").join("policy_0.onnx")).unwrap();
+    let dir = copy_fixture("mix");
+    let step = (bytes.len() / 150).max(1);
+    for cut in (0..bytes.len()).step_by(step) {
+        std::fs::write(dir.path().join("policy_0.onnx"), &bytes[..cut]).unwrap();
+        set_hash(dir.path(), "policy_0.onnx");
+        let bundle = Bundle::open(dir.path()).unwrap();
+        let err = Team::load_with(&bundle, 1, ActionSelection::Greedy, Backend::Native).unwrap_err();
+        assert!(err.to_string().contains("policy_0.onnx"), "cut at {cut}: {err}");
+    }
+}
+
+#[test]
+fn backend_names_parse() {
+    assert_eq!("native".parse::<Backend>().unwrap(), Backend::Native);
+    assert_eq!("ort".parse::<Backend>().unwrap(), Backend::OnnxRuntime);
+    let err = "tensorrt".parse::<Backend>().unwrap_err();
+    assert!(err.to_string().contains("one of: ort, native"), "{err}");
 }
 
 #[test]
@@ -278,10 +376,15 @@ fn manifest_that_disagrees_with_its_models() {
         }
     });
     let bundle = Bundle::open(dir.path()).unwrap();
-    let err = Team::load(&bundle, 1, ActionSelection::Greedy).unwrap_err();
-    assert!(matches!(err, RuntimeError::Contract { .. }), "{err}");
-    let msg = err.to_string();
-    assert!(msg.contains("policy_0.onnx") && msg.contains("input obs has shape [batch, 14], the manifest says [batch, 15]"), "{msg}");
+    for backend in Backend::ALL {
+        let err = Team::load_with(&bundle, 1, ActionSelection::Greedy, backend).unwrap_err();
+        assert!(matches!(err, RuntimeError::Contract { .. }), "{backend}: {err}");
+        let msg = err.to_string();
+        assert!(
+            msg.contains("policy_0.onnx") && msg.contains("input obs has shape [batch, 14], the manifest says [batch, 15]"),
+            "{backend}: {msg}"
+        );
+    }
 }
 
 #[test]

@@ -1,0 +1,152 @@
+//! The native backend: runs a bundle's ONNX models without ONNX Runtime.
+//!
+//! The models of a team are small (a GRU policy is ~120k multiply-adds per agent-step), so at
+//! batch 1 ONNX Runtime's fixed costs (about 1.5 µs per run and 0.3 µs per node, plus its
+//! general-purpose kernels) are most of an agent-step. This backend decodes the ONNX file itself
+//! ([`proto`]), compiles the graph for one batch size ([`plan`]) and runs it with blocked, SIMD
+//! kernels ([`kernels`]) on buffers allocated at load. It needs no shared library, so a deployed
+//! binary can run a team with no ONNX Runtime installed.
+//!
+//! It is checked like the ONNX Runtime backend (inputs and outputs against the manifest) and
+//! against it (every output within 1e-5 over recurrent rollouts, `tests/fixture.rs`). Results are
+//! deterministic on one machine; they differ from ONNX Runtime's in the last bits of `f32`
+//! rounding (a different summation order and polynomial `exp`).
+
+pub(crate) mod kernels;
+pub use kernels::{kernels_name, KERNELS_ENV};
+mod plan;
+mod proto;
+
+use crate::error::{Result, RuntimeError};
+use crate::manifest::{Dim, ModelEntry, TensorSpec};
+use plan::Plan;
+use std::path::{Path, PathBuf};
+
+/// A model compiled by the native backend for `batch` rows.
+#[derive(Debug)]
+pub(crate) struct NativeModel {
+    path: PathBuf,
+    batch: usize,
+    plan: Plan,
+    input_specs: Vec<(TensorSpec, usize)>,
+    output_lens: Vec<usize>,
+}
+
+impl NativeModel {
+    /// Decode and compile `path` for `batch` rows and check it against the manifest `entry`.
+    pub(crate) fn load(path: &Path, entry: &ModelEntry, batch: usize) -> Result<NativeModel> {
+        let model_err = |message: String| RuntimeError::Model { path: path.to_path_buf(), message };
+        let bytes = std::fs::read(path).map_err(|source| RuntimeError::Io { path: path.to_path_buf(), source })?;
+        let proto = proto::decode_model(&bytes).map_err(|e| model_err(e.to_string()))?;
+        let contract = |message: String| RuntimeError::Contract { path: path.to_path_buf(), message };
+        check_declared(&proto, entry).map_err(contract)?;
+        let plan = Plan::build(&proto, batch).map_err(|e| model_err(format!("native backend: {e}")))?;
+        let rows =
+            |spec: &TensorSpec| spec.shape.iter().map(|d| if let Dim::Fixed(n) = d { *n as usize } else { batch }).product::<usize>();
+        let mut input_specs = Vec::new();
+        for (spec, (id, _)) in entry.inputs.iter().zip(&plan.inputs) {
+            let len = rows(spec);
+            if plan.len_of(*id) != len {
+                return Err(contract(format!(
+                    "input {} holds {} values at batch {batch}, the manifest says {len}",
+                    spec.name,
+                    plan.len_of(*id)
+                )));
+            }
+            input_specs.push((spec.clone(), len));
+        }
+        let mut output_lens = Vec::new();
+        for (spec, (id, _)) in entry.outputs.iter().zip(&plan.outputs) {
+            let len = rows(spec);
+            if plan.len_of(*id) != len {
+                return Err(contract(format!(
+                    "output {} has {} values at batch {batch}, the manifest says {len}",
+                    spec.name,
+                    plan.len_of(*id)
+                )));
+            }
+            output_lens.push(len);
+        }
+        Ok(NativeModel { path: path.to_path_buf(), batch, plan, input_specs, output_lens })
+    }
+
+    /// The model file.
+    pub(crate) fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Run on `inputs` (contract order, `batch × row` values each) into `outputs`.
+    pub(crate) fn run(&mut self, inputs: &[&[f32]], outputs: &mut [&mut [f32]]) -> Result<()> {
+        if inputs.len() != self.input_specs.len() || outputs.len() != self.output_lens.len() {
+            return Err(RuntimeError::Inference {
+                path: self.path.clone(),
+                message: format!(
+                    "called with {} inputs and {} outputs, the model has {} and {}",
+                    inputs.len(),
+                    outputs.len(),
+                    self.input_specs.len(),
+                    self.output_lens.len()
+                ),
+            });
+        }
+        for (i, ((spec, len), data)) in self.input_specs.iter().zip(inputs).enumerate() {
+            if data.len() != *len {
+                return Err(RuntimeError::input(
+                    format!("{} input {}", self.path.display(), spec.name),
+                    format!("{len} values ({} rows)", self.batch),
+                    format!("{} values", data.len()),
+                ));
+            }
+            self.plan.set_input(i, data);
+        }
+        for (spec_len, dst) in self.output_lens.iter().zip(outputs.iter()) {
+            if dst.len() != *spec_len {
+                return Err(RuntimeError::Inference {
+                    path: self.path.clone(),
+                    message: format!("an output has {spec_len} values, the caller's buffer {}", dst.len()),
+                });
+            }
+        }
+        self.plan.execute();
+        for (i, dst) in outputs.iter_mut().enumerate() {
+            dst.copy_from_slice(self.plan.output(i));
+        }
+        Ok(())
+    }
+}
+
+/// The graph's declared inputs and outputs against the manifest: names in order, float32, and
+/// the shapes (a symbolic dimension where the manifest says `batch`).
+fn check_declared(model: &proto::ModelProto, entry: &ModelEntry) -> std::result::Result<(), String> {
+    let g = &model.graph;
+    let initializers: std::collections::HashSet<&str> = g.initializers.iter().map(|t| t.name.as_str()).collect();
+    let inputs: Vec<&proto::ValueInfo> = g.inputs.iter().filter(|v| !initializers.contains(v.name.as_str())).collect();
+    for (kind, got, want) in [("input", inputs, &entry.inputs), ("output", g.outputs.iter().collect(), &entry.outputs)] {
+        let names: Vec<&str> = got.iter().map(|v| v.name.as_str()).collect();
+        let want_names: Vec<&str> = want.iter().map(|s| s.name.as_str()).collect();
+        if names != want_names {
+            return Err(format!("{kind}s are [{}], the manifest says [{}]", names.join(", "), want_names.join(", ")));
+        }
+        for (v, spec) in got.iter().zip(want) {
+            if v.elem_type != proto::FLOAT {
+                return Err(format!("{kind} {} has element type {}, the manifest says float32", spec.name, v.elem_type));
+            }
+            let show = |d: &[String]| d.join(", ");
+            let dims: Vec<String> = v
+                .shape
+                .iter()
+                .flatten()
+                .map(|d| match d {
+                    proto::DimProto::Value(n) => n.to_string(),
+                    _ => "batch".to_string(),
+                })
+                .collect();
+            let want_dims: Vec<String> =
+                spec.shape.iter().map(|d| if let Dim::Fixed(n) = d { n.to_string() } else { "batch".to_string() }).collect();
+            if dims != want_dims {
+                return Err(format!("{kind} {} has shape [{}], the manifest says [{}]", spec.name, show(&dims), show(&want_dims)));
+            }
+        }
+    }
+    Ok(())
+}
