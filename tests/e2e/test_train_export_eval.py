@@ -1,6 +1,7 @@
-"""End to end: train briefly → `mate export` → `mate-rt eval --greedy` in Rust gives the same
-per-episode returns and the same actions as evaluating the torch team in Python on the same env
-seeds (the environments are the same Rust code; only logit near-ties could differ).
+"""End to end: train briefly → `mate export` → `mate-rt eval --greedy` in Rust (with either
+inference backend, ONNX Runtime or native) gives the same per-episode returns and the same
+actions as evaluating the torch team in Python on the same env seeds (the environments are the
+same Rust code; only logit near-ties could differ).
 
 Run with `pytest tests/e2e` (needs the compiled `mate._core`, torch, onnx/onnxruntime and cargo).
 """
@@ -80,35 +81,29 @@ def test_rust_greedy_eval_equals_python(tmp_path, mate_rt, task, algorithm, prof
     eps = evaluate(agent, mate, envs.VecEnv(task, EPISODES, seed=SEED), cfg.profile_settings, greedy=True, seed=SEED)
     py_returns = np.array([ep["return"] for ep in eps])
 
-    # Rust: mate-rt eval
-    res = subprocess.run(
-        [str(mate_rt), "eval", str(bundle), "--episodes", str(EPISODES), "--seed", str(SEED), "--greedy", "--json"],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert res.returncode == 0, res.stderr
-    rust_returns = np.array(json.loads(res.stdout)["returns"])
-    np.testing.assert_allclose(rust_returns, py_returns, atol=1e-5)
-
-    # Actions, step by step (from `mate-rt embed`, which logs every agent's action)
-    csv_path = tmp_path / "emb.csv"
-    res = subprocess.run(
-        [str(mate_rt), "embed", str(bundle), "--episodes", str(EPISODES), "--seed", str(SEED), "--greedy", "--out", str(csv_path)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert res.returncode == 0, res.stderr
-    rust_actions: dict[tuple[int, int], dict[int, int]] = {}
-    with open(csv_path) as f:
-        for row in csv.DictReader(f):
-            rust_actions.setdefault((int(row["episode"]), int(row["step"])), {})[int(row["agent"])] = int(row["action"])
     py_actions = torch_greedy_actions(agent, mate, cfg, task)
-    assert set(rust_actions) == set(py_actions)
-    total = same = 0
-    for key, acts in py_actions.items():
-        for i, a in enumerate(acts):
-            total += 1
-            same += int(rust_actions[key][i] == a)
-    assert same / total >= 0.99, f"{same}/{total} identical actions"
+    for backend in ("ort", "native"):
+        # Rust: mate-rt eval
+        common = ["--episodes", str(EPISODES), "--seed", str(SEED), "--greedy", "--backend", backend]
+        res = subprocess.run([str(mate_rt), "eval", str(bundle), *common, "--json"], capture_output=True, text=True, timeout=300)
+        assert res.returncode == 0, res.stderr
+        rust_returns = np.array(json.loads(res.stdout)["returns"])
+        np.testing.assert_allclose(rust_returns, py_returns, atol=1e-5, err_msg=backend)
+
+        # Actions, step by step (from `mate-rt embed`, which logs every agent's action)
+        csv_path = tmp_path / f"emb-{backend}.csv"
+        res = subprocess.run(
+            [str(mate_rt), "embed", str(bundle), *common, "--out", str(csv_path)], capture_output=True, text=True, timeout=300
+        )
+        assert res.returncode == 0, res.stderr
+        rust_actions: dict[tuple[int, int], dict[int, int]] = {}
+        with open(csv_path) as f:
+            for row in csv.DictReader(f):
+                rust_actions.setdefault((int(row["episode"]), int(row["step"])), {})[int(row["agent"])] = int(row["action"])
+        assert set(rust_actions) == set(py_actions)
+        total = same = 0
+        for key, acts in py_actions.items():
+            for i, a in enumerate(acts):
+                total += 1
+                same += int(rust_actions[key][i] == a)
+        assert same / total >= 0.99, f"{backend}: {same}/{total} identical actions"

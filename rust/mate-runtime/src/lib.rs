@@ -5,8 +5,11 @@
 //! or a joint encoder (Cen-MATE), the Mix-MATE mixer, and a manifest with sizes and SHA-256s.
 //!
 //! This crate knows nothing of environments: it takes observations as `&[f32]` and returns
-//! actions and embeddings. It is the only crate that uses `ort`, which loads ONNX Runtime at run
-//! time from `ORT_DYLIB_PATH` or the project's `.venv` (the `onnxruntime` wheel).
+//! actions and embeddings. Two [`Backend`]s run the models: ONNX Runtime (the default; this is
+//! the only crate that uses `ort`, which loads ONNX Runtime at run time from `ORT_DYLIB_PATH` or
+//! the project's `.venv`, the `onnxruntime` wheel), and a native interpreter of the operators
+//! `mate export` writes, which needs no library and is several times faster at small batches
+//! ([`Team::load_with`]).
 //!
 //! ```no_run
 //! use mate_runtime::{ActionSelection, Bundle, Team};
