@@ -251,19 +251,35 @@ fn ints_of(info: &Info, node: &NodeProto, what: &str) -> Result<Vec<i64>> {
     }
 }
 
+/// Values one tensor may hold (index tables are `u32`; 2^28 floats are 1 GiB).
+const MAX_VALUES: usize = 1 << 28;
+
 struct Builder {
     opset: i64,
+    total: usize,
     ids: HashMap<String, usize>,
     infos: Vec<Info>,
     steps: Vec<Step>,
 }
 
 impl Builder {
-    fn add(&mut self, name: &str, info: Info) -> usize {
+    fn add(&mut self, name: &str, info: Info) -> Result<usize> {
+        // a corrupt or hostile shape must be an error, not an allocation failure
+        let numel = info.shape.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d)).filter(|&n| n <= MAX_VALUES);
+        if numel.is_none() {
+            return Err(format!(
+                "tensor {name} of shape {:?} is larger than the native backend's limit of {MAX_VALUES} values",
+                info.shape
+            ));
+        }
+        self.total = self.total.saturating_add(numel.unwrap_or(0));
+        if self.total > 4 * MAX_VALUES {
+            return Err(format!("the graph needs more than {} values at this batch size", 4 * MAX_VALUES));
+        }
         let id = self.infos.len();
         self.infos.push(info);
         self.ids.insert(name.to_string(), id);
-        id
+        Ok(id)
     }
 
     fn input(&self, node: &NodeProto, i: usize) -> Result<Option<usize>> {
@@ -612,7 +628,7 @@ impl Builder {
             return Err(format!("{} node {} has {} outputs, expected {}", node.op_type, node.name, node.outputs.len(), infos.len()));
         }
         for (name, info) in node.outputs.iter().zip(infos) {
-            self.add(name, info);
+            self.add(name, info)?;
         }
         Ok(())
     }
@@ -797,10 +813,10 @@ impl Plan {
             return Err(format!("opset {opset} is outside the supported range 7..=21"));
         }
         let g = &model.graph;
-        let mut b = Builder { opset, ids: HashMap::new(), infos: Vec::new(), steps: Vec::new() };
+        let mut b = Builder { opset, total: 0, ids: HashMap::new(), infos: Vec::new(), steps: Vec::new() };
         for t in &g.initializers {
             let shape = t.dims.iter().map(|&d| d as usize).collect();
-            b.add(&t.name, Info { shape, konst: Some(t.values.clone()) });
+            b.add(&t.name, Info { shape, konst: Some(t.values.clone()) })?;
         }
         let mut inputs = Vec::new();
         for vi in &g.inputs {
@@ -812,7 +828,7 @@ impl Plan {
             }
             let dims = vi.shape.as_ref().ok_or_else(|| format!("input {} has no declared shape", vi.name))?;
             let shape = bind_shape(dims, batch, &vi.name)?;
-            let id = b.add(&vi.name, Info { shape, konst: None });
+            let id = b.add(&vi.name, Info { shape, konst: None })?;
             inputs.push((id, vi.name.clone()));
         }
         for node in &g.nodes {
@@ -991,5 +1007,154 @@ fn run_step(step: &Step, values: &[Vec<f32>], outs: &mut [Vec<f32>], scratch_a: 
                 kernels::gemm_acc(m, k, n, &a[oa..oa + m * k], bm, &mut out[oo..oo + m * n]);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::proto::{GraphProto, TensorProto, ValueInfo};
+    use super::*;
+
+    fn node(op: &str, inputs: &[&str], outputs: &[&str], attributes: Vec<Attribute>) -> NodeProto {
+        NodeProto {
+            op_type: op.into(),
+            name: format!("{op}_{}", outputs[0]),
+            inputs: inputs.iter().map(|s| s.to_string()).collect(),
+            outputs: outputs.iter().map(|s| s.to_string()).collect(),
+            attributes,
+            domain: String::new(),
+        }
+    }
+    fn int_attr(name: &str, v: i64) -> Attribute {
+        Attribute { name: name.into(), value: AttrValue::Int(v) }
+    }
+    fn f32s(name: &str, dims: &[i64], v: &[f32]) -> TensorProto {
+        TensorProto { name: name.into(), dims: dims.to_vec(), values: TensorValues::F32(v.to_vec()) }
+    }
+    fn i64s(name: &str, v: &[i64]) -> TensorProto {
+        TensorProto { name: name.into(), dims: vec![v.len() as i64], values: TensorValues::I64(v.to_vec()) }
+    }
+    fn io(name: &str, dims: &[DimProto]) -> ValueInfo {
+        ValueInfo { name: name.into(), elem_type: super::super::proto::FLOAT, shape: Some(dims.to_vec()) }
+    }
+    fn model(nodes: Vec<NodeProto>, initializers: Vec<TensorProto>, inputs: Vec<ValueInfo>, outputs: &[&str]) -> ModelProto {
+        let outputs = outputs.iter().map(|o| ValueInfo { name: o.to_string(), ..Default::default() }).collect();
+        ModelProto { graph: GraphProto { nodes, initializers, inputs, outputs }, opset: Some(17) }
+    }
+    fn batch_by(n: i64) -> Vec<DimProto> {
+        vec![DimProto::Param("batch".into()), DimProto::Value(n)]
+    }
+
+    #[test]
+    fn operators_compute_what_onnx_defines() {
+        // x (B, 3): Gemm with transB and a row bias, softmax, a broadcast sub of a column,
+        // transpose, slice with a negative step, gather, split and concat back.
+        let w = [1.0, 2.0, 0.0, -1.0, 0.5, 1.0]; // (2, 3), used transposed
+        let m = model(
+            vec![
+                node("Gemm", &["x", "w", "c"], &["g"], vec![int_attr("transB", 1)]),
+                node("Softmax", &["g"], &["s"], vec![int_attr("axis", 1)]),
+                node("Sub", &["x", "col"], &["d"], vec![]),
+                node("Transpose", &["d"], &["t"], vec![]),
+                node("Slice", &["x", "starts", "ends", "axes", "steps"], &["r"], vec![]),
+                node("Gather", &["x", "idx"], &["gx"], vec![int_attr("axis", 1)]),
+                node("Split", &["x", "sizes"], &["x0", "x1"], vec![int_attr("axis", 1)]),
+                node("Concat", &["x1", "x0"], &["cc"], vec![int_attr("axis", 1)]),
+            ],
+            vec![
+                f32s("w", &[2, 3], &w),
+                f32s("c", &[2], &[0.5, -0.5]),
+                f32s("col", &[2, 1], &[1.0, 2.0]),
+                i64s("starts", &[-1]),
+                i64s("ends", &[-10]),
+                i64s("axes", &[1]),
+                i64s("steps", &[-2]),
+                TensorProto { name: "idx".into(), dims: vec![], values: TensorValues::I64(vec![-1]) },
+                i64s("sizes", &[1, 2]),
+            ],
+            vec![io("x", &batch_by(3))],
+            &["g", "s", "t", "r", "gx", "cc"],
+        );
+        let mut plan = Plan::build(&m, 2).unwrap();
+        let x = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+        plan.set_input(0, &x);
+        plan.execute();
+        let g = [1.0 + 4.0 + 0.5, -1.0 + 1.0 + 3.0 - 0.5, 4.0 + 10.0 + 0.5, -4.0 + 2.5 + 6.0 - 0.5];
+        let close = |got: &[f32], want: &[f32]| {
+            assert_eq!(got.len(), want.len());
+            got.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-5)
+        };
+        assert!(close(plan.output(0), &g), "{:?}", plan.output(0));
+        let e = |a: f32, b: f32| [1.0 / (1.0 + (b - a).exp()), 1.0 / (1.0 + (a - b).exp())];
+        let s: Vec<f32> = e(g[0], g[1]).into_iter().chain(e(g[2], g[3])).collect();
+        assert!(close(plan.output(1), &s), "{:?}", plan.output(1));
+        assert!(close(plan.output(2), &[0.0, 2.0, 1.0, 3.0, 2.0, 4.0]), "{:?}", plan.output(2));
+        assert!(close(plan.output(3), &[3.0, 1.0, 6.0, 4.0]), "{:?}", plan.output(3));
+        assert!(close(plan.output(4), &[3.0, 6.0]), "{:?}", plan.output(4));
+        assert!(close(plan.output(5), &[2.0, 3.0, 1.0, 5.0, 6.0, 4.0]), "{:?}", plan.output(5));
+    }
+
+    #[test]
+    fn shape_arithmetic_is_folded_and_matmul_broadcasts() {
+        // reshape (B, 2, 3) -> (B, 6) through Shape/Gather/Unsqueeze/Concat, then a batched
+        // MatMul of (2, B, 3) by (2, 3, 1) from an Unsqueeze/Concat of the input
+        let m = model(
+            vec![
+                node("Shape", &["x"], &["sh"], vec![]),
+                node("Gather", &["sh", "zero"], &["b"], vec![int_attr("axis", 0)]),
+                node("Unsqueeze", &["b", "axes0"], &["bu"], vec![]),
+                node("Concat", &["bu", "six"], &["target"], vec![int_attr("axis", 0)]),
+                node("Reshape", &["x", "target"], &["flat"], vec![]),
+                node("Transpose", &["x"], &["xt"], vec![Attribute { name: "perm".into(), value: AttrValue::Ints(vec![1, 0, 2]) }]),
+                node("MatMul", &["xt", "w"], &["y"], vec![]),
+            ],
+            vec![
+                TensorProto { name: "zero".into(), dims: vec![], values: TensorValues::I64(vec![0]) },
+                i64s("axes0", &[0]),
+                i64s("six", &[6]),
+                f32s("w", &[2, 3, 1], &[1.0, 0.0, 0.0, 0.0, 0.0, 1.0]),
+            ],
+            vec![io("x", &[DimProto::Param("batch".into()), DimProto::Value(2), DimProto::Value(3)])],
+            &["flat", "y"],
+        );
+        let mut plan = Plan::build(&m, 2).unwrap();
+        assert_eq!(plan.steps.len(), 3, "the shape subgraph is folded: {:?}", plan.steps.iter().map(|s| &s.op).collect::<Vec<_>>());
+        let x: Vec<f32> = (0..12).map(|v| v as f32).collect();
+        plan.set_input(0, &x);
+        plan.execute();
+        assert_eq!(plan.output(0), &x[..]);
+        // y[a, b] = x[b, a, :] · w[a]: a = 0 takes element 0, a = 1 element 2
+        assert_eq!(plan.output(1), &[0.0, 6.0, 5.0, 11.0]);
+    }
+
+    #[test]
+    fn bad_graphs_are_errors_naming_the_problem() {
+        let input = || vec![io("x", &batch_by(3))];
+        let cases: Vec<(ModelProto, &str)> = vec![
+            (model(vec![node("LSTM", &["x"], &["y"], vec![])], vec![], input(), &["y"]), "operator LSTM"),
+            (model(vec![node("Relu", &["nope"], &["y"], vec![])], vec![], input(), &["y"]), "reads nope"),
+            (model(vec![node("Relu", &["x"], &["y"], vec![])], vec![], input(), &["z"]), "output z is not computed"),
+            (model(vec![], vec![], vec![io("x", &batch_by(1 << 40))], &["x"]), "larger than"),
+            (
+                model(vec![node("MatMul", &["x", "w"], &["y"], vec![])], vec![f32s("w", &[4, 1], &[0.0; 4])], input(), &["y"]),
+                "inner sizes 3 and 4",
+            ),
+            (model(vec![node("Add", &["x", "v"], &["y"], vec![])], vec![f32s("v", &[2], &[0.0; 2])], input(), &["y"]), "do not broadcast"),
+            (
+                model(vec![node("Split", &["x", "s"], &["a", "b"], vec![int_attr("axis", 1)])], vec![i64s("s", &[1, 1])], input(), &["a"]),
+                "do not split",
+            ),
+            (
+                model(vec![node("Relu", &["x"], &["y"], vec![int_attr("axis", 9)])], vec![], vec![io("x", &[DimProto::Unknown])], &["y"]),
+                "undeclared",
+            ),
+        ];
+        for (m, needle) in cases {
+            let err = Plan::build(&m, 2).unwrap_err();
+            assert!(err.contains(needle), "{needle}: {err}");
+        }
+        let mut no_opset = model(vec![], vec![], input(), &["x"]);
+        no_opset.opset = None;
+        assert!(Plan::build(&no_opset, 1).unwrap_err().contains("opset"));
     }
 }
