@@ -31,7 +31,16 @@ import torch
 from torch import nn
 
 from mate.config import MateConfig, ProfileConfig, TrainingError
-from mate.networks import MixingNetwork, RecurrentCache, TaskDecoder, VaeEncoders, adam_step, clip_grad_norm, make_adam, outputs_from_cache
+from mate.networks import (
+    MixingNetwork,
+    RecurrentCache,
+    TaskDecoder,
+    VaeEncoders,
+    adam_step,
+    clip_grad_flat,
+    clip_grad_norm,
+    make_adam,
+)
 
 
 def gaussian_kl(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
@@ -66,6 +75,10 @@ class TaskEmbedding(nn.Module):
         self.decoder = TaskDecoder(cfg.latent_dim, n_agents * obs_dim, n_agents * n_actions, n_agents, cfg.decoder_hidden)
         self.frozen = False
         self.optimiser: torch.optim.Optimizer | None = None
+        self._grad_flat: torch.Tensor | None = None  # see _grad_buffers
+        self._grads: list[torch.Tensor] = []
+        self._col_scale: torch.Tensor | None = None
+        self._n_encoder_params = len(list(self.encoders.parameters()))
         # one-hot rows of the actions, looked up instead of built per call (not a parameter)
         self._onehot = torch.eye(n_actions)
 
@@ -187,40 +200,157 @@ class TaskEmbedding(nn.Module):
         batch = self.flatten_batch(obs, actions, rewards, next_obs, hidden, valid)
         if batch is None:
             return {}
-        packed = None
         use_cache = cache is not None and cache.valid and bool(valid.all())
-        if use_cache:
-            assert cache is not None
-            m_obs, m_act, m_rew, _, m_hidden = batch
-            packed = outputs_from_cache(self.encoders, self.encoder_inputs(m_obs, m_act, m_rew), m_hidden, cache)
-        total, metrics = self.loss(*batch, packed=packed)
-        if not torch.isfinite(total):
-            raise FloatingPointError(f"non-finite MATE loss {total.item()}")
-        for p in self.optimiser.param_groups[0]["params"]:
-            p.grad = None
-        total.backward()
+        total, metrics = self.gradients(*batch, cache=cache if use_cache else None)
         if cache is not None:
             cache.valid = False  # the parameters change now
         self.step()
-        return {k: v.detach() for k, v in metrics.items()}
+        return metrics
+
+    def _grad_buffers(self) -> list[torch.Tensor]:
+        """The MATE parameters' `.grad`, views of one preallocated flat buffer (made on first use,
+        so that a frozen MATE never gets one)."""
+        if self._grad_flat is None:
+            params = list(self.parameters())
+            self._grad_flat = torch.zeros(sum(p.numel() for p in params))
+            offset = 0
+            for p in params:
+                p.grad = self._grad_flat[offset : offset + p.numel()].view_as(p)
+                offset += p.numel()
+            self._grads = [p.grad for p in params]
+        return self._grads
+
+    def gradients(
+        self,
+        obs: torch.Tensor,
+        actions: torch.Tensor,
+        rewards: torch.Tensor,
+        next_obs: torch.Tensor,
+        hidden: torch.Tensor,
+        cache: RecurrentCache | None = None,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The MATE loss of `loss(obs, actions, rewards, next_obs, hidden)` and its gradients,
+        written by hand into the parameters' `.grad` (no autograd; tested equal to
+        `loss(...).backward()`, with the same random draws in the same order).
+
+        Forward: the encoders (or their activations from `cache`, see `update_lazy`), the
+        reparameterised sample `z = μ + ε σ`, the decoder (`TaskDecoder.predict_cached`) and,
+        for Mix-MATE, the mixer. Backward: `∂L/∂pred = 2 (pred − target) c / (D·S)` per output
+        block (c the loss coefficient, D the block's width, S the samples averaged: with the
+        mixture weight w_k(o) per sample under Mix-MATE's expected loss), the decoder's and the
+        mixer's backward, `∂/∂μ = ∂/∂z + β μ / S_kl`, `∂/∂ log σ² = ∂/∂z ε σ / 2 + β (σ² − 1) / (2 S_kl)`,
+        then the encoders' hand-written backward. Raises `FloatingPointError` for a non-finite
+        loss before touching any gradient."""
+        cfg, n = self.cfg, self.n_agents
+        grads = self._grad_buffers()
+        n_enc_params = self._n_encoder_params
+        enc_grads, dec_grads, mix_grads = grads[:n_enc_params], grads[n_enc_params : n_enc_params + 6], grads[n_enc_params + 6 :]
+        with torch.no_grad():
+            m = obs.shape[0]
+            x = self.encoder_inputs(obs, actions, rewards)
+            flat = cache.flat() if cache is not None else self._encoder_forward(x, hidden)
+            mu, logvar = flat["logits"].chunk(2, dim=-1)  # (encoders, M, d)
+            eps = torch.randn_like(mu)
+            std = torch.exp(0.5 * logvar)
+            z = mu + eps * std
+            joint_obs = obs.reshape(m, -1)
+            context_in = torch.cat([joint_obs, self.onehot(actions).reshape(m, -1)], dim=-1)
+            target = torch.cat([next_obs.reshape(m, -1), rewards], dim=-1)  # (M, N·D + N)
+            mix = self.variant == "mix-mate"
+            expected = mix and self.profile.mixer_training == "expected_loss"
+            k = None
+            if mix:
+                w, mix_act = self.mixer.forward_cached(joint_obs)  # type: ignore[attr-defined]
+                if expected:
+                    z_dec = z
+                else:
+                    k = sample_mixture_component(w)  # (M,)
+                    z_dec = z.transpose(0, 1)[torch.arange(m), k].unsqueeze(0)  # (1, M, d)
+            else:
+                z_dec = z
+            pred, dec_act = self.decoder.predict_cached(z_dec, context_in)  # (S, M, N·D + N)
+            diff = pred - target
+            obs_sq, rew_sq = diff.pow(2).split_with_sizes([n * self.obs_dim, n], dim=-1)
+            obs_err, rew_err = obs_sq.mean(-1), rew_sq.mean(-1)  # (S, M)
+            if expected:
+                wt = w.t()
+                obs_loss, rew_loss = (wt * obs_err).sum(0).mean(), (wt * rew_err).sum(0).mean()
+            else:
+                obs_loss, rew_loss = obs_err.mean(), rew_err.mean()
+            kl_terms = gaussian_kl(mu, logvar)
+            kl = reduce_kl(kl_terms, self.profile.kl_reduction)
+            total = cfg.obs_loss_coef * obs_loss + cfg.rew_loss_coef * rew_loss + cfg.kl_coef * kl
+            if not torch.isfinite(total):
+                raise FloatingPointError(f"non-finite MATE loss {total.item()}")
+
+            # backward
+            s = z_dec.shape[0]
+            col = self._pred_grad_scale(diff.shape[-1])  # 2 c / D per output column
+            if expected:
+                d_pred = (diff * col).mul_((wt / m).unsqueeze(-1))
+                d_w = (cfg.obs_loss_coef * obs_err + cfg.rew_loss_coef * rew_err).t().div_(m)  # (M, N)
+                self.mixer.backward_cached(joint_obs, mix_act, w, d_w, mix_grads)  # type: ignore[attr-defined]
+            else:
+                d_pred = (diff * col).mul_(1.0 / (s * m))
+                if mix:  # the sampled mixture: no gradient reaches the mixer (Adam skips it)
+                    for g in mix_grads:
+                        g.zero_()  # for the norm of the flat buffer
+                    for p in self.mixer.parameters():  # type: ignore[attr-defined]
+                        p.grad = None
+            d_z = self.decoder.backward_cached(z_dec, context_in, dec_act, d_pred, dec_grads)
+            if k is not None:  # back to the sampled component of each transition
+                d_z_all = torch.zeros_like(z)
+                d_z_all.transpose(0, 1)[torch.arange(m), k] = d_z[0]
+                d_z = d_z_all
+            kl_scale = cfg.kl_coef / (kl_terms.numel() if self.profile.kl_reduction == "mean" else 1.0)
+            d_packed = torch.cat(
+                [torch.add(d_z, mu, alpha=kl_scale), (d_z * eps).mul_(std).addcmul_(std, std, value=kl_scale).sub_(kl_scale).mul_(0.5)],
+                dim=-1,
+            )
+            self.encoders.backward_cached(x, hidden, flat, d_packed, out=enc_grads)
+        metrics = {"mate/obs_loss": obs_loss, "mate/rew_loss": rew_loss, "mate/kl_loss": kl, "mate/loss": total}
+        return total, metrics
+
+    def _pred_grad_scale(self, width: int) -> torch.Tensor:
+        """`[2 c_obs / (N·D)] * N·D + [2 c_rew / N] * N`, the per-column factor of ∂L/∂pred."""
+        if self._col_scale is None or self._col_scale.shape[0] != width:
+            n_obs = self.n_agents * self.obs_dim
+            self._col_scale = torch.cat(
+                [
+                    torch.full((n_obs,), 2.0 * self.cfg.obs_loss_coef / n_obs),
+                    torch.full((self.n_agents,), 2.0 * self.cfg.rew_loss_coef / self.n_agents),
+                ]
+            )
+        return self._col_scale
+
+    def _encoder_forward(self, x: torch.Tensor, hidden: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The encoders' forward on x  # (encoders, M, ·) from hidden, with the activations the
+        backward needs (as a `RecurrentCache` step of batch M)."""
+        hs, ne, m = self.cfg.encoder_hidden, self.n_encoders, x.shape[1]
+        sizes = {"a1": hs, "gh": 3 * hs, "rz": 2 * hs, "n": hs, "h_new": hs, "a2": hs, "logits": self.emb_dim}
+        slot = {key: torch.empty(ne, m, f) for key, f in sizes.items()}
+        self.encoders.forward_cached(x, hidden, slot)
+        return slot
 
     def flatten_batch(self, obs, actions, rewards, next_obs, hidden, valid: torch.Tensor) -> tuple[torch.Tensor, ...] | None:
         """(T, E, ...) rollout tensors → the `loss` arguments over the valid transitions
         (None when there is none)."""
-        h = hidden.transpose(1, 2).reshape(-1, self.n_encoders, hidden.shape[-1])  # (T·E, encoders, H)
+        h = hidden.transpose(0, 1).reshape(self.n_encoders, -1, hidden.shape[-1])  # (encoders, T·E, H): a view of Rollout's buffer
         flat = [x.reshape(-1, *x.shape[2:]) for x in (obs, actions, rewards, next_obs)]
         if not bool(valid.all()):
             idx = valid.reshape(-1).nonzero().squeeze(-1)
             if idx.numel() == 0:
                 return None
-            flat, h = [x[idx] for x in flat], h[idx]
-        return (*flat, h.transpose(0, 1).contiguous())
+            flat, h = [x[idx] for x in flat], h[:, idx]
+        return (*flat, h)
 
     def step(self) -> None:
         """Clip the MATE gradients (norm over all MATE parameters) and take the Adam step."""
         assert self.optimiser is not None
-        params = self.optimiser.param_groups[0]["params"]
-        clip_grad_norm(params, self.cfg.max_grad_norm)
+        if self._grad_flat is not None:
+            clip_grad_flat(self._grad_flat, self.cfg.max_grad_norm)
+        else:
+            clip_grad_norm(self.optimiser.param_groups[0]["params"], self.cfg.max_grad_norm)
         adam_step(self.optimiser)
 
     def freeze(self) -> None:

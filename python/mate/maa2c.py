@@ -33,7 +33,7 @@ from mate.networks import (
     RecurrentActors,
     RecurrentCache,
     adam_step,
-    clip_grad_norm,
+    clip_grad_flat,
     lerp_params,
     make_adam,
     outputs_from_cache,
@@ -194,13 +194,23 @@ class Maa2c(nn.Module):
         self.optimiser = make_adam(params, lr=cfg.lr, eps=profile.adam_eps)
         # parameter lists built once (walking the modules costs tens of µs per update)
         self._params = params
+        self._actor_params = list(self.actors.parameters())
         self._critic_params = list(self.critics.parameters())
         self._target_params = list(self.target_critics.parameters())
+        # The gradients live in one preallocated buffer (`.grad` of each parameter is a view of
+        # it): the hand-written update writes them in place (`maa2c_gradients`), and clipping
+        # reads one tensor. They are never set to None; autograd accumulates into them.
+        self._grad_flat = torch.zeros(sum(p.numel() for p in params))
+        offset = 0
+        for p in params:
+            p.grad = self._grad_flat[offset : offset + p.numel()].view_as(p)
+            offset += p.numel()
+        self._actor_grads = [p.grad for p in self._actor_params]
+        self._critic_grads = [p.grad for p in self._critic_params]
 
     def zero_grad_fast(self) -> None:
-        """`optimiser.zero_grad(set_to_none=True)` over the cached parameter list."""
-        for p in self._params:
-            p.grad = None
+        """Zero the gradient buffer (for `loss.backward()`, which accumulates into it)."""
+        self._grad_flat.zero_()
 
     def initial_hidden(self, batch: int) -> torch.Tensor:
         return torch.zeros(self.n_agents, batch, self.cfg.actor_hidden)
@@ -260,7 +270,7 @@ class Maa2c(nn.Module):
         """Optimiser step on the accumulated gradients (clipped if configured), then the soft
         update of the target critics."""
         if self.cfg.max_grad_norm:
-            clip_grad_norm(self.optimiser.param_groups[0]["params"], self.cfg.max_grad_norm)
+            clip_grad_flat(self._grad_flat, self.cfg.max_grad_norm)
         adam_step(self.optimiser)
         lerp_params(self._target_params, self._critic_params, self.cfg.tau)
 
@@ -310,8 +320,9 @@ class Rollout:
             rewards=torch.zeros(t, e, n),
             terminated=torch.zeros(t, e, dtype=torch.bool),
             truncated=torch.zeros(t, e, dtype=torch.bool),
-            actor_hidden=torch.zeros(t, n, e, h),
-            encoder_hidden=torch.zeros(t, n_enc, e, he),
+            # stored agents-major, so that the update's (agents, T·E, ·) batch is a view
+            actor_hidden=torch.zeros(n, t, e, h).transpose(0, 1),
+            encoder_hidden=torch.zeros(n_enc, t, e, he).transpose(0, 1),
             actor_cache=RecurrentCache(n, t, e, h, n_actions) if n_actions else None,
         )
 
@@ -323,14 +334,22 @@ def maa2c_update(agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor, prev
 
 def maa2c_update_lazy(agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor, prev_done: torch.Tensor) -> Any:
     """`maa2c_update`, returning a function that builds the metrics dict when called (the
-    training loop asks only at its logging steps; the float conversions cost per update)."""
-    loss, parts = maa2c_loss(agent, batch, bootstrap_emb, prev_done, fused=True)
-    if not torch.isfinite(loss):
-        raise NonFiniteLossError(f"non-finite MAA2C loss {loss.item()}")
-    agent.zero_grad_fast()
-    loss.backward()
-    if batch.actor_cache is not None:
-        batch.actor_cache.valid = False  # the parameters change now
+    training loop asks only at its logging steps; the float conversions cost per update).
+
+    With the rollout's acting-time actor cache (the training loop) the gradients are computed
+    by hand, without autograd (`maa2c_gradients`); otherwise by `loss.backward()` through
+    `maa2c_loss`. Both fill the agent's gradient buffers with the same values."""
+    cache = batch.actor_cache
+    if cache is not None and cache.valid:
+        loss, parts = maa2c_gradients(agent, batch, bootstrap_emb, prev_done)
+    else:
+        loss, parts = maa2c_loss(agent, batch, bootstrap_emb, prev_done, fused=True)
+        if not torch.isfinite(loss):
+            raise NonFiniteLossError(f"non-finite MAA2C loss {loss.item()}")
+        agent.zero_grad_fast()
+        loss.backward()
+    if cache is not None:
+        cache.valid = False  # the parameters change now
     agent.step()
     loss = loss.detach()
 
@@ -344,11 +363,9 @@ def maa2c_update_lazy(agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor,
     return metrics
 
 
-def maa2c_loss(
-    agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor, prev_done: torch.Tensor, fused: bool = False
-) -> tuple[torch.Tensor, Any]:
-    """The MAA2C loss of a rollout (summed over agents) and its per-agent parts (a dict; with
-    `fused`, the closed-form-gradient loss and a function returning that dict)."""
+def _loss_inputs(agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor, prev_done: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """The MAA2C loss's inputs from a rollout: returns  # (N, B), the actors' inputs x  # (N, B, ·)
+    and hidden states  # (N, B, H), the critics' inputs  # (N, B, ·), actions  # (N, B)."""
     cfg, profile = agent.cfg, agent.profile
     t_len, e, n = batch.rewards.shape
     rewards = standardise_rewards(batch.rewards) if cfg.standardise_rewards else batch.rewards
@@ -372,23 +389,83 @@ def maa2c_loss(
     b = t_len * e
     obs = batch.obs[:t_len].reshape(b, n, -1)
     emb = batch.emb.reshape(b, n, -1)
-    hidden = batch.actor_hidden.transpose(1, 2).reshape(b, n, -1).transpose(0, 1).contiguous()  # (N, B, H)
+    hidden = batch.actor_hidden.transpose(0, 1).reshape(n, b, -1)  # (N, B, H), a view of `allocate`'s buffer
     x = agent.actor_inputs(obs, emb)
+    return returns.reshape(b, n).t(), x, hidden, agent.critic_inputs(obs, emb), batch.actions.reshape(b, n).t()
+
+
+def maa2c_loss(
+    agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor, prev_done: torch.Tensor, fused: bool = False
+) -> tuple[torch.Tensor, Any]:
+    """The MAA2C loss of a rollout (summed over agents) and its per-agent parts (a dict; with
+    `fused`, the closed-form-gradient loss and a function returning that dict). The autograd
+    form of the update (`maa2c_gradients` is the hand-written one)."""
+    returns, x, hidden, critic_x, actions = _loss_inputs(agent, batch, bootstrap_emb, prev_done)
     cache = batch.actor_cache
     if fused and cache is not None and cache.valid and not x.requires_grad:
         # the rollout's acting forward, by the same parameters: only the backward is left to do
         logits = outputs_from_cache(agent.actors, x, hidden, cache)
     else:
         logits, _ = agent.actors.forward(x, hidden)
-    values = agent.critics.forward(agent.critic_inputs(obs, emb))
-    return (a2c_loss_fused if fused else a2c_losses)(
-        logits,
-        batch.actions.reshape(b, n).t(),
-        values,
-        returns.reshape(b, n).t(),
-        cfg.value_coef,
-        cfg.entropy_coef,
-    )
+    values = agent.critics.forward(critic_x)
+    cfg = agent.cfg
+    return (a2c_loss_fused if fused else a2c_losses)(logits, actions, values, returns, cfg.value_coef, cfg.entropy_coef)
+
+
+def a2c_loss_and_grads(
+    logits: torch.Tensor,  # (N, B, K)
+    actions: torch.Tensor,  # (N, B) long
+    values: torch.Tensor,  # (N, B)
+    returns: torch.Tensor,  # (N, B)
+    value_coef: float,
+    entropy_coef: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, Any]:
+    """`_A2cLoss` forward and backward in one go, without autograd: the total, ∂/∂logits,
+    ∂/∂values and the function returning the per-agent parts (the same ops as `_A2cLoss`)."""
+    logp_all = F.log_softmax(logits, dim=-1)  # (N, B, K)
+    p = logp_all.exp()
+    idx = actions.unsqueeze(-1)
+    logp = logp_all.gather(-1, idx).squeeze(-1)  # (N, B)
+    entropy = (p * logp_all).sum(-1).neg_()  # (N, B)
+    adv = returns - values  # (N, B)
+    b = logits.shape[1]
+    total = (torch.sum(adv * logp).neg_() + value_coef * torch.sum(adv * adv) - entropy_coef * entropy.sum()) / b
+    scale = 1.0 / b
+    adv_k = adv.unsqueeze(-1)
+    d_logits = torch.addcmul((logp_all + entropy.unsqueeze(-1)).mul_(p).mul_(entropy_coef), p, adv_k)
+    d_logits.scatter_add_(-1, idx, adv_k.neg())
+    d_values = adv * (-2.0 * value_coef)
+
+    def parts() -> dict[str, torch.Tensor]:
+        return {
+            "actor_loss": (adv * logp).mean(-1).neg(),
+            "value_loss": (adv * adv).mean(-1),
+            "entropy": entropy.mean(-1),
+        }
+
+    return total, d_logits.mul_(scale), d_values.mul_(scale), parts
+
+
+def maa2c_gradients(agent: Maa2c, batch: Rollout, bootstrap_emb: torch.Tensor, prev_done: torch.Tensor) -> tuple[torch.Tensor, Any]:
+    """The MAA2C loss of a rollout with a valid actor cache, its gradients written into the
+    agent's gradient buffers by hand: the critics' forward without autograd, the closed-form
+    loss gradient (`a2c_loss_and_grads`), then the critics' and actors' hand-written backward
+    (`Critics.backward_cached`, `CachedRecurrentMlp.backward_cached`). The same ops autograd runs
+    for `maa2c_loss(..., fused=True).backward()` (tested equal). Raises `NonFiniteLossError`
+    before touching the gradients when the loss is not finite. Returns the loss and its parts."""
+    cache = batch.actor_cache
+    assert cache is not None and cache.valid
+    cfg = agent.cfg
+    with torch.no_grad():
+        returns, x, hidden, critic_x, actions = _loss_inputs(agent, batch, bootstrap_emb, prev_done)
+        flat = cache.flat()
+        values, acts = agent.critics.forward_cached(critic_x)
+        total, d_logits, d_values, parts = a2c_loss_and_grads(flat["logits"], actions, values, returns, cfg.value_coef, cfg.entropy_coef)
+        if not torch.isfinite(total):
+            raise NonFiniteLossError(f"non-finite MAA2C loss {total.item()}")
+        agent.actors.backward_cached(x, hidden, flat, d_logits, out=agent._actor_grads)
+        agent.critics.backward_cached(critic_x, acts, d_values, out=agent._critic_grads)
+    return total, parts
 
 
 # ---------------------------------------------------------------------------------------------

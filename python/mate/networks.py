@@ -98,41 +98,63 @@ class CachedRecurrentMlp(nn.Module):
     output_fc2: StackedLinear
     hidden: int
 
+    def _weights(self) -> tuple[torch.Tensor, ...]:
+        """The parameters in `parameters()` order, looked up once (`nn.Module.__getattr__` costs
+        about half a microsecond per submodule or parameter access, ~20 per call here)."""
+        cached = self.__dict__.get("_weights_cache")
+        if cached is None:
+            cached = tuple(self.parameters())
+            self.__dict__["_weights_cache"] = cached
+        return cached
+
     def forward_cached(self, x: torch.Tensor, h: torch.Tensor, slot: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """`forward` under no_grad/inference mode, writing the activations the backward needs
         into `slot` (one step of a `RecurrentCache`, see `RecurrentCache.step`). The same ops as
         `forward` (the outputs are bit-identical); returns views of the cache: logits, new h."""
-        hsz = self.gru._gate_sizes
-        a1 = torch.baddbmm(self.input_fc.bias, x, self.input_fc.weight, out=slot["a1"]).relu_()
-        gi_rz, gi_n = torch.baddbmm(self.gru.bias_ih, a1, self.gru.weight_ih).split_with_sizes(hsz, dim=-1)
-        gh_rz, gh_n = torch.baddbmm(self.gru.bias_hh, h, self.gru.weight_hh, out=slot["gh"]).split_with_sizes(hsz, dim=-1)
+        w1, b1, w_ih, w_hh, b_ih, b_hh, w3, b3, w4, b4 = self._weights()
+        hsz = [2 * self.hidden, self.hidden]  # (r, z) and n
+        a1 = torch.baddbmm(b1, x, w1, out=slot["a1"]).relu_()
+        gi_rz, gi_n = torch.baddbmm(b_ih, a1, w_ih).split_with_sizes(hsz, dim=-1)
+        gh_rz, gh_n = torch.baddbmm(b_hh, h, w_hh, out=slot["gh"]).split_with_sizes(hsz, dim=-1)
         rz = torch.add(gi_rz, gh_rz, out=slot["rz"]).sigmoid_()
         r, z = rz.chunk(2, dim=-1)
         n = torch.addcmul(gi_n, r, gh_n, out=slot["n"]).tanh_()
         h_new = torch.addcmul(n, z, h - n, out=slot["h_new"])
-        a2 = torch.baddbmm(self.output_fc1.bias, h_new, self.output_fc1.weight, out=slot["a2"]).relu_()
-        logits = torch.baddbmm(self.output_fc2.bias, a2, self.output_fc2.weight, out=slot["logits"])
+        a2 = torch.baddbmm(b3, h_new, w3, out=slot["a2"]).relu_()
+        logits = torch.baddbmm(b4, a2, w4, out=slot["logits"])
         return logits, h_new
 
     def backward_cached(
-        self, x: torch.Tensor, h: torch.Tensor, cache: dict[str, torch.Tensor], d_logits: torch.Tensor
+        self,
+        x: torch.Tensor,
+        h: torch.Tensor,
+        cache: dict[str, torch.Tensor],
+        d_logits: torch.Tensor,
+        out: list[torch.Tensor] | None = None,
     ) -> list[torch.Tensor]:
         """Gradients of `Σ d_logits · logits` w.r.t. the parameters (in `parameters()` order) from
         the activations `forward_cached` stored; x, h  # (agents, B, ·) the inputs of those steps.
 
         The hand-written backward of `forward` (the GRU as `h' = n + z (h − n)`,
         `n = tanh(gi_n + r gh_n)`, `(r, z) = σ(gi_rz + gh_rz)`); with the forward already done at
-        acting time, the update evaluates no forward. Tested equal to autograd."""
+        acting time, the update evaluates no forward. Tested equal to autograd. `out`: tensors
+        of the parameters' shapes (e.g. their `.grad`) to write the gradients into (and return)
+        instead of new ones."""
+        if out is None:
+            out = [torch.empty_like(p) for p in self._weights()]
+        o_w1, o_b1, o_wih, o_whh, o_bih, o_bhh, o_w3, o_b3, o_w4, o_b4 = out
         hs = self.hidden
         a1, gh_n, rz, n, h_new, a2 = (cache[k] for k in ("a1", "gh", "rz", "n", "h_new", "a2"))
         if gh_n.shape[-1] != hs:  # the full (r, z, n) hidden-side pre-activations
             gh_n = gh_n[..., 2 * hs :]
         r, z = rz.chunk(2, dim=-1)
-        w_ih, w3, w4 = self.gru.weight_ih, self.output_fc1.weight, self.output_fc2.weight
+        _, _, w_ih, _, _, _, w3, _, w4, _ = self._weights()
         with torch.no_grad():
-            g_w4, g_b4 = torch.bmm(a2.mT, d_logits), d_logits.sum(1, keepdim=True)
+            torch.bmm(a2.mT, d_logits, out=o_w4)
+            torch.sum(d_logits, 1, keepdim=True, out=o_b4)
             d_a2 = _relu_backward(torch.bmm(d_logits, w4.mT), a2)
-            g_w3, g_b3 = torch.bmm(h_new.mT, d_a2), d_a2.sum(1, keepdim=True)
+            torch.bmm(h_new.mT, d_a2, out=o_w3)
+            torch.sum(d_a2, 1, keepdim=True, out=o_b3)
             d_h = torch.bmm(d_a2, w3.mT)
             # d_gi = [d_pre_rz, d_pre_n], d_gh = [d_pre_rz, d_pre_n · r]
             d_gi = torch.empty(a1.shape[0], a1.shape[1], 3 * hs)
@@ -143,11 +165,14 @@ class CachedRecurrentMlp(nn.Module):
             torch.mul(d_pre_n, gh_n, out=d_r)
             d_rz.mul_(rz - rz * rz)  # through σ
             d_gh = torch.cat([d_rz, d_pre_n * r], dim=-1)
-            g_wih, g_bih = torch.bmm(a1.mT, d_gi), d_gi.sum(1, keepdim=True)
-            g_whh, g_bhh = torch.bmm(h.mT, d_gh), d_gh.sum(1, keepdim=True)
+            torch.bmm(a1.mT, d_gi, out=o_wih)
+            torch.sum(d_gi, 1, keepdim=True, out=o_bih)
+            torch.bmm(h.mT, d_gh, out=o_whh)
+            torch.sum(d_gh, 1, keepdim=True, out=o_bhh)
             d_a1 = _relu_backward(torch.bmm(d_gi, w_ih.mT), a1)
-            g_w1, g_b1 = torch.bmm(x.mT, d_a1), d_a1.sum(1, keepdim=True)
-        return [g_w1, g_b1, g_wih, g_whh, g_bih, g_bhh, g_w3, g_b3, g_w4, g_b4]
+            torch.bmm(x.mT, d_a1, out=o_w1)
+            torch.sum(d_a1, 1, keepdim=True, out=o_b1)
+        return out
 
 
 class RecurrentActors(CachedRecurrentMlp):
@@ -182,30 +207,30 @@ class RecurrentCache:
     """Per-step activations of one rollout, stored by `CachedRecurrentMlp.forward_cached` while
     acting (the actors, or the MATE encoders; `logits` holds the last layer's output).
 
-    Buffers are `(T, agents, E, ·)`, so each step writes one contiguous block (the batched
-    matmuls write straight into it); `flat()` gathers the `(agents, T·E, ·)` batch of the update
-    (steps major, then envs: the rollout's sample order), one copy per activation. `valid` says
-    whether the buffers hold the current rollout under the current parameters."""
+    Each activation is stored as `(agents, T, E, ·)`, so that `flat()` is a view: the
+    `(agents, T·E, ·)` batch of the update (steps major, then envs: the rollout's sample order)
+    without a copy. `buffers[k]  # (T, agents, E, ·)` and `step(t)` are views of the same memory
+    (a step's slot is strided over agents; the batched matmuls write straight into it). `valid`
+    says whether the buffers hold the current rollout under the current parameters."""
 
     def __init__(self, n_agents: int, t_len: int, num_envs: int, hidden: int, out_dim: int):
         sizes = {"a1": hidden, "gh": 3 * hidden, "rz": 2 * hidden, "n": hidden, "h_new": hidden, "a2": hidden, "logits": out_dim}
-        self.buffers = {k: torch.zeros(t_len, n_agents, num_envs, f) for k, f in sizes.items()}
+        storage = {k: torch.zeros(n_agents, t_len, num_envs, f) for k, f in sizes.items()}
+        self.buffers = {k: st.transpose(0, 1) for k, st in storage.items()}
         self.n_agents, self.t_len, self.num_envs, self.hidden = n_agents, t_len, num_envs, hidden
         self.valid = False  # set by the rollout that filled it; cleared by the update using it
         self._steps = [{k: b[t] for k, b in self.buffers.items()} for t in range(t_len)]
+        b = t_len * num_envs
+        self._flat = {k: st.view(n_agents, b, st.shape[-1]) for k, st in storage.items()}
+        self._flat["gh"] = self._flat["gh"][..., 2 * hidden :]
 
     def step(self, t: int) -> dict[str, torch.Tensor]:
         return self._steps[t]
 
     def flat(self) -> dict[str, torch.Tensor]:
-        """`(agents, T·E, ·)` copies of the activations (`gh` reduced to its n-gate part)."""
-        n, b = self.n_agents, self.t_len * self.num_envs
-        out = {}
-        for k, buf in self.buffers.items():
-            if k == "gh":
-                buf = buf[..., 2 * self.hidden :]
-            out[k] = buf.transpose(0, 1).reshape(n, b, buf.shape[-1])
-        return out
+        """`(agents, T·E, ·)` views of the activations (`gh` reduced to its n-gate part), valid
+        until the next rollout overwrites them."""
+        return dict(self._flat)
 
 
 def outputs_from_cache(net: CachedRecurrentMlp, x: torch.Tensor, h: torch.Tensor, cache: RecurrentCache) -> torch.Tensor:
@@ -248,6 +273,34 @@ class Critics(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x  # (agents, batch, joint_obs_dim + 2d) → values  # (agents, batch)."""
         return self.fc3.forward(torch.relu(self.fc2.forward(torch.relu(self.fc1.forward(x))))).squeeze(-1)
+
+    def forward_cached(self, x: torch.Tensor) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """`forward` without autograd (same ops, bit-identical values), also returning the hidden
+        activations `backward_cached` needs."""
+        with torch.no_grad():
+            a1 = torch.baddbmm(self.fc1.bias, x, self.fc1.weight).relu_()
+            a2 = torch.baddbmm(self.fc2.bias, a1, self.fc2.weight).relu_()
+            return torch.baddbmm(self.fc3.bias, a2, self.fc3.weight).squeeze(-1), (a1, a2)
+
+    def backward_cached(
+        self, x: torch.Tensor, acts: tuple[torch.Tensor, torch.Tensor], d_values: torch.Tensor, out: list[torch.Tensor]
+    ) -> list[torch.Tensor]:
+        """Gradients of `Σ d_values · values` w.r.t. the parameters (`parameters()` order),
+        written into `out`, from `forward_cached`'s activations: the ops autograd runs through
+        `forward` (no gradient w.r.t. `x`). Tested equal to autograd."""
+        a1, a2 = acts
+        o_w1, o_b1, o_w2, o_b2, o_w3, o_b3 = out
+        with torch.no_grad():
+            d3 = d_values.unsqueeze(-1)  # (agents, B, 1)
+            torch.bmm(a2.mT, d3, out=o_w3)
+            torch.sum(d3, 1, keepdim=True, out=o_b3)
+            d2 = _relu_backward(torch.bmm(d3, self.fc3.weight.mT), a2)
+            torch.bmm(a1.mT, d2, out=o_w2)
+            torch.sum(d2, 1, keepdim=True, out=o_b2)
+            d1 = _relu_backward(torch.bmm(d2, self.fc2.weight.mT), a1)
+            torch.bmm(x.mT, d1, out=o_w1)
+            torch.sum(d1, 1, keepdim=True, out=o_b1)
+        return out
 
 
 class VaeEncoders(CachedRecurrentMlp):
@@ -307,6 +360,47 @@ class TaskDecoder(nn.Module):
         hidden = torch.relu(second.forward(torch.relu(torch.matmul(z, w_z.t()) + context)))
         return out_layer.forward(hidden)
 
+    def predict_cached(self, z: torch.Tensor, context_in: torch.Tensor) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """`predict` without autograd from `context_in = [joint_obs; joint_act]  # (M, ·)` (the same
+        ops, bit-identical), also returning the hidden activations `backward_cached` needs."""
+        first, second, out_layer = (cast(nn.Linear, self.net[i]) for i in (0, 2, 4))
+        with torch.no_grad():
+            w_z, w_c = first.weight.split_with_sizes([self.latent_dim, first.in_features - self.latent_dim], dim=1)
+            context = F.linear(context_in, w_c, first.bias)
+            a1 = (torch.matmul(z, w_z.t()) + context).relu_()
+            a2 = F.linear(a1, second.weight, second.bias).relu_()
+            return F.linear(a2, out_layer.weight, out_layer.bias), (a1, a2)
+
+    def backward_cached(
+        self,
+        z: torch.Tensor,
+        context_in: torch.Tensor,
+        acts: tuple[torch.Tensor, torch.Tensor],
+        d_pred: torch.Tensor,
+        out: list[torch.Tensor],
+    ) -> torch.Tensor:
+        """Gradients of `Σ d_pred · predict(z, ·)`: the parameters' (`parameters()` order) are
+        written into `out`; returns ∂/∂z  # like z. z  # (S, M, d) (S samples per transition),
+        context_in  # (M, ·), acts from `predict_cached`. Tested equal to autograd."""
+        first, second, out_layer = (cast(nn.Linear, self.net[i]) for i in (0, 2, 4))
+        o_w1, o_b1, o_w2, o_b2, o_w3, o_b3 = out
+        a1, a2 = acts
+        d = self.latent_dim
+        with torch.no_grad():
+            dp = d_pred.reshape(-1, d_pred.shape[-1])
+            torch.mm(dp.t(), a2.reshape(-1, a2.shape[-1]), out=o_w3)
+            torch.sum(dp, 0, out=o_b3)
+            d2 = _relu_backward(torch.matmul(d_pred, out_layer.weight), a2)
+            d2f = d2.reshape(-1, d2.shape[-1])
+            torch.mm(d2f.t(), a1.reshape(-1, a1.shape[-1]), out=o_w2)
+            torch.sum(d2f, 0, out=o_b2)
+            d1 = _relu_backward(torch.matmul(d2, second.weight), a1)  # (S, M, H): ∂/∂(W_z z + context)
+            d_context = d1.sum(0)  # (M, H): the context is shared by the S samples
+            torch.sum(d_context, 0, out=o_b1)
+            torch.mm(d1.reshape(-1, d1.shape[-1]).t(), z.reshape(-1, d), out=o_w1[:, :d])
+            torch.mm(d_context.t(), context_in, out=o_w1[:, d:])
+            return torch.matmul(d1, first.weight[:, :d])
+
 
 class MixingNetwork(nn.Module):
     """Mix-MATE mixture weights `w = softmax(f_m(o))` over agents from the joint observation:
@@ -319,6 +413,28 @@ class MixingNetwork(nn.Module):
     def forward(self, joint_obs: torch.Tensor) -> torch.Tensor:
         first, out_layer = cast(nn.Linear, self.net[0]), cast(nn.Linear, self.net[2])
         return torch.softmax(out_layer.forward(torch.relu(first.forward(joint_obs))), dim=-1)
+
+    def forward_cached(self, joint_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """`forward` without autograd (bit-identical) → weights  # (M, N), hidden activation."""
+        first, out_layer = cast(nn.Linear, self.net[0]), cast(nn.Linear, self.net[2])
+        with torch.no_grad():
+            a1 = F.linear(joint_obs, first.weight, first.bias).relu_()
+            return torch.softmax(F.linear(a1, out_layer.weight, out_layer.bias), dim=-1), a1
+
+    def backward_cached(
+        self, joint_obs: torch.Tensor, a1: torch.Tensor, w: torch.Tensor, d_w: torch.Tensor, out: list[torch.Tensor]
+    ) -> None:
+        """Gradients of `Σ d_w · w` w.r.t. the parameters (`parameters()` order), written into
+        `out`, from `forward_cached`'s outputs. Tested equal to autograd."""
+        out_layer = cast(nn.Linear, self.net[2])
+        o_w1, o_b1, o_w2, o_b2 = out
+        with torch.no_grad():
+            d_logits = (d_w - (d_w * w).sum(-1, keepdim=True)).mul_(w)  # through the softmax
+            torch.mm(d_logits.t(), a1, out=o_w2)
+            torch.sum(d_logits, 0, out=o_b2)
+            d1 = _relu_backward(torch.mm(d_logits, out_layer.weight), a1)
+            torch.mm(d1.t(), joint_obs, out=o_w1)
+            torch.sum(d1, 0, out=o_b1)
 
 
 def make_adam(params: list[nn.Parameter], lr: float, eps: float) -> torch.optim.Adam:
@@ -342,18 +458,34 @@ def adam_step(optimiser: torch.optim.Optimizer) -> None:
     fast = isinstance(optimiser, torch.optim.Adam) and len(optimiser.param_groups) == 1 and bool(group.get("fused"))
     fast = fast and not (group["amsgrad"] or group["maximize"] or group["capturable"] or group["differentiable"])
     params = [p for p in group["params"] if p.grad is not None] if fast else []
-    if _FUSED_ADAM is None or not params or any(not optimiser.state.get(p) for p in params) or isinstance(group["lr"], torch.Tensor):
+    if _FUSED_ADAM is None or not params or isinstance(group["lr"], torch.Tensor):
         optimiser.step()
         return
-    states = [optimiser.state[p] for p in params]
-    steps = [st["step"] for st in states]
+    # the state tensors of these parameters, looked up once per optimiser state (dict lookups
+    # keyed by tensors cost about a microsecond each); `load_state_dict` replaces the state dict
+    key = (len(optimiser.state), [id(p) for p in params])
+    cached = optimiser.__dict__.get("_fused_state_cache")
+    if cached is None or cached[0] is not optimiser.state or cached[1] != key:
+        if any(not optimiser.state.get(p) for p in params):
+            optimiser.step()
+            return
+        states = [optimiser.state[p] for p in params]
+        cached = (
+            optimiser.state,
+            key,
+            [st["exp_avg"] for st in states],
+            [st["exp_avg_sq"] for st in states],
+            [st["step"] for st in states],
+        )
+        optimiser.__dict__["_fused_state_cache"] = cached
+    _, _, exp_avgs, exp_avg_sqs, steps = cached
     torch._foreach_add_(steps, 1)
     beta1, beta2 = group["betas"]
     _FUSED_ADAM(
         params,
         [p.grad for p in params],
-        [st["exp_avg"] for st in states],
-        [st["exp_avg_sq"] for st in states],
+        exp_avgs,
+        exp_avg_sqs,
         [],
         steps,
         lr=group["lr"],
@@ -376,6 +508,15 @@ def clip_grad_norm(params: list[nn.Parameter], max_norm: float) -> torch.Tensor:
     grads = [p.grad for p in params if p.grad is not None]
     total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
     torch._foreach_mul_(grads, (max_norm / (total + 1e-6)).clamp_(max=1.0))
+    return total
+
+
+def clip_grad_flat(grad: torch.Tensor, max_norm: float) -> torch.Tensor:
+    """`clip_grad_norm` for gradients that are views of one flat buffer `grad`: the same
+    coefficient from the buffer's 2-norm (equal to the per-tensor form up to rounding), in
+    two ops. Returns the total norm before clipping."""
+    total = torch.linalg.vector_norm(grad)
+    grad.mul_((max_norm / (total + 1e-6)).clamp_(max=1.0))
     return total
 
 
