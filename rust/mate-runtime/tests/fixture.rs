@@ -167,7 +167,7 @@ fn native_backend_matches_onnxruntime_over_long_rollouts() {
     for name in ["mix", "cen", "ind"] {
         backends_agree(&fixture(name), 3);
     }
-    // the committed paper-size team (exported as 3-D `MatMul` graphs) at batch 1 and batched
+    // the committed paper-size team (2-D `Gemm` graphs; the fixtures are 3-D) at batch 1 and batched
     let committed = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/lbf-8x8-2p-2f-mix-mate");
     backends_agree(&committed, 1);
     backends_agree(&committed, 5);
