@@ -252,19 +252,27 @@ fn sampling_is_seeded_and_reset_restarts_episodes() {
 #[test]
 fn wrong_shapes_and_actions_are_typed_errors() {
     let bundle = Bundle::open(fixture("mix")).unwrap();
-    let mut team = Team::load(&bundle, 2, ActionSelection::Greedy).unwrap();
-    let mut a = vec![0i64; 6];
-    let err = team.act(&[0.0; 10], &mut a).unwrap_err();
-    assert!(matches!(err, RuntimeError::Input { .. }), "{err}");
-    assert!(err.to_string().contains("expected 84 values, got 10 values"), "{err}");
-    let err = team.act(&[0.0; 84], &mut [0i64; 5]).unwrap_err();
-    assert!(err.to_string().contains("team actions"), "{err}");
-    let err = team.observe(&[0.0; 84], &[0, 0, 9, 0, 0, 0], &[0.0; 6], &[false, false]).unwrap_err();
-    assert!(err.to_string().contains("action of agent 2 in env 0") && err.to_string().contains("0..5"), "{err}");
-    let err = team.observe(&[0.0; 84], &[0; 6], &[0.0; 6], &[false]).unwrap_err();
-    assert!(err.to_string().contains("done flags"), "{err}");
-    assert!(team.reset_env(5).is_err());
-    assert!(Team::load(&bundle, 0, ActionSelection::Greedy).is_err());
+    for backend in Backend::ALL {
+        let mut team = Team::load_with(&bundle, 2, ActionSelection::Greedy, backend).unwrap();
+        let mut a = vec![0i64; 6];
+        let err = team.act(&[0.0; 10], &mut a).unwrap_err();
+        assert!(matches!(err, RuntimeError::Input { .. }), "{backend}: {err}");
+        assert!(err.to_string().contains("expected 84 values, got 10 values"), "{backend}: {err}");
+        let err = team.act(&[0.0; 84], &mut [0i64; 5]).unwrap_err();
+        assert!(err.to_string().contains("team actions"), "{backend}: {err}");
+        let err = team.observe(&[0.0; 84], &[0, 0, 9, 0, 0, 0], &[0.0; 6], &[false, false]).unwrap_err();
+        assert!(err.to_string().contains("action of agent 2 in env 0") && err.to_string().contains("0..5"), "{backend}: {err}");
+        let err = team.observe(&[0.0; 84], &[0; 6], &[0.0; 6], &[false]).unwrap_err();
+        assert!(err.to_string().contains("done flags"), "{backend}: {err}");
+        assert!(team.reset_env(5).is_err());
+        // after the errors the team still acts, and as a fresh one would
+        team.act(&[0.1; 84], &mut a).unwrap();
+        let mut fresh = Team::load_with(&bundle, 2, ActionSelection::Greedy, backend).unwrap();
+        let mut b = vec![0i64; 6];
+        fresh.act(&[0.1; 84], &mut b).unwrap();
+        assert_eq!(team.logits(1, 1), fresh.logits(1, 1), "{backend}");
+        assert!(Team::load_with(&bundle, 0, ActionSelection::Greedy, backend).is_err());
+    }
     let err = bundle.check_fits("lbf-8x8-2p-2f", 2, 75, 6).unwrap_err();
     assert!(matches!(err, RuntimeError::DoesNotFit { .. }));
     assert!(err.to_string().contains("agents: bundle 3, lbf-8x8-2p-2f 2"), "{err}");
