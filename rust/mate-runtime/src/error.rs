@@ -8,7 +8,7 @@ use thiserror::Error;
 #[derive(Debug, Error)]
 pub enum RuntimeError {
     /// No ONNX Runtime shared library was found.
-    #[error("cannot find the ONNX Runtime library: {0}")]
+    #[error("cannot find the ONNX Runtime library: {0} (the native backend, `--backend native` / `Backend::Native`, needs none)")]
     OrtNotFound(String),
     /// The ONNX Runtime shared library exists but could not be loaded or initialised.
     #[error("cannot load ONNX Runtime from {path}: {message}")]
