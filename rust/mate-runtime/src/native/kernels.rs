@@ -150,6 +150,20 @@ mod x86 {
         }
     }
 
+    /// Every row of `S` panels: blocks of 8 rows, then single rows.
+    #[target_feature(enable = "avx512f")]
+    unsafe fn rows512<const S: usize>(m: usize, k: usize, n: usize, a: *const f32, panels: *const f32, out: *mut f32, last: __mmask16) {
+        let mut i = 0;
+        while i + 8 <= m {
+            block512::<8, S>(k, n, a.add(i * k), panels, out.add(i * n), last);
+            i += 8;
+        }
+        while i < m {
+            block512::<1, S>(k, n, a.add(i * k), panels, out.add(i * n), last);
+            i += 1;
+        }
+    }
+
     /// AVX2: the same with two registers per panel row and full panels only.
     #[target_feature(enable = "avx2,fma")]
     unsafe fn block256<const R: usize, const S: usize>(k: usize, n: usize, a: *const f32, panels: *const f32, out: *mut f32) {
@@ -240,26 +254,8 @@ mod x86 {
             let mut i = 0;
             unsafe {
                 match (isa, group) {
-                    (2, 2) => {
-                        while i + 8 <= m {
-                            block512::<8, 2>(k, n, ap.add(i * k), bs, os.add(i * n), lm);
-                            i += 8;
-                        }
-                        while i < m {
-                            block512::<1, 2>(k, n, ap.add(i * k), bs, os.add(i * n), lm);
-                            i += 1;
-                        }
-                    }
-                    (2, 1) => {
-                        while i + 8 <= m {
-                            block512::<8, 1>(k, n, ap.add(i * k), bs, os.add(i * n), lm);
-                            i += 8;
-                        }
-                        while i < m {
-                            block512::<1, 1>(k, n, ap.add(i * k), bs, os.add(i * n), lm);
-                            i += 1;
-                        }
-                    }
+                    (2, 2) => rows512::<2>(m, k, n, ap, bs, os, lm),
+                    (2, 1) => rows512::<1>(m, k, n, ap, bs, os, lm),
                     (2, g) => {
                         for i in 0..m {
                             let (ai, oi) = (ap.add(i * k), os.add(i * n));
