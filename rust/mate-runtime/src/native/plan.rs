@@ -598,6 +598,14 @@ impl Builder {
         if out_shapes.len() != node.outputs.len() {
             return Err(format!("{op} node {} has {} outputs, expected {}", node.name, node.outputs.len(), out_shapes.len()));
         }
+        if matches!(compiled, Op::Copy) && out_shapes[0].iter().product::<usize>() != info(0)?.numel() {
+            return Err(format!(
+                "{op} node {}: output shape {:?} does not hold the input's {:?}",
+                node.name,
+                out_shapes[0],
+                info(0)?.shape
+            ));
+        }
         let inputs: Vec<usize> = ins.iter().flatten().copied().collect();
         let all_const = inputs.iter().all(|&id| self.infos[id].konst.is_some());
         if all_const {

@@ -258,7 +258,9 @@ fn tensor(buf: &[u8]) -> Result<TensorProto> {
     let values = match data_type {
         FLOAT => {
             let v = match raw {
-                Some(b) if b.len() == count * 4 => b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+                Some(b) if b.len() % 4 == 0 && b.len() / 4 == count => {
+                    b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+                }
                 Some(b) => return Err(DecodeError(format!("{label}: {} bytes of raw data for {count} floats", b.len()))),
                 None => floats,
             };
@@ -266,7 +268,7 @@ fn tensor(buf: &[u8]) -> Result<TensorProto> {
         }
         INT64 => {
             let v = match raw {
-                Some(b) if b.len() == count * 8 => {
+                Some(b) if b.len() % 8 == 0 && b.len() / 8 == count => {
                     b.chunks_exact(8).map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])).collect()
                 }
                 Some(b) => return Err(DecodeError(format!("{label}: {} bytes of raw data for {count} int64s", b.len()))),
