@@ -1165,4 +1165,49 @@ mod tests {
         no_opset.opset = None;
         assert!(Plan::build(&no_opset, 1).unwrap_err().contains("opset"));
     }
+
+    #[test]
+    fn mutated_models_give_errors_or_plans_that_run_never_panics() {
+        let models: [&[u8]; 2] = [
+            include_bytes!("../../../../tests/fixtures/tiny_bundle/mix/policy_0.onnx"),
+            include_bytes!("../../../../models/lbf-8x8-2p-2f-mix-mate/encoder_0.onnx"),
+        ];
+        let mut state = 12345u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let (mut built, mut refused) = (0, 0);
+        for bytes in models {
+            for trial in 0..400 {
+                let mut m = bytes.to_vec();
+                for _ in 0..1 + trial % 3 {
+                    let at = (next() % m.len() as u64) as usize;
+                    m[at] = (next() & 0xff) as u8;
+                }
+                let outcome = std::panic::catch_unwind(|| match super::super::proto::decode_model(&m) {
+                    Err(_) => false,
+                    Ok(model) => match Plan::build(&model, 2) {
+                        Err(_) => false,
+                        Ok(mut plan) => {
+                            for i in 0..plan.inputs.len() {
+                                let n = plan.len_of(plan.inputs[i].0);
+                                plan.set_input(i, &vec![0.5; n]);
+                            }
+                            plan.execute();
+                            true
+                        }
+                    },
+                });
+                match outcome {
+                    Ok(true) => built += 1,
+                    Ok(false) => refused += 1,
+                    Err(_) => panic!("trial {trial}: a mutated model panicked the native backend"),
+                }
+            }
+        }
+        assert!(built > 0 && refused > 0, "built {built}, refused {refused}");
+    }
 }
