@@ -116,41 +116,20 @@ def a2c_losses(
     return per_agent.sum(), {"actor_loss": actor_loss, "value_loss": value_loss, "entropy": entropy}
 
 
-class _A2cLoss(torch.autograd.Function):
-    """`a2c_losses(...)[0]` (the total) with its gradient in closed form.
-
-    With `p = softmax(logits)`, `Â = stopgrad(R − V)` and per-agent means over B samples:
-    `∂/∂logits = [Â (p − onehot(a)) + c_ent p (log p + H)] / B` and
-    `∂/∂V = −2 c_v (R − V) / B`. About 20 fewer autograd nodes than the composed formula
-    (per-op overhead dominates at these sizes); tested equal to autograd through `a2c_losses`.
-    """
+class _WithGradients(torch.autograd.Function):
+    """`total` as a function of `logits` and `values` whose gradients are already known: the
+    backward returns `d_logits` and `d_values` scaled by the incoming gradient. One autograd node
+    instead of the ~20 of the composed formula (per-op overhead dominates at these sizes)."""
 
     @staticmethod
-    def forward(ctx, logits, actions, values, returns, value_coef: float, entropy_coef: float):  # type: ignore[override]
-        logp_all = F.log_softmax(logits, dim=-1)  # (N, B, K)
-        p = logp_all.exp()
-        idx = actions.unsqueeze(-1)
-        logp = logp_all.gather(-1, idx).squeeze(-1)  # (N, B)
-        plogp = p * logp_all
-        entropy = plogp.sum(-1).neg_()  # (N, B)
-        adv = returns - values  # (N, B)
-        b = logits.shape[1]
-        total = (torch.sum(adv * logp).neg_() + value_coef * torch.sum(adv * adv) - entropy_coef * entropy.sum()) / b
-        ctx.save_for_backward(p, logp_all, entropy, adv, idx)
-        ctx.coefs = (value_coef, entropy_coef, b)
-        ctx.mark_non_differentiable(logp, entropy, adv)
-        return total, logp, entropy, adv
+    def forward(ctx, logits, values, total, d_logits, d_values):  # type: ignore[override]
+        ctx.save_for_backward(d_logits, d_values)
+        return total.clone()
 
     @staticmethod
-    def backward(ctx, grad_total, _g_logp, _g_ent, _g_adv):  # type: ignore[override]
-        p, logp_all, entropy, adv, idx = ctx.saved_tensors
-        value_coef, entropy_coef, b = ctx.coefs
-        scale = grad_total / b
-        # c_ent p (log p + H) + Â p − Â onehot(a)
-        d_logits = torch.addcmul((logp_all + entropy.unsqueeze(-1)).mul_(p).mul_(entropy_coef), p, adv.unsqueeze(-1))
-        d_logits.scatter_add_(-1, idx, adv.unsqueeze(-1).neg())
-        d_values = adv * (-2.0 * value_coef)
-        return d_logits.mul_(scale), None, d_values.mul_(scale), None, None, None
+    def backward(ctx, grad_total):  # type: ignore[override]
+        d_logits, d_values = ctx.saved_tensors
+        return d_logits * grad_total, d_values * grad_total, None, None, None
 
 
 def a2c_loss_fused(
@@ -161,18 +140,12 @@ def a2c_loss_fused(
     value_coef: float,
     entropy_coef: float,
 ) -> tuple[torch.Tensor, Any]:
-    """The total of `a2c_losses` (same maths, closed-form gradient) and a function returning its
-    per-agent parts (computed only when asked for: they are needed only for logging)."""
-    total, logp, entropy, adv = _A2cLoss.apply(logits, actions, values, returns, value_coef, entropy_coef)
-
-    def parts() -> dict[str, torch.Tensor]:
-        return {
-            "actor_loss": (adv * logp).mean(-1).neg(),
-            "value_loss": (adv * adv).mean(-1),
-            "entropy": entropy.mean(-1),
-        }
-
-    return total, parts
+    """The total of `a2c_losses` with the closed-form gradient of `a2c_loss_and_grads` for
+    autograd, and a function returning its per-agent parts (computed only when asked for: they
+    are needed only for logging)."""
+    with torch.no_grad():
+        total, d_logits, d_values, parts = a2c_loss_and_grads(logits, actions, values, returns, value_coef, entropy_coef)
+    return _WithGradients.apply(logits, values, total, d_logits, d_values), parts
 
 
 # ---------------------------------------------------------------------------------------------
@@ -420,8 +393,12 @@ def a2c_loss_and_grads(
     value_coef: float,
     entropy_coef: float,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, Any]:
-    """`_A2cLoss` forward and backward in one go, without autograd: the total, ∂/∂logits,
-    ∂/∂values and the function returning the per-agent parts (the same ops as `_A2cLoss`)."""
+    """The total of `a2c_losses` and its gradient in closed form, without autograd: the total,
+    ∂/∂logits, ∂/∂values and the function returning the per-agent parts.
+
+    With `p = softmax(logits)`, `Â = stopgrad(R − V)` and per-agent means over B samples:
+    `∂/∂logits = [Â (p − onehot(a)) + c_ent p (log p + H)] / B` and `∂/∂V = −2 c_v (R − V) / B`
+    (tested equal to autograd through `a2c_losses`)."""
     logp_all = F.log_softmax(logits, dim=-1)  # (N, B, K)
     p = logp_all.exp()
     idx = actions.unsqueeze(-1)
