@@ -174,12 +174,14 @@ class Maa2c(nn.Module):
         # it): the hand-written update writes them in place (`maa2c_gradients`), and clipping
         # reads one tensor. They are never set to None; autograd accumulates into them.
         self._grad_flat = torch.zeros(sum(p.numel() for p in params))
+        grads: list[torch.Tensor] = []
         offset = 0
         for p in params:
             p.grad = self._grad_flat[offset : offset + p.numel()].view_as(p)
+            grads.append(p.grad)
             offset += p.numel()
-        self._actor_grads = [p.grad for p in self._actor_params]
-        self._critic_grads = [p.grad for p in self._critic_params]
+        n_actor = len(self._actor_params)  # `params` is the actors' then the critics'
+        self._actor_grads, self._critic_grads = grads[:n_actor], grads[n_actor:]
 
     def zero_grad_fast(self) -> None:
         """Zero the gradient buffer (for `loss.backward()`, which accumulates into it)."""
