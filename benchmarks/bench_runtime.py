@@ -26,7 +26,7 @@ import torch
 from mate import envs
 from mate.config import make_config
 from mate.export import OnnxTeam, TorchTeam, export_team
-from mate.maa2c import build_models
+from mate.train import build_models
 
 REPO = Path(__file__).resolve().parents[1]
 

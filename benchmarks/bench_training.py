@@ -38,7 +38,7 @@ from typing import Any
 import torch
 
 from mate.config import ALGORITHMS, make_config, parse_steps
-from mate.maa2c import train
+from mate.train import train
 
 PAPER_ENVS = 10
 

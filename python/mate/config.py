@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import re
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -78,8 +79,10 @@ class ProfileConfig:
     """True: a time-limit truncation bootstraps from the target critic on `final_obs`; true
     termination does not. False: every episode end is terminal (spec §5.2, §8.12). Only applies
     with `returns_mask_offset = 1` (the released recursion has no notion of truncation)."""
-    adam_eps: float = 1e-3
-    """Adam epsilon of both optimisers: 1e-3 as the paper states, 1e-8 as the code runs (§7.1)."""
+    adam_eps: float = 1e-8
+    """Adam epsilon of both optimisers. 1e-8: what every published run used (the released code
+    never passed its configured 1e-3 to Adam); 1e-3: the paper's text. With 1e-3, MAA2C does not
+    learn bpush-small-2ag within 800k steps (docs/training.md, "Adam epsilon")."""
     encoder_state: Literal["carried", "reference"] = "carried"
     """`carried`: the MATE encoder's GRU state is carried through the episode and reset at its
     start. `reference`: as released (§2.5): Ind/Mix always start from zeros; Cen carries a state
@@ -92,11 +95,31 @@ class ProfileConfig:
     encodes the previous episode's last transition, and the bootstrap uses `e_{T−1}`."""
     kl_reduction: Literal["mean", "sum"] = "mean"
     """`mean`: KL per sample summed over latent dims, averaged over samples (and over agents'
-    encoders for Ind/Mix). `sum`: summed over samples, dims and encoders as released (§7.7)."""
+    encoders for Ind/Mix), as in eq. 3. `sum`: summed over samples, dims and encoders as released."""
+    recon_reduction: Literal["sum", "mean"] = "sum"
+    """`sum`: the reconstruction error of a sample is the squared norm of its next-observation and
+    reward prediction errors, summed over output dimensions (eq. 3), averaged over samples.
+    `mean`: the mean over the N·D and N output elements, as released (with a per-sample KL this
+    makes the effective β N·D times the paper's)."""
+    encoder_bptt: bool = True
+    """Train the MATE encoder through time: the update unrolls the encoder's GRU over each rollout
+    segment from the state stored at its start (reset at episode starts), so gradients reach
+    earlier transitions. False: each transition is encoded from its stored state, a constant (as
+    released). Needs `encoder_state = carried` and the `previous_transition` alignment."""
+    actor_bptt: bool = False
+    """Unroll the actors' GRU over each rollout segment in the update (gradients through time).
+    False, as released: each step restarts from the hidden state stored while acting."""
     mixer_training: Literal["expected_loss", "none"] = "expected_loss"
     """Mix-MATE. `expected_loss`: the decoder loss is the mixture-weighted expectation
     `Σ_k w_k(o) ℓ_k` over components (exact, no sampling), which trains the mixing network.
     `none`: one component sampled per transition; the mixer gets no gradient (§3, §7.6)."""
+    mixture_kl: Literal["weighted", "per_agent"] = "weighted"
+    """Mix-MATE's KL term. `weighted`: `Σ_k w_k(o) KL(q_k ‖ p)`, the convexity bound on the KL of
+    the mixture posterior that the paper's ELBO implies. `per_agent`: each agent's Gaussian
+    against the prior, unweighted (as released)."""
+    mixer_architecture: Literal["linear", "mlp"] = "linear"
+    """Mix-MATE mixing network. `linear`: a single linear layer with softmax, as the paper
+    describes it. `mlp`: a hidden ReLU layer of `mixer_hidden` units first, as released."""
     mate_terminal_transitions: Literal["include", "drop"] = "include"
     """`include`: episode-ending transitions are decoder targets too, with `final_obs` as the next
     observation. `drop`: such transitions are excluded, rewards included (§2.4)."""
@@ -117,6 +140,10 @@ PROFILE_PRESETS: dict[str, dict[str, Any]] = {
         "encoder_state": "reference",
         "embedding_alignment": "reference",
         "kl_reduction": "sum",
+        "recon_reduction": "mean",
+        "encoder_bptt": False,
+        "mixture_kl": "per_agent",
+        "mixer_architecture": "mlp",
         "mixer_training": "none",
         "mate_terminal_transitions": "drop",
         "finetune_load_targets": False,
@@ -143,7 +170,26 @@ def make_profile(name: str, **overrides: Any) -> ProfileConfig:
     _check_choice("mixer_training", profile.mixer_training, ("expected_loss", "none"))
     _check_choice("mate_terminal_transitions", profile.mate_terminal_transitions, ("include", "drop"))
     _check_choice("returns_mask_offset", profile.returns_mask_offset, (0, 1))
+    _check_choice("recon_reduction", profile.recon_reduction, ("sum", "mean"))
+    _check_choice("mixture_kl", profile.mixture_kl, ("weighted", "per_agent"))
+    _check_choice("mixer_architecture", profile.mixer_architecture, ("linear", "mlp"))
+    if profile.encoder_bptt and (profile.encoder_state != "carried" or profile.embedding_alignment != "previous_transition"):
+        raise TrainingError(
+            "encoder_bptt needs encoder_state 'carried' and embedding_alignment 'previous_transition' "
+            "(the update must encode the transitions as acting did); pass --no-encoder-bptt with the released alignment"
+        )
+    if not (profile.adam_eps > 0 and math.isfinite(profile.adam_eps)):
+        raise TrainingError(f"invalid adam_eps {profile.adam_eps!r}: must be a positive finite number such as 1e-8")
     return profile
+
+
+MAX_ENVS = 65_536
+"""Cap on parallel training, evaluation and probe envs (checked before anything is allocated)."""
+
+
+def _check_range(name: str, value: Any, low: float, high: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (low <= value <= high):
+        raise TrainingError(f"invalid {name} {value!r}: must be between {low:g} and {high:g}")
 
 
 def _check_choice(name: str, value: Any, choices: tuple[Any, ...]) -> None:
@@ -233,13 +279,18 @@ class TrainConfig:
     """Evaluate every this many env steps (0: only at the end)."""
     eval_episodes: int = 8
     """Episodes per evaluation, for each of the stochastic and greedy policies."""
-    save_interval: int = 0
-    """Checkpoint every this many env steps (0: only at the end)."""
+    save_interval: int = 1_000_000
+    """Checkpoint every this many env steps (0: only by wall time and at the end)."""
+    save_seconds: float = 300.0
+    """Also checkpoint when this many seconds of wall time passed since the last one (0: never)."""
     log_interval: int = 10_000
     """Write training metrics to TensorBoard every this many env steps."""
     init_from: str | None = None
     """Fine-tuning: a run folder (or checkpoint file) whose actors, critics, targets and MATE
     modules are loaded before training; the step counter starts at 0."""
+    probe_episodes: int = 32
+    """MATE on tasks with several variants: episodes (one per env instance) from which each
+    evaluation fits and scores the linear variant probe of the embeddings (0: no probe)."""
     tensorboard: bool = True
     """Write TensorBoard event files into the run folder."""
     torch_threads: int = 1
@@ -257,10 +308,32 @@ class TrainConfig:
             raise TrainingError(f"unknown algorithm {self.algorithm!r}; valid algorithms: {', '.join(ALGORITHMS)}")
         if self.profile not in PROFILES:
             raise TrainingError(f"unknown profile {self.profile!r}; valid profiles: {', '.join(PROFILES)}")
-        if self.maa2c.num_envs < 1 or self.maa2c.n_steps < 1:
-            raise TrainingError("num_envs and n_steps must be at least 1")
-        if self.eval_episodes < 0:
-            raise TrainingError("eval_episodes must be >= 0")
+        m, e = self.maa2c, self.mate
+        _check_range("num_envs", m.num_envs, 1, MAX_ENVS)
+        _check_range("n_steps", m.n_steps, 1, 10_000)
+        _check_range("eval_episodes", self.eval_episodes, 0, MAX_ENVS)
+        _check_range("probe_episodes", self.probe_episodes, 0, MAX_ENVS)
+        _check_range("latent_dim", e.latent_dim, 1, 1024)
+        for name in ("actor_hidden", "critic_hidden"):
+            _check_range(name, getattr(m, name), 1, 65_536)
+        for name in ("encoder_hidden", "decoder_hidden", "mixer_hidden"):
+            _check_range(name, getattr(e, name), 1, 65_536)
+        _check_range("gamma", m.gamma, 0.0, 1.0)
+        _check_range("tau", m.tau, 0.0, 1.0)
+        _check_range("seed", self.seed, 0, 2**63 - 1)
+        for name, value in (("lr", m.lr), ("mate_lr", e.lr)):
+            if not (math.isfinite(value) and value > 0):
+                raise TrainingError(f"invalid {name} {value!r}: must be a positive finite number")
+        for name, value in (("entropy_coef", m.entropy_coef), ("value_coef", m.value_coef), ("max_grad_norm", m.max_grad_norm),
+                            ("mate_max_grad_norm", e.max_grad_norm), ("kl_coef", e.kl_coef), ("obs_loss_coef", e.obs_loss_coef),
+                            ("rew_loss_coef", e.rew_loss_coef), ("save_seconds", self.save_seconds)):  # fmt: skip
+            if not (math.isfinite(value) and value >= 0):
+                raise TrainingError(f"invalid {name} {value!r}: must be a finite number >= 0")
+        if self.total_steps < m.n_steps * m.num_envs:
+            raise TrainingError(
+                f"total_steps {self.total_steps} is less than one update ({m.n_steps} steps x {m.num_envs} envs = "
+                f"{m.n_steps * m.num_envs}); ask for at least that many"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

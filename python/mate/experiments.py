@@ -32,7 +32,7 @@ from mate.config import (
     make_config,
     method_algorithm,
 )
-from mate.maa2c import TrainResult, train
+from mate.train import TrainResult, train
 
 
 @dataclass
@@ -71,8 +71,8 @@ def _run_phase(cfg: TrainConfig, run_dir: Path, env_module: Any | None, progress
     if (run_dir / "summary.json").exists():
         _check_reusable(cfg, run_dir)
         return PhaseResult(run_dir, True, None)
-    resume = (run_dir / "checkpoint.pt").exists()
-    return PhaseResult(run_dir, False, train(cfg, run_dir, resume=resume, env_module=env_module, progress=progress))
+    # resume=True continues a checkpointed phase and starts one that never checkpointed afresh
+    return PhaseResult(run_dir, False, train(cfg, run_dir, resume=True, env_module=env_module, progress=progress))
 
 
 def fine_tune_config(

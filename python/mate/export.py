@@ -45,8 +45,10 @@ from torch import nn
 
 from mate.checkpoint import load_checkpoint, resolve_checkpoint
 from mate.config import TrainConfig, TrainingError
-from mate.embeddings import CenMate, EmbeddingRollout, MixMate, TaskEmbedding
-from mate.maa2c import Maa2c, build_models
+from mate.algo.mate import CenMate, MixMate, TaskEmbedding
+from mate.algo.rollout import EmbeddingRollout
+from mate.algo.maa2c import Maa2c
+from mate.train import build_models
 
 __all__ = [
     "BUNDLE_FORMAT",

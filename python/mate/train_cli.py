@@ -153,12 +153,14 @@ def _print_result(result: Any) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from mate.maa2c import train
+    from mate.train import train
 
     if args.resume:
         run_dir = Path(args.resume)
-        cfg = TrainConfig(total_steps=args.steps or 0)
-        result = train(cfg, run_dir, resume=True, progress=not args.no_progress)
+        result = train(None, run_dir, resume=True, total_steps=args.steps, progress=not args.no_progress)
+        if result.already_finished:
+            print(f"run {run_dir} already finished at step {result.global_step}; nothing to do (pass a larger --steps to extend it)")
+            return 0
     else:
         cfg = make_config(
             args.task,
@@ -177,7 +179,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_fine_tune(args: argparse.Namespace) -> int:
     from mate.experiments import fine_tune_config
-    from mate.maa2c import train
+    from mate.train import train
 
     cfg = fine_tune_config(
         args.source,

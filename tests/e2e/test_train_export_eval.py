@@ -24,7 +24,7 @@ envs = pytest.importorskip("mate.envs")
 
 from mate.config import make_config  # noqa: E402
 from mate.export import TorchTeam, export_run, load_team  # noqa: E402
-from mate.maa2c import evaluate, train  # noqa: E402
+from mate.train import evaluate, train  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 EPISODES, SEED = 8, 5

@@ -33,8 +33,8 @@ from mate.export import (  # noqa: E402
     parity_rollout,
     sha256_file,
 )
-from mate.maa2c import train  # noqa: E402
-from mate.networks import RecurrentActors  # noqa: E402
+from mate.train import train  # noqa: E402
+from mate.algo.networks import RecurrentActors  # noqa: E402
 
 torch.set_num_threads(1)
 TOL = 1e-5
@@ -76,7 +76,7 @@ def test_parity_on_a_real_task(tmp_path):
     """An untrained Mix-MATE team on MPE (episodes of 25 steps: 40 episode ends per env)."""
     envs = pytest.importorskip("mate.envs")
     from mate.export import export_team
-    from mate.maa2c import build_models
+    from mate.train import build_models
 
     torch.manual_seed(0)
     cfg = make_config("mpe-navigation-pen1", "mix-mate")

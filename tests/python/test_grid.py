@@ -12,7 +12,7 @@ from mate import grid
 from mate.cli import main
 from mate.config import TrainingError
 from mate.experiments import Phase
-from mate.maa2c import train
+from mate.train import train
 
 ROW = "lbf-8x8-2p-2f/lbf-10x10-2p-2f-coop"
 TINY = (("eval_episodes", 2), ("log_interval", 10**9), ("tensorboard", False))

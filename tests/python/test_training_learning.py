@@ -19,7 +19,7 @@ import pytest  # noqa: E402
 import torch  # noqa: E402
 
 from mate.config import make_config  # noqa: E402
-from mate.maa2c import train  # noqa: E402
+from mate.train import train  # noqa: E402
 
 torch.set_num_threads(1)
 

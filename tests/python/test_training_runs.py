@@ -16,7 +16,7 @@ import torch  # noqa: E402
 from mate.checkpoint import load_checkpoint  # noqa: E402
 from mate.config import TrainingError, make_config  # noqa: E402
 from mate.experiments import fine_tune_config  # noqa: E402
-from mate.maa2c import train  # noqa: E402
+from mate.train import train  # noqa: E402
 
 torch.set_num_threads(1)
 ENVS = fake_env.FakeEnvs
