@@ -1,4 +1,5 @@
-"""Gradient flow and encoder-state handling of the MATE variants."""
+"""Task embeddings: where gradients flow (and where they must not), how the encoder state is
+carried while acting, and that the update's unroll reproduces the acting-time embeddings."""
 
 from __future__ import annotations
 
@@ -13,12 +14,21 @@ fake_env.ensure_mate_importable()
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
+from mate.algo.maa2c import Maa2c  # noqa: E402
+from mate.algo.mate import CenMate, make_mate  # noqa: E402
+from mate.algo.rollout import EmbeddingRollout, Rollout, RolloutCollector  # noqa: E402
 from mate.config import Maa2cConfig, MateConfig, make_profile  # noqa: E402
-from mate.embeddings import CenMate, EmbeddingRollout, make_mate  # noqa: E402
-from mate.maa2c import Maa2c, Rollout, maa2c_update  # noqa: E402
 
 torch.set_num_threads(1)
 N, D, K, E, T = 2, 6, 5, 4, 5
+VARIANTS = ["ind-mate", "cen-mate", "mix-mate"]
+
+
+def _models(variant, profile="paper", **overrides):
+    p = make_profile(profile, **overrides)
+    mate = make_mate(variant, N, D, K, MateConfig(), p)
+    agent = Maa2c(N, D, K, mate.emb_dim, Maa2cConfig(num_envs=E, actor_hidden=16, critic_hidden=16), p)
+    return mate, agent
 
 
 def _batch(mate, agent, seed=0, done_at=None):
@@ -28,26 +38,11 @@ def _batch(mate, agent, seed=0, done_at=None):
     b.next_obs.copy_(b.obs[1:])
     b.actions.copy_(torch.randint(0, K, (T, E, N), generator=g))
     b.rewards.copy_(torch.rand(T, E, N, generator=g))
+    b.encoder_hidden.copy_(torch.rand(b.encoder_hidden.shape, generator=g))
+    b.prev_done.fill_(False)
     if done_at is not None:
         b.terminated[done_at] = True
     return b
-
-
-@pytest.mark.parametrize("variant", ["ind-mate", "cen-mate", "mix-mate"])
-def test_no_rl_gradient_reaches_encoders(variant):
-    torch.manual_seed(0)
-    mate = make_mate(variant, N, D, K, MateConfig(), make_profile("paper"))
-    agent = Maa2c(N, D, K, mate.emb_dim, Maa2cConfig(num_envs=E), make_profile("paper"))
-    batch = _batch(mate, agent)
-    # embeddings computed WITH autograd enabled: only the stop-gradient protects the encoder
-    flat = batch.obs[:T].reshape(T * E, N, D)
-    mu, logvar, _ = mate.encode(flat, batch.actions.reshape(T * E, N), batch.rewards.reshape(T * E, N), mate.initial_hidden(T * E))
-    assert mu.requires_grad
-    batch.emb = mate.agent_embedding(mu, logvar).reshape(T, E, N, -1)
-    mate.zero_grad(set_to_none=True)
-    maa2c_update(agent, batch, batch.emb[-1], torch.zeros(E, dtype=torch.bool))
-    assert all(p.grad is None for p in mate.parameters())
-    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in agent.actors.parameters())
 
 
 def _snapshot(module):
@@ -55,47 +50,137 @@ def _snapshot(module):
 
 
 def _changed(before, module):
-    return any(not torch.equal(a, b) for a, b in zip(before, module.parameters(), strict=False))
+    return any(not torch.equal(a, b) for a, b in zip(before, module.parameters(), strict=True))
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_no_rl_gradient_reaches_encoders(variant):
+    torch.manual_seed(0)
+    mate, agent = _models(variant)
+    batch = _batch(mate, agent)
+    # embeddings computed WITH autograd: only the update's stop-gradient protects the encoders
+    packed = mate.encode_segment(batch)  # (encoders, T, E, 2d)
+    assert packed.requires_grad
+    batch.emb = torch.stack([mate.packed_embedding(packed[:, s]) for s in range(T)])
+    mate.zero_grad(set_to_none=True)
+    agent.update(batch, agent.returns(batch, batch.emb[-1].detach()))
+    assert all(p.grad is None for p in mate.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in agent.actors.parameters())
+
+
+def _last_step_grads(mate, batch):
+    """Gradient of the MATE loss of the segment's last transitions w.r.t. every observation and
+    the stored encoder state at the segment's start."""
+    batch.obs.requires_grad_(True)
+    batch.encoder_hidden.requires_grad_(True)
+    valid = torch.zeros(T, E, dtype=torch.bool)
+    valid[-1] = True
+    loss, _ = mate.loss(batch, valid)
+    loss.backward()
+    return batch.obs.grad.abs().sum((1, 2, 3)), batch.encoder_hidden.grad[:, 0].abs().sum()
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_bptt_reaches_earlier_steps_and_stops_at_episode_starts(variant):
+    torch.manual_seed(0)
+    mate, agent = _models(variant)
+    obs_grad, h0_grad = _last_step_grads(mate, _batch(mate, agent))
+    assert torch.all(obs_grad[:T] > 0), obs_grad  # every earlier transition of the segment
+    assert h0_grad > 0  # and the state the segment started from
+    # an episode ends at t = 1: the loss at t = T−1 no longer reaches transitions 0 and 1
+    obs_grad, h0_grad = _last_step_grads(mate, _batch(mate, agent, done_at=1))
+    assert torch.all(obs_grad[:2] == 0) and torch.all(obs_grad[2:T] > 0), obs_grad
+    assert h0_grad == 0
+    # an episode starting at the segment's first step: no gradient into the stored state
+    b = _batch(mate, agent)
+    b.prev_done.fill_(True)
+    assert _last_step_grads(mate, b)[1] == 0
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_without_bptt_the_stored_states_are_constants(variant):
+    torch.manual_seed(0)
+    mate, agent = _models(variant, encoder_bptt=False)
+    obs_grad, h0_grad = _last_step_grads(mate, _batch(mate, agent))
+    assert torch.all(obs_grad[: T - 1] == 0) and obs_grad[T - 1] > 0
+    assert h0_grad == 0
+
+
+def test_actor_bptt_setting():
+    """Without BPTT the actors restart every step from the state stored while acting; with it they
+    unroll from the segment's first stored state, so the later stored states are unused."""
+    for bptt in (False, True):
+        torch.manual_seed(0)
+        mate, agent = _models("ind-mate", actor_bptt=bptt)
+        b = _batch(mate, agent)
+        b.actor_hidden.copy_(torch.rand(b.actor_hidden.shape))
+        b.actor_hidden.requires_grad_(True)
+        loss, _ = agent.loss(b, torch.rand(T, E, N))
+        loss.backward()
+        g = b.actor_hidden.grad.abs().sum((0, 2, 3))  # per step
+        assert g[0] > 0
+        if bptt:
+            assert torch.all(g[1:] == 0), g
+        else:
+            assert torch.all(g[1:] > 0), g
 
 
 @pytest.mark.parametrize("profile,learns", [("paper", True), ("reference", False)])
 def test_mixer_learns_under_paper_fixed_under_reference(profile, learns):
     torch.manual_seed(0)
-    mate = make_mate("mix-mate", N, D, K, MateConfig(), make_profile(profile))
-    agent = Maa2c(N, D, K, mate.emb_dim, Maa2cConfig(num_envs=E), make_profile(profile))
+    mate, agent = _models("mix-mate", profile)
     mixer0, enc0, dec0 = _snapshot(mate.mixer), _snapshot(mate.encoders), _snapshot(mate.decoder)
     for s in range(3):
-        b = _batch(mate, agent, seed=s)
-        m = mate.update(b.obs[:T], b.actions, b.rewards, b.next_obs, b.encoder_hidden, torch.ones(T, E, dtype=torch.bool))
-        assert m and all(torch.isfinite(torch.tensor(v)) for v in m.values())
+        m = mate.update(_batch(mate, agent, seed=s), torch.ones(T, E, dtype=torch.bool))
+        assert m and all(bool(torch.isfinite(v).all()) for v in m.values())
     assert _changed(mixer0, mate.mixer) is learns
     if not learns:
-        assert all(p.grad is None for p in mate.mixer.parameters())
+        assert all(p.grad is None or p.grad.abs().sum() == 0 for p in mate.mixer.parameters())
     assert _changed(enc0, mate.encoders) and _changed(dec0, mate.decoder)
 
 
 def test_frozen_mate_does_not_update():
-    mate = make_mate("mix-mate", N, D, K, MateConfig(), make_profile("paper"))
-    agent = Maa2c(N, D, K, mate.emb_dim, Maa2cConfig(num_envs=E), make_profile("paper"))
+    mate, agent = _models("mix-mate")
     mate.freeze()
     before = _snapshot(mate)
-    b = _batch(mate, agent)
-    assert mate.update(b.obs[:T], b.actions, b.rewards, b.next_obs, b.encoder_hidden, torch.ones(T, E, dtype=torch.bool)) == {}
+    assert mate.update(_batch(mate, agent), torch.ones(T, E, dtype=torch.bool)) == {}
     assert not _changed(before, mate)
 
 
 def test_kl_reduction_sum_vs_mean():
-    torch.manual_seed(0)
-    obs, act, rew = torch.rand(10, N, D), torch.randint(0, K, (10, N)), torch.rand(10, N)
     losses = {}
     for red in ("mean", "sum"):
         torch.manual_seed(1)
-        mate = make_mate("ind-mate", N, D, K, MateConfig(), make_profile("paper", kl_reduction=red))
+        mate, agent = _models("ind-mate", kl_reduction=red)
+        b = _batch(mate, agent)
         torch.manual_seed(2)
-        _, m = mate.loss(obs, act, rew, obs, mate.initial_hidden(10))
+        _, m = mate.loss(b, torch.ones(T, E, dtype=torch.bool))
         losses[red] = m["mate/kl_loss"].item()
-    # sum over 10 samples and 2 encoders vs mean over them
-    assert losses["sum"] == pytest.approx(20 * losses["mean"], rel=1e-5)
+    # summed over T·E transitions and 2 encoders vs averaged
+    assert losses["sum"] == pytest.approx(T * E * N * losses["mean"], rel=1e-5)
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_update_unroll_reproduces_the_acting_embeddings(variant):
+    """The encoders' unroll in the update, from the stored state at the segment's start, gives
+    exactly the embeddings the agents acted on (paper profile), across episode ends."""
+    torch.manual_seed(0)
+    p = make_profile("paper")
+    mate = make_mate(variant, 2, 6, 5, MateConfig(), p)
+    agent = Maa2c(2, 6, 5, mate.emb_dim, Maa2cConfig(num_envs=3, actor_hidden=16, critic_hidden=16), p)
+    env = fake_env.VecEnv("fake-grid-2ag", 3, seed=0)
+    collector = RolloutCollector(env, agent, mate, p, 8, seed=0)
+    ends = 0
+    for _ in range(4):  # several rollouts, so segments start mid-episode and episodes end inside
+        b = collector.collect(on_episode=lambda ep, steps: None)
+        ends += int(b.done.sum())
+        with torch.no_grad():
+            packed = mate.encode_segment(b)  # (encoders, T, E, 2d): after consuming transition t
+        emb_after = torch.stack([mate.packed_embedding(packed[:, s]) for s in range(8)])  # (T, E, N, 2d)
+        keep = ~b.done[:-1]
+        assert torch.allclose(emb_after[:-1][keep], b.emb[1:][keep], atol=1e-6)
+        assert torch.allclose(emb_after[b.done], b.final_emb[b.done], atol=1e-6)
+    assert ends > 0
 
 
 def _run_rollout(mate, profile, transitions, dones, evaluation=False):
@@ -158,40 +243,3 @@ def test_reference_cen_carries_state_only_into_batch_first_step():
     _, hs = _run_rollout(mate, "reference", trans, [False] * (T + 1))
     assert all(torch.all(h == 0) for h in hs[1:T])
     assert hs[T].abs().sum() > 0  # step 0 of the next batch starts from the previous state
-
-
-@pytest.mark.parametrize("variant", ["ind-mate", "cen-mate", "mix-mate"])
-def test_update_from_the_encoder_cache_equals_re_encoding(variant):
-    """Under the paper alignment the update takes the encoders' forward from the acting-time
-    cache (`EmbeddingRollout.attach_cache`) and backpropagates by hand: the same loss and the
-    same parameters after the step as re-encoding the transitions with autograd."""
-    torch.manual_seed(0)
-    mates = [make_mate(variant, N, D, K, MateConfig(), make_profile("paper")) for _ in range(2)]
-    mates[1].load_state_dict(mates[0].state_dict())
-    agent = Maa2c(N, D, K, mates[0].emb_dim, Maa2cConfig(num_envs=E), make_profile("paper"))
-    b = _batch(mates[0], agent)
-    roll = EmbeddingRollout(mates[0], E, N, D, make_profile("paper"))
-    cache = roll.attach_cache(T)
-    assert cache is not None
-    with torch.inference_mode():
-        for t in range(T):
-            _, h_in = roll.before_act(b.obs[t], t)
-            b.encoder_hidden[t].copy_(h_in)
-            done = b.terminated[t]
-            roll.after_step(b.obs[t], b.actions[t], b.rewards[t], done, step=t)
-    roll.release_cache()
-    assert cache.valid
-    args = (b.obs[:T], b.actions, b.rewards, b.next_obs, b.encoder_hidden, torch.ones(T, E, dtype=torch.bool))
-    torch.manual_seed(1)
-    got = mates[0].update_lazy(*args, cache=cache)
-    assert not cache.valid
-    torch.manual_seed(1)
-    ref = mates[1].update_lazy(*args)
-    for key, value in ref.items():
-        assert torch.allclose(got[key], value, rtol=1e-5, atol=1e-6), key
-    for p, q in zip(mates[0].parameters(), mates[1].parameters(), strict=True):
-        assert torch.allclose(p, q, rtol=1e-5, atol=1e-6)
-    # no cache where acting does not encode as the update does (released alignment), or frozen
-    assert EmbeddingRollout(mates[0], E, N, D, make_profile("reference")).attach_cache(T) is None
-    mates[1].freeze()
-    assert EmbeddingRollout(mates[1], E, N, D, make_profile("paper")).attach_cache(T) is None

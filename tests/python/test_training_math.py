@@ -1,7 +1,12 @@
-"""The training maths against hand-computed values."""
+"""The training maths against hand-computed values (float64 where the value is computed by hand).
+
+These test the one definition of each loss and network in `mate.algo`; training differentiates
+exactly these functions with autograd.
+"""
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -13,12 +18,13 @@ fake_env.ensure_mate_importable()
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from mate.config import TrainingError, find_row, make_config, make_profile, parse_steps  # noqa: E402
-from mate.embeddings import gaussian_kl, reduce_kl, sample_mixture_component  # noqa: E402
-from mate.maa2c import a2c_losses, n_step_returns, standardise_rewards  # noqa: E402
-from mate.networks import Critics, StackedGRUCell, StackedLinear, soft_update  # noqa: E402
+from mate.algo.maa2c import a2c_loss, gumbel_noise, n_step_returns, soft_update, standardise_rewards  # noqa: E402
+from mate.algo.mate import gaussian_kl, make_mate, mate_loss, squared_errors  # noqa: E402
+from mate.algo.networks import Critics, MixingNetwork, RecurrentMlp, StackedGRUCell, StackedLinear  # noqa: E402
+from mate.config import MateConfig, TrainingError, find_row, make_config, make_profile, parse_steps  # noqa: E402
 
 torch.set_num_threads(1)
+F64 = torch.float64
 
 
 def _returns(rewards, term, trunc, boot, **kw):
@@ -98,41 +104,158 @@ def test_reward_standardisation_single_reward():
     assert flat.std().item() == pytest.approx(1.0, abs=1e-3)
 
 
-def test_a2c_loss_reductions():
-    logits = torch.zeros(2, 4, 3)  # uniform policy: log π = -log 3, entropy = log 3
-    actions = torch.zeros(2, 4, dtype=torch.long)
-    values = torch.zeros(2, 4, requires_grad=True)
-    returns = torch.tensor([[1.0, 1.0, 1.0, 1.0], [2.0, 0.0, 2.0, 0.0]])
-    loss, parts = a2c_losses(logits, actions, values, returns, value_coef=0.5, entropy_coef=0.01)
-    log3 = torch.log(torch.tensor(3.0)).item()
-    assert parts["value_loss"].tolist() == pytest.approx([1.0, 2.0])
-    assert parts["actor_loss"].tolist() == pytest.approx([log3, log3])  # -mean(A * -log3), mean A = 1
-    assert parts["entropy"].tolist() == pytest.approx([log3, log3])
-    expected = sum(log3 + 0.5 * v - 0.01 * log3 for v in (1.0, 2.0))
-    assert loss.item() == pytest.approx(expected)
+
+# ---------------------------------------------------------------------------------------------
+# A2C
+
+
+def test_a2c_loss_parts_by_hand():
+    # one agent, two samples, two actions: π(·|s0) = [1/4, 3/4], π(·|s1) = [1/2, 1/2]
+    logits = torch.tensor([[[0.0, math.log(3.0)], [0.0, 0.0]]], dtype=F64, requires_grad=True)
+    actions = torch.tensor([[1, 0]])
+    values = torch.tensor([[0.5, -1.0]], dtype=F64, requires_grad=True)
+    returns = torch.tensor([[1.5, 1.0]], dtype=F64)  # advantages 1 and 2
+    loss, parts = a2c_loss(logits, actions, values, returns, value_coef=0.5, entropy_coef=0.01)
+    actor = -(1.0 * math.log(0.75) + 2.0 * math.log(0.5)) / 2
+    value = (1.0**2 + 2.0**2) / 2
+    entropy = (-(0.25 * math.log(0.25) + 0.75 * math.log(0.75)) + math.log(2.0)) / 2
+    assert parts["actor_loss"].item() == pytest.approx(actor, abs=1e-12)
+    assert parts["value_loss"].item() == pytest.approx(value, abs=1e-12)
+    assert parts["entropy"].item() == pytest.approx(entropy, abs=1e-12)
+    assert loss.item() == pytest.approx(actor + 0.5 * value - 0.01 * entropy, abs=1e-12)
     loss.backward()
-    # d value_loss/dV = -2A/B * value_coef ; actor term has no gradient into V
-    assert values.grad[0].tolist() == pytest.approx([-0.25] * 4)
+    # value gradient: d/dV [c_v mean((R − V)²)] = −2 c_v (R − V) / B; the advantage is a constant
+    assert values.grad[0].tolist() == pytest.approx([-0.5, -1.0], abs=1e-12)
+    # policy gradient of the actor term: −A/B (onehot(a) − π) (entropy term checked apart below)
+    logits2 = logits.detach().clone().requires_grad_(True)
+    a2c_loss(logits2, actions, values.detach(), returns, value_coef=0.5, entropy_coef=0.0)[0].backward()
+    expected = [[[-0.5 * (0 - 0.25), -0.5 * (1 - 0.75)], [-1.0 * (1 - 0.5), -1.0 * (0 - 0.5)]]]
+    assert torch.allclose(logits2.grad, torch.tensor(expected, dtype=F64), atol=1e-12)
 
 
-def test_kl_matches_torch_distributions():
+def test_a2c_loss_sums_agents_and_averages_samples():
     g = torch.Generator().manual_seed(0)
-    mu = torch.randn(3, 7, 4, generator=g)
-    logvar = torch.randn(3, 7, 4, generator=g)
+    logits, values, returns = torch.randn(3, 5, 4, generator=g, dtype=F64), torch.randn(3, 5, generator=g, dtype=F64), torch.randn(3, 5, generator=g, dtype=F64)
+    actions = torch.randint(0, 4, (3, 5), generator=g)
+    total, parts = a2c_loss(logits, actions, values, returns, 0.5, 0.01)
+    per_agent = [a2c_loss(logits[i : i + 1], actions[i : i + 1], values[i : i + 1], returns[i : i + 1], 0.5, 0.01)[0] for i in range(3)]
+    assert total.item() == pytest.approx(sum(p.item() for p in per_agent), abs=1e-12)
+    assert parts["value_loss"].shape == (3,)
+
+
+# ---------------------------------------------------------------------------------------------
+# MATE
+
+
+def test_kl_per_dimension_by_hand_and_against_torch_distributions():
+    mu = torch.tensor([1.0, 0.0, 0.0], dtype=F64)
+    logvar = torch.tensor([0.0, math.log(2.0), 0.0], dtype=F64)
+    assert gaussian_kl(mu, logvar).tolist() == pytest.approx([0.5, 0.5 * (1.0 - math.log(2.0)), 0.0], abs=1e-12)
+    g = torch.Generator().manual_seed(0)
+    mu, logvar = torch.randn(3, 7, 4, generator=g, dtype=F64), torch.randn(3, 7, 4, generator=g, dtype=F64)
     q = torch.distributions.Normal(mu, torch.exp(0.5 * logvar))
     p = torch.distributions.Normal(torch.zeros_like(mu), torch.ones_like(mu))
-    ref = torch.distributions.kl_divergence(q, p).sum(-1)  # (enc, samples)
-    kl = gaussian_kl(mu, logvar)
-    assert torch.allclose(kl, ref, atol=1e-5)
-    assert reduce_kl(kl, "sum").item() == pytest.approx(ref.sum().item(), rel=1e-5)
-    assert reduce_kl(kl, "mean").item() == pytest.approx(ref.mean().item(), rel=1e-5)
+    assert torch.allclose(gaussian_kl(mu, logvar), torch.distributions.kl_divergence(q, p), atol=1e-12)
 
 
-def test_mixture_sampling_frequencies_match_weights():
-    w = torch.tensor([0.2, 0.5, 0.3]).expand(60_000, 3)
-    k = sample_mixture_component(w, torch.Generator().manual_seed(1))
-    freq = torch.bincount(k, minlength=3).float() / k.numel()
-    assert torch.allclose(freq, torch.tensor([0.2, 0.5, 0.3]), atol=0.01)
+def _eq3_example():
+    # two transitions, N·D = 2 next-observation outputs and one reward output, one sample each
+    pred = torch.tensor([[[1.0, 2.0, 3.0], [0.0, 1.0, 0.0]]], dtype=F64)  # (S=1, M=2, 3)
+    target = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0]], dtype=F64)
+    kl = torch.tensor([[0.2, 0.4]], dtype=F64)  # (encoders=1, M=2), summed over latent dims
+    return pred, target, kl
+
+
+def test_eq3_reconstruction_is_a_squared_norm_per_sample():
+    pred, target, kl = _eq3_example()
+    # sample 0: ‖ô − o'‖² = 1 + 4 = 5, (r̂ − r)² = 4; sample 1: 1 and 0 → means 3 and 2, KL mean 0.3
+    total, parts = mate_loss(pred, target, kl, None, obs_dim=2, obs_coef=1.0, rew_coef=1.0, beta=0.1)
+    assert parts["mate/obs_loss"].item() == pytest.approx(3.0, abs=1e-12)
+    assert parts["mate/rew_loss"].item() == pytest.approx(2.0, abs=1e-12)
+    assert parts["mate/kl_loss"].item() == pytest.approx(0.3, abs=1e-12)
+    assert total.item() == pytest.approx(3.0 + 2.0 + 0.1 * 0.3, abs=1e-12)
+    # coefficients scale their own terms
+    total2, _ = mate_loss(pred, target, kl, None, obs_dim=2, obs_coef=2.0, rew_coef=0.5, beta=1.0)
+    assert total2.item() == pytest.approx(6.0 + 1.0 + 0.3, abs=1e-12)
+
+
+def test_released_reductions_mean_over_elements_and_kl_summed():
+    pred, target, kl = _eq3_example()
+    # per-element means: obs (1 + 4)/2 = 2.5 and 1/2 → 1.5; reward 4 and 0 → 2; KL summed 0.6
+    total, parts = mate_loss(pred, target, kl, None, obs_dim=2, obs_coef=1.0, rew_coef=1.0, beta=0.1, recon_reduction="mean", kl_sum=True)
+    assert (parts["mate/obs_loss"].item(), parts["mate/rew_loss"].item()) == pytest.approx((1.5, 2.0), abs=1e-12)
+    assert parts["mate/kl_loss"].item() == pytest.approx(0.6, abs=1e-12)
+    assert total.item() == pytest.approx(1.5 + 2.0 + 0.06, abs=1e-12)
+    assert squared_errors(pred, target, "sum")[0].tolist() == [9.0, 1.0]
+
+
+def test_mix_objective_is_the_weighted_sum_of_component_losses():
+    # two components (agents), one transition; weights w = [0.25, 0.75]
+    pred = torch.tensor([[[1.0, 0.0, 0.0]], [[0.0, 2.0, 1.0]]], dtype=F64)  # (S=2, M=1, 3)
+    target = torch.zeros(1, 3, dtype=F64)
+    kl = torch.tensor([[0.4], [0.8]], dtype=F64)  # per component
+    w = torch.tensor([[0.25], [0.75]], dtype=F64)
+    total, parts = mate_loss(pred, target, kl, w, obs_dim=2, obs_coef=1.0, rew_coef=1.0, beta=0.1, kl_weights=w)
+    # Σ_k w_k [‖ô_k‖² + (r̂_k)² + β KL_k] = .25 (1 + 0 + .04) + .75 (4 + 1 + .08)
+    assert total.item() == pytest.approx(0.25 * 1.04 + 0.75 * 5.08, abs=1e-12)
+    assert parts["mate/kl_loss"].item() == pytest.approx(0.25 * 0.4 + 0.75 * 0.8, abs=1e-12)
+    # per-agent KL (released): the plain mean of the components' KL
+    _, parts = mate_loss(pred, target, kl, w, obs_dim=2, obs_coef=1.0, rew_coef=1.0, beta=0.1)
+    assert parts["mate/kl_loss"].item() == pytest.approx(0.6, abs=1e-12)
+
+
+def test_mix_mate_loss_is_the_paper_bound_computed_from_its_modules():
+    """Mix-MATE's loss (paper profile) equals Σ_k w_k [c_o ‖ô_k − o'‖² + c_r ‖r̂_k − r‖² + β KL_k]
+    computed step by step from its encoders, decoder and (single-layer) mixer."""
+    from mate.algo.rollout import Rollout
+
+    torch.manual_seed(0)
+    n, d, k, t, e = 2, 3, 4, 3, 2
+    mate = make_mate("mix-mate", n, d, k, MateConfig(), make_profile("paper")).double()
+    assert sum(isinstance(m, torch.nn.Linear) for m in mate.mixer.modules()) == 1
+    b = Rollout.allocate(t, e, n, d, mate.emb_dim, 8, n, mate.cfg.encoder_hidden)
+    g = torch.Generator().manual_seed(1)
+    for name in ("obs", "next_obs", "rewards", "encoder_hidden"):
+        setattr(b, name, torch.rand(getattr(b, name).shape, generator=g, dtype=F64))
+    b.actions.copy_(torch.randint(0, k, b.actions.shape, generator=g))
+    b.prev_done.fill_(False)
+    valid = torch.ones(t, e, dtype=torch.bool)
+    torch.manual_seed(5)
+    got, _ = mate.loss(b, valid)
+    # by hand: unroll each encoder through the segment, sample, decode every component, weight
+    torch.manual_seed(5)
+    x = mate.encoder_inputs(b.obs[:-1], b.actions, b.rewards)
+    h = b.encoder_hidden[:, 0]
+    packed = []
+    for s in range(t):
+        out, h = mate.encoders.forward_packed(x[:, s], h)
+        packed.append(out)
+    packed = torch.stack(packed, 1).flatten(1, 2)  # (N, M, 2d)
+    mu, logvar = packed.chunk(2, -1)
+    z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar)
+    m = t * e
+    obs, acts = b.obs[:-1].reshape(m, -1), torch.nn.functional.one_hot(b.actions, k).to(F64).reshape(m, -1)
+    target = torch.cat([b.next_obs.reshape(m, -1), b.rewards.reshape(m, -1)], -1)
+    w = torch.softmax(mate.mixer.net(obs), -1)  # (M, N)
+    expected = torch.zeros((), dtype=F64)
+    for comp in range(n):
+        pred = mate.decoder.net(torch.cat([z[comp], obs, acts], -1))
+        recon = (pred[:, : n * d] - target[:, : n * d]).pow(2).sum(-1) + (pred[:, n * d :] - target[:, n * d :]).pow(2).sum(-1)
+        kl = (-0.5 * (1 + logvar[comp] - mu[comp].pow(2) - logvar[comp].exp())).sum(-1)
+        expected = expected + (w[:, comp] * (recon + 0.1 * kl)).mean()
+    assert got.item() == pytest.approx(expected.item(), rel=1e-12)
+
+
+def test_mixing_network_shapes():
+    single, released = MixingNetwork(6, 3, 0), MixingNetwork(6, 3, 64)
+    assert [type(m).__name__ for m in single.net] == ["Linear"]
+    assert [type(m).__name__ for m in released.net] == ["Linear", "ReLU", "Linear"]
+    w = single(torch.randn(5, 6))
+    assert w.shape == (5, 3) and torch.allclose(w.sum(-1), torch.ones(5))
+
+
+# ---------------------------------------------------------------------------------------------
+# networks and small pieces
 
 
 def test_soft_update():
@@ -165,10 +288,31 @@ def test_stacked_layers_equal_independent_torch_layers():
         cell.bias_ih.data = gru.bias_ih[i, 0].detach().clone()
         cell.bias_hh.data = gru.bias_hh[i, 0].detach().clone()
         assert torch.allclose(gout[i], cell(x[i], h[i]), atol=1e-6)
+    # time steps folded into the batch give the same layer
+    x4 = torch.randn(2, 3, 6, 3)
+    assert torch.allclose(lin(x4), torch.stack([lin(x4[:, s]) for s in range(3)], 1), atol=1e-6)
     # orthogonal init with gain sqrt(2), zero bias
     w = lin.weight[0].t()  # (out=5, in=3): columns orthonormal * sqrt(2)
     assert torch.allclose(w.t() @ w, 2.0 * torch.eye(3), atol=1e-5)
     assert torch.all(lin.bias == 0)
+
+
+def test_unroll_equals_stepwise_forward_with_resets_at_episode_starts():
+    torch.manual_seed(0)
+    net = RecurrentMlp(2, 3, 8, 4).double()
+    x = torch.randn(2, 5, 3, 3, dtype=F64)  # (n, T, batch, in)
+    h0 = torch.randn(2, 3, 8, dtype=F64)
+    starts = torch.zeros(5, 3, dtype=torch.bool)
+    starts[0, 1] = True  # env 1 starts an episode at t = 0
+    starts[3, 0] = True  # env 0 starts one at t = 3
+    out, h_end = net.unroll(x, h0, starts)
+    h, ref = h0, []
+    for s in range(5):
+        h = h * (~starts[s]).to(F64)[None, :, None]
+        y, h = net(x[:, s], h)
+        ref.append(y)
+    assert torch.allclose(out, torch.stack(ref, 1), atol=1e-12)
+    assert torch.allclose(h_end, h, atol=1e-12)
 
 
 def test_parse_steps_and_presets():
@@ -185,7 +329,15 @@ def test_parse_steps_and_presets():
     ref = make_profile("reference")
     assert (ref.returns_mask_offset, ref.adam_eps, ref.kl_reduction, ref.mixer_training) == (0, 1e-8, "sum", "none")
     assert make_profile("reference", adam_eps=1e-3).adam_eps == 1e-3
-    assert make_profile("paper").bootstrap_truncation is True
+    paper = make_profile("paper")
+    assert paper.bootstrap_truncation is True
+    # the paper's objective and the optimiser constant of the published runs
+    assert (paper.recon_reduction, paper.kl_reduction, paper.encoder_bptt, paper.actor_bptt) == ("sum", "mean", True, False)
+    assert (paper.mixture_kl, paper.mixer_architecture, paper.adam_eps) == ("weighted", "linear", 1e-8)
+    assert (ref.recon_reduction, ref.encoder_bptt, ref.mixture_kl, ref.mixer_architecture) == ("mean", False, "per_agent", "mlp")
+    assert make_config("lbf-8x8-2p-2f").mate.kl_coef == 0.1
+    with pytest.raises(TrainingError, match="encoder_bptt"):
+        make_config("lbf-8x8-2p-2f", "ind-mate", profile="reference", profile_overrides={"encoder_bptt": True}).validate()
     with pytest.raises(TrainingError, match="valid profiles"):
         make_profile("fancy")
     with pytest.raises(TrainingError, match="valid algorithms"):
@@ -199,137 +351,8 @@ def test_parse_steps_and_presets():
 
 
 def test_gumbel_max_sampling_frequencies_match_the_policy():
-    from mate.maa2c import gumbel_noise
-
     logits = torch.log(torch.tensor([0.1, 0.6, 0.3])).expand(60_000, 3)
     actions = (logits + gumbel_noise(logits.shape, torch.Generator().manual_seed(2))).argmax(-1)
     freq = torch.bincount(actions, minlength=3).float() / actions.numel()
     assert torch.allclose(freq, torch.tensor([0.1, 0.6, 0.3]), atol=0.01)
     assert torch.isfinite(gumbel_noise((1000,), torch.Generator().manual_seed(3))).all()
-
-
-def test_direct_fused_adam_step_equals_torch_adam():
-    import copy
-
-    from mate.networks import RecurrentActors, adam_step, make_adam
-
-    torch.manual_seed(0)
-    a = RecurrentActors(2, 7, 5, hidden=16)
-    b = copy.deepcopy(a)
-    opt_a, opt_b = make_adam(list(a.parameters()), 1e-3, 1e-3), make_adam(list(b.parameters()), 1e-3, 1e-3)
-    for step in range(4):
-        x, h = torch.randn(2, 4, 7), torch.randn(2, 4, 16)
-        for net, opt, do_step in ((a, opt_a, lambda o: o.step()), (b, opt_b, adam_step)):
-            opt.zero_grad(set_to_none=True)
-            logits, h_new = net(x, h)
-            (logits.pow(2).sum() + h_new.sum() * (step == 2)).backward()
-            if step == 1:  # a parameter without a gradient this step is left alone by both
-                net.output_fc2.bias.grad = None
-            do_step(opt)
-    for p, q in zip(a.parameters(), b.parameters(), strict=True):
-        assert torch.equal(p, q)
-        assert torch.equal(opt_a.state[p]["exp_avg_sq"], opt_b.state[q]["exp_avg_sq"])
-        assert torch.equal(opt_a.state[p]["step"], opt_b.state[q]["step"])
-
-
-def test_decoder_shares_the_transition_context_exactly():
-    from mate.networks import TaskDecoder
-
-    torch.manual_seed(0)
-    dec = TaskDecoder(3, 12, 10, 2, hidden=16)
-    z, jo, ja = torch.randn(2, 7, 3), torch.randn(7, 12), torch.randn(7, 10)
-    pred_obs, pred_rew = dec(z, jo, ja)
-    plain = dec.net(torch.cat([z, jo.expand(2, 7, 12), ja.expand(2, 7, 10)], dim=-1))  # decode cat([z, o, a])
-    assert torch.allclose(torch.cat([pred_obs, pred_rew], dim=-1), plain, atol=1e-6)
-    assert pred_obs.shape == (2, 7, 12) and pred_rew.shape == (2, 7, 2)
-
-
-def test_clip_grad_norm_equals_torch():
-    from mate.networks import clip_grad_norm
-
-    for scale in (10.0, 1e-3):  # clipped and left alone
-        torch.manual_seed(0)
-        a = [torch.nn.Parameter(torch.randn(3, 4)) for _ in range(3)]
-        b = [torch.nn.Parameter(p.detach().clone()) for p in a]
-        for p, q in zip(a, b, strict=True):
-            p.grad = torch.randn(3, 4) * scale
-            q.grad = p.grad.clone()
-        ref = torch.nn.utils.clip_grad_norm_(a, 0.5)
-        got = clip_grad_norm(b, 0.5)
-        assert torch.equal(ref, got)
-        assert all(torch.equal(p.grad, q.grad) for p, q in zip(a, b, strict=True))
-
-
-@pytest.mark.parametrize("entropy_coef", [0.01, 1e-4])
-def test_fused_a2c_loss_equals_the_composed_formula(entropy_coef):
-    """The closed-form-gradient loss used by the update equals `a2c_losses` and autograd
-    through it: the total, every gradient, and the per-agent parts logged."""
-    from mate.maa2c import a2c_loss_fused
-
-    g = torch.Generator().manual_seed(0)
-    n, b, k = 3, 50, 5
-    logits = torch.randn(n, b, k, generator=g, dtype=torch.float64, requires_grad=True)
-    values = torch.randn(n, b, generator=g, dtype=torch.float64, requires_grad=True)
-    actions = torch.randint(0, k, (n, b), generator=g)
-    returns = torch.randn(n, b, generator=g, dtype=torch.float64)
-    ref, ref_parts = a2c_losses(logits, actions, values, returns, 0.5, entropy_coef)
-    got, got_parts = a2c_loss_fused(logits, actions, values, returns, 0.5, entropy_coef)
-    assert torch.allclose(got, ref, rtol=0, atol=1e-12)
-    for a, c in zip(torch.autograd.grad(ref, (logits, values)), torch.autograd.grad(got, (logits, values)), strict=True):
-        assert torch.allclose(a, c, rtol=0, atol=1e-12)
-    parts = got_parts()
-    assert set(parts) == set(ref_parts)
-    for key, value in ref_parts.items():
-        assert torch.allclose(parts[key], value, rtol=0, atol=1e-12)
-    # float32, as in training: equal to rounding
-    got32, _ = a2c_loss_fused(
-        logits.detach().float().requires_grad_(), actions, values.detach().float(), returns.float(), 0.5, entropy_coef
-    )
-    assert abs(got32.item() - ref.item()) < 1e-5
-
-
-@pytest.mark.parametrize("emb_dim", [0, 6])
-def test_update_from_the_acting_cache_equals_recomputing_the_actors(emb_dim):
-    """The update takes the actors' forward from the acting-time cache and backpropagates by hand
-    (`RecurrentActors.backward_cached`): same loss and gradients as autograd through a fresh
-    forward; the cached forward gives bit-identical logits and hidden states to `forward`."""
-    from mate.config import Maa2cConfig
-    from mate.maa2c import Maa2c, Rollout, maa2c_loss
-
-    torch.manual_seed(0)
-    n, d, k, e, t_len = 3, 7, 5, 4, 5
-    agent = Maa2c(n, d, k, emb_dim, Maa2cConfig(num_envs=e), make_profile("paper"))
-    b = Rollout.allocate(t_len, e, n, d, emb_dim, agent.cfg.actor_hidden, 0, 0, n_actions=k)
-    g = torch.Generator().manual_seed(1)
-    b.obs.copy_(torch.rand(t_len + 1, e, n, d, generator=g))
-    b.emb.copy_(torch.randn(t_len, e, n, emb_dim, generator=g))
-    b.rewards.copy_(torch.rand(t_len, e, n, generator=g))
-    b.terminated[2, 1] = True
-    h = torch.randn(n, e, agent.cfg.actor_hidden, generator=g)
-    with torch.inference_mode():
-        for step in range(t_len):
-            b.actor_hidden[step].copy_(h)
-            x = agent.actor_inputs(b.obs[step], b.emb[step])
-            ref_logits, ref_h = agent.actors.forward(x, h)
-            logits, h = agent.actors.forward_cached(x, h, b.actor_cache.step(step))
-            assert torch.equal(logits, ref_logits) and torch.equal(h, ref_h)
-            b.actions[step].copy_(logits.argmax(-1).t())
-            h = h.clone()
-    b.actor_cache.valid = True
-    boot, prev = b.emb[-1], torch.zeros(e, dtype=torch.bool)
-    params = list(agent.actors.parameters()) + list(agent.critics.parameters())
-
-    def grads(loss):
-        agent.zero_grad_fast()
-        loss.backward()
-        return [p.grad.clone() for p in params]
-
-    ref, _ = maa2c_loss(agent, b, boot, prev)
-    ref_grads = grads(ref)
-    got, parts = maa2c_loss(agent, b, boot, prev, fused=True)
-    got_grads = grads(got)
-    assert torch.allclose(got, ref, rtol=1e-6, atol=1e-6)
-    for a, c in zip(ref_grads, got_grads, strict=True):
-        assert a.shape == c.shape
-        assert torch.allclose(a, c, rtol=1e-4, atol=1e-6), (a - c).abs().max()
-    assert set(parts()) == {"actor_loss", "value_loss", "entropy"}

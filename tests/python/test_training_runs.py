@@ -82,7 +82,7 @@ def test_finetune_freezes_mate_and_trains_agents(tmp_path):
 
 
 def test_finetune_loads_targets_per_profile(tmp_path):
-    from mate.maa2c import build_models, load_source
+    from mate.train import build_models, load_source
 
     src = train(_cfg("maa2c", steps=300), tmp_path / "src", env_module=ENVS)
     state = load_checkpoint(src.run_dir)["agent"]
@@ -103,12 +103,15 @@ def test_bad_input_errors(tmp_path):
     # existing run folder without resume: error, nothing damaged
     run = train(_cfg("maa2c", steps=100), tmp_path / "run", env_module=ENVS).run_dir
     before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
-    with pytest.raises(TrainingError, match="already exists"):
+    with pytest.raises(TrainingError, match="already holds"):
         train(_cfg("maa2c", steps=100), run, env_module=ENVS)
     assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == before
     # missing and corrupt checkpoints
-    with pytest.raises(TrainingError, match="no checkpoint"):
-        train(_cfg("maa2c"), tmp_path / "empty", resume=True, env_module=ENVS)
+    with pytest.raises(TrainingError, match="cannot resume .*no such run folder"):
+        train(_cfg("maa2c"), tmp_path / "missing", resume=True, env_module=ENVS)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(TrainingError, match="neither a checkpoint nor a config.json"):
+        train(None, tmp_path / "empty", resume=True, env_module=ENVS)
     (tmp_path / "bad").mkdir()
     (tmp_path / "bad" / "checkpoint.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(TrainingError, match="corrupt checkpoint"):
@@ -134,7 +137,7 @@ def test_nan_loss_stops_with_message_and_keeps_checkpoint(tmp_path):
 
     mc.save_checkpoint(tmp_path / "r" / "checkpoint.pt", ckpt)
     good = (tmp_path / "r" / "checkpoint.pt").read_bytes()
-    from mate.maa2c import NonFiniteLossError
+    from mate.algo.maa2c import NonFiniteLossError
 
     with pytest.raises(NonFiniteLossError, match="last good checkpoint"):
         train(cfg, tmp_path / "r", resume=True, env_module=ENVS)

@@ -199,14 +199,15 @@ class Maa2c(nn.Module):
         while acting (as released), or with `actor_bptt` unroll the segment from its first stored
         state with gradients through time."""
         t_len, e, n = batch.rewards.shape
-        x = self.actor_inputs(batch.obs[:-1], batch.emb)  # (N, T, E, D + 2d)
+        emb = batch.emb.detach()  # the stop-gradient: no RL gradient reaches the task encoders
+        x = self.actor_inputs(batch.obs[:-1], emb)  # (N, T, E, D + 2d)
         if self.profile.actor_bptt:
             logits, _ = self.actors.unroll(x, batch.actor_hidden[:, 0], batch.episode_starts())
             logits = logits.flatten(1, 2)
         else:
             logits, _ = self.actors(x.flatten(1, 2), batch.actor_hidden.flatten(1, 2))
         b = t_len * e
-        values = self.critics(self.critic_inputs(batch.obs[:-1].reshape(b, n, -1), batch.emb.reshape(b, n, -1)))
+        values = self.critics(self.critic_inputs(batch.obs[:-1].reshape(b, n, -1), emb.reshape(b, n, -1)))
         actions = batch.actions.reshape(b, n).t()
         return a2c_loss(logits, actions, values, returns.reshape(b, n).t(), self.cfg.value_coef, self.cfg.entropy_coef)
 
