@@ -71,8 +71,8 @@ def _run_phase(cfg: TrainConfig, run_dir: Path, env_module: Any | None, progress
     if (run_dir / "summary.json").exists():
         _check_reusable(cfg, run_dir)
         return PhaseResult(run_dir, True, None)
-    # resume=True continues a checkpointed phase and starts one that never checkpointed afresh
-    return PhaseResult(run_dir, False, train(cfg, run_dir, resume=True, env_module=env_module, progress=progress))
+    # resuming continues a checkpointed phase and starts one that never checkpointed afresh
+    return PhaseResult(run_dir, False, train(cfg, run_dir, resume=run_dir.is_dir(), env_module=env_module, progress=progress))
 
 
 def fine_tune_config(

@@ -61,6 +61,7 @@ def train(
         raise TrainingError("train() needs a config unless it resumes a run folder")
     if cfg is not None and not resume:
         cfg.validate()
+        preflight(cfg, env_module)  # before anything is written
     run_dir = Path(run_dir)
     if resume and not run_dir.is_dir():
         raise TrainingError(f"cannot resume {run_dir}: no such run folder")
@@ -133,7 +134,7 @@ def _train(cfg: TrainConfig, run_dir: Path, saved: dict | None, env_module: Any,
                     raise KeyboardInterrupt("test interruption")  # a kill: no checkpoint
             final_eval = evaluator.run(agent, mate, state, log)
             save(finished=True)
-    except FloatingPointError as err:  # includes NonFiniteLossError
+    except (FloatingPointError, NonFiniteLossError) as err:
         kept = run_dir / ckpt_io.CHECKPOINT_NAME
         raise NonFiniteLossError(
             f"training stopped at step {state.global_step}: {err}. The last good checkpoint ({kept if kept.exists() else 'none yet'}) was kept."
@@ -549,12 +550,18 @@ def build_models(cfg: TrainConfig, n_agents: int, obs_dim: int, n_actions: int) 
     return agent, mate
 
 
-def load_source(agent: Maa2c, mate: TaskEmbedding | None, cfg: TrainConfig, source: str) -> None:
-    """Fine-tuning: load actors and critics (targets, optimiser per profile) and, for MATE, the
-    encoders, decoder and mixer, which are then frozen when `cfg.mate.frozen`."""
+def preflight(cfg: TrainConfig, env_module: Any | None = None) -> None:
+    """The checks a fresh run can make before it writes anything: the task exists and a
+    fine-tune source fits it."""
+    info = task_info(_env_module(env_module), cfg.task)
+    if cfg.init_from:
+        read_source(cfg, cfg.init_from, {"n_agents": info.n_agents, "obs_dim": info.obs_dim, "n_actions": info.n_actions})
+
+
+def read_source(cfg: TrainConfig, source: str, mine: dict[str, int]) -> dict[str, Any]:
+    """The checkpoint of a fine-tune source, checked against this run's sizes and algorithm."""
     saved = ckpt_io.load_checkpoint(source)
     src_cfg, spec = saved["config"], saved["env_spec"]
-    mine = {"n_agents": agent.n_agents, "obs_dim": agent.obs_dim, "n_actions": agent.n_actions}
     if any(spec[k] != v for k, v in mine.items()):
         raise TrainingError(f"fine-tune source {source} was trained on {src_cfg['task']} with {spec}, which does not fit {cfg.task} with {mine}")
     if src_cfg["algorithm"] != cfg.algorithm:
@@ -564,6 +571,13 @@ def load_source(agent: Maa2c, mate: TaskEmbedding | None, cfg: TrainConfig, sour
         )
     if cfg.uses_mate and src_cfg["mate"]["latent_dim"] != cfg.mate.latent_dim:
         raise TrainingError(f"fine-tune source latent_dim {src_cfg['mate']['latent_dim']} != {cfg.mate.latent_dim}")
+    return saved
+
+
+def load_source(agent: Maa2c, mate: TaskEmbedding | None, cfg: TrainConfig, source: str) -> None:
+    """Fine-tuning: load actors and critics (targets, optimiser per profile) and, for MATE, the
+    encoders, decoder and mixer, which are then frozen when `cfg.mate.frozen`."""
+    saved = read_source(cfg, source, {"n_agents": agent.n_agents, "obs_dim": agent.obs_dim, "n_actions": agent.n_actions})
     state = saved["agent"]
     _load_state(agent.actors, _prefixed(state, "actors."), "the actors")
     _load_state(agent.critics, _prefixed(state, "critics."), "the critics")
