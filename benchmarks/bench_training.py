@@ -19,6 +19,10 @@ worktree add /tmp/old HEAD~3`, then `--baseline /tmp/old/python`), alternating b
 current runs configuration by configuration, each in a fresh process with its own warm-up, and
 prints the speed-up beside each row: on a shared machine only ratios measured this way compare.
 
+`--process` also times a whole `mate train` process of `--steps` steps (MAA2C, RWARE tiny-2ag,
+defaults otherwise: start-up and imports, the training loop, the final evaluation and the
+checkpoint) against the training loop's own wall time from that run's summary.json.
+
 This is a benchmark that prints figures, not a test; `--json PATH` also writes them as JSON.
 """
 
@@ -38,7 +42,11 @@ from typing import Any
 import torch
 
 from mate.config import ALGORITHMS, make_config, parse_steps
-from mate.train import train
+
+try:
+    from mate.train import train
+except ImportError:  # a baseline tree from before the training loop moved to mate.train
+    from mate.maa2c import train  # type: ignore[no-redef]
 
 PAPER_ENVS = 10
 
@@ -81,6 +89,18 @@ def run_in_process(package_dir: str, task: str, algorithm: str, steps: int, num_
     env = dict(os.environ, PYTHONPATH=package_dir)
     out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
     return json.loads(out.strip().splitlines()[-1])
+
+
+def run_process(task: str, steps: int, root: Path, seed: int) -> dict[str, float]:
+    """A whole `mate train` process: its wall time and the loop's wall time from summary.json."""
+    run_dir = Path(tempfile.mkdtemp(prefix="process-", dir=root)) / "run"
+    cmd = [sys.executable, "-m", "mate", "train", "--task", task, "--algorithm", "maa2c", "--steps", str(steps), "--seed", str(seed)]
+    cmd += ["--run-dir", str(run_dir), "--no-progress", "--no-tensorboard"]
+    wall0 = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    wall = time.perf_counter() - wall0
+    loop = json.loads((run_dir / "summary.json").read_text())["wall_time"]
+    return {"process_wall_s": wall, "loop_wall_s": loop, "outside_loop_s": wall - loop}
 
 
 def _best(runs: list[dict[str, float]]) -> dict[str, float]:
@@ -169,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--repeats", type=int, default=1, help="runs per configuration; the fastest is reported (default 1)")
     p.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    p.add_argument("--process", action="store_true", help="also time a whole `mate train` process (see above)")
     p.add_argument("--json", default=None, help="also write the rows as JSON to this file")
     p.add_argument(
         "--baseline",
@@ -192,6 +213,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\nthroughput setting: {args.throughput_envs} envs x 5 steps")
             print(HEADER)
             rows += bench(args.tasks, thr_algs, args.steps, args.throughput_envs, args.repeats, root, args.seed, args.baseline)
+        if args.process:
+            proc = min((run_process(args.tasks[0], args.steps, root, args.seed) for _ in range(args.repeats)), key=lambda r: r["process_wall_s"])
+            print(f"\nwhole process, `mate train` maa2c {args.tasks[0]} {args.steps} steps (best of {args.repeats}):")
+            print(
+                f"process {proc['process_wall_s']:.2f} s, training loop {proc['loop_wall_s']:.2f} s, "
+                f"outside the loop {proc['outside_loop_s']:.2f} s (start-up, final evaluation, checkpoint)"
+            )
+            rows.append({"task": args.tasks[0], "algorithm": "maa2c", "setting": "process", **proc})
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
     return 0

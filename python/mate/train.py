@@ -132,7 +132,8 @@ def _train(cfg: TrainConfig, run_dir: Path, saved: dict | None, env_module: Any,
                     bar.update(steps_per_update)
                 if interrupt_at is not None and state.global_step >= interrupt_at:
                     raise KeyboardInterrupt("test interruption")  # a kill: no checkpoint
-            final_eval = evaluator.run(agent, mate, state, log)
+            # the final evaluation (unless the last periodic one was at this very step)
+            final_eval = state.last_eval if state.last_eval_step == state.global_step else evaluator.run(agent, mate, state, log)
             save(finished=True)
     except (FloatingPointError, NonFiniteLossError) as err:
         kept = run_dir / ckpt_io.CHECKPOINT_NAME
@@ -182,6 +183,8 @@ class RunState:
     next_eval: int = 0
     next_save: int = 0
     recent: list[float] = field(default_factory=list)
+    last_eval_step: int = -1
+    last_eval: dict[str, float] = field(default_factory=dict)
     finished: bool = False
     last_save_time: float = field(default_factory=time.monotonic, metadata={"saved": False})
 
@@ -215,6 +218,7 @@ class RunState:
             if f.metadata.get("saved", True) and f.name in counters:
                 setattr(self, f.name, counters[f.name])
         self.recent = list(self.recent)
+        self.last_eval = dict(self.last_eval)
 
 
 class Evaluator:
@@ -258,6 +262,7 @@ class Evaluator:
                 log.diagnostic(state.global_step, "probe/accuracy", float(np.mean(accs)))
                 log.diagnostic(state.global_step, "probe/chance", chance)
         state.eval_count += 1
+        state.last_eval_step, state.last_eval = state.global_step, out
         return out
 
 

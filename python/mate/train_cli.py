@@ -65,7 +65,7 @@ def _add_common(p: argparse.ArgumentParser, *, task_default: str | None = "lbf-8
         default=None,
         help="bootstrap time-limit truncations from final_obs (paper) instead of treating them as terminal",
     )
-    g.add_argument("--adam-eps", type=float, default=None, help="Adam epsilon of both optimisers (paper 1e-3, reference 1e-8)")
+    g.add_argument("--adam-eps", type=float, default=None, help="Adam epsilon of both optimisers (default 1e-8, as the published runs; the paper's text says 1e-3)")
     g.add_argument(
         "--encoder-state",
         choices=("carried", "reference"),
@@ -79,6 +79,36 @@ def _add_common(p: argparse.ArgumentParser, *, task_default: str | None = "lbf-8
         help="embedding at t from the trajectory up to t-1, or the released alignment",
     )
     g.add_argument("--kl-reduction", choices=("mean", "sum"), default=None, help="KL averaged over samples (paper) or summed")
+    g.add_argument(
+        "--recon-reduction",
+        choices=("sum", "mean"),
+        default=None,
+        help="MATE reconstruction error per sample: squared norm (paper eq. 3) or mean over output elements (released)",
+    )
+    g.add_argument(
+        "--encoder-bptt",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="back-propagate the MATE loss through the encoder GRU over each rollout segment (paper) or not (released)",
+    )
+    g.add_argument(
+        "--actor-bptt",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="back-propagate the A2C loss through the actor GRU over each segment (default off, as released)",
+    )
+    g.add_argument(
+        "--mixture-kl",
+        choices=("weighted", "per_agent"),
+        default=None,
+        help="Mix-MATE KL: mixture-weighted agents' KLs (the paper's bound) or their plain mean (released)",
+    )
+    g.add_argument(
+        "--mixer-architecture",
+        choices=("linear", "mlp"),
+        default=None,
+        help="Mix-MATE mixer: one linear layer + softmax (paper) or a 64-unit hidden layer (released)",
+    )
     g.add_argument(
         "--mixer-training",
         choices=("expected_loss", "none"),
@@ -114,7 +144,14 @@ def _add_common(p: argparse.ArgumentParser, *, task_default: str | None = "lbf-8
     r = p.add_argument_group("logging")
     r.add_argument("--eval-interval", type=_steps, default=None, help="evaluate every N env steps (default: only at the end)")
     r.add_argument("--eval-episodes", type=int, default=None, help="episodes per evaluation, stochastic and greedy each (default 8)")
-    r.add_argument("--save-interval", type=_steps, default=None, help="checkpoint every N env steps (default: only at the end)")
+    r.add_argument("--save-interval", type=_steps, default=None, help="checkpoint every N env steps (default 1M)")
+    r.add_argument("--save-seconds", type=float, default=None, help="also checkpoint every S seconds of wall time (default 300; 0: off)")
+    r.add_argument(
+        "--probe-episodes",
+        type=int,
+        default=None,
+        help="episodes of the embeddings' linear variant probe at each evaluation (default 32; 0: off)",
+    )
     r.add_argument("--log-interval", type=_steps, default=None, help="write losses every N env steps (default 10k)")
     r.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard event files")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -136,6 +173,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         "eval_interval",
         "eval_episodes",
         "save_interval",
+        "save_seconds",
+        "probe_episodes",
         "log_interval",
     ]
     out = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}

@@ -142,3 +142,71 @@ def test_nan_loss_stops_with_message_and_keeps_checkpoint(tmp_path):
     with pytest.raises(NonFiniteLossError, match="last good checkpoint"):
         train(cfg, tmp_path / "r", resume=True, env_module=ENVS)
     assert (tmp_path / "r" / "checkpoint.pt").read_bytes() == good
+
+
+def test_final_evaluation_not_repeated_at_a_periodic_evaluation_step(tmp_path):
+    run = train(_cfg("ind-mate", steps=400, eval_interval=200), tmp_path / "r", env_module=ENVS).run_dir
+    rows = (run / "eval.csv").read_text().splitlines()[1:]
+    steps = [r.split(",")[0] for r in rows]
+    assert steps == ["200", "200", "400", "400"]  # stochastic + greedy at each evaluation, none twice
+
+
+def test_resuming_a_finished_run_does_nothing(tmp_path):
+    first = train(_cfg("mix-mate", steps=300), tmp_path / "r", env_module=ENVS)
+    before = {p.name: p.read_bytes() for p in first.run_dir.iterdir() if p.is_file()}
+    again = train(None, tmp_path / "r", resume=True, env_module=ENVS)
+    assert again.already_finished and not first.already_finished
+    assert again.final_eval == first.final_eval and again.global_step == 300
+    assert {p.name: p.read_bytes() for p in first.run_dir.iterdir() if p.is_file()} == before
+
+
+def test_run_killed_before_its_first_checkpoint_restarts_cleanly(tmp_path):
+    cfg = _cfg("cen-mate", steps=600, save_interval=10**6, save_seconds=0)
+    full = train(cfg, tmp_path / "full", env_module=ENVS)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, tmp_path / "cut", env_module=ENVS, _interrupt_at_step=300)
+    assert not (tmp_path / "cut" / "checkpoint.pt").exists() and (tmp_path / "cut" / "config.json").exists()
+    # without --resume the folder is refused (it holds a run); with it, the run starts afresh
+    with pytest.raises(TrainingError, match="pass --resume"):
+        train(cfg, tmp_path / "cut", env_module=ENVS)
+    resumed = train(None, tmp_path / "cut", resume=True, env_module=ENVS)
+    assert resumed.global_step == 600
+    assert _logs(tmp_path / "cut") == _logs(full.run_dir)
+    # a folder with anything else in it is never cleared
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    (tmp_path / "other" / "config.json").write_text(cfg.to_json())
+    with pytest.raises(TrainingError, match="notes.txt"):
+        train(None, tmp_path / "other", resume=True, env_module=ENVS)
+    assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
+
+
+def test_sigint_saves_a_checkpoint_and_the_run_resumes_exactly(tmp_path):
+    import os
+    import signal
+
+    from mate.train import TrainingInterrupted
+
+    cfg = _cfg("mix-mate", steps=800, save_interval=10**6, save_seconds=0, eval_interval=400)
+    full = train(cfg, tmp_path / "full", env_module=ENVS)
+
+    class Interrupting(ENVS.VecEnv):
+        calls = 0
+
+        def step(self, actions):
+            Interrupting.calls += 1
+            if Interrupting.calls == 45:  # the signal arrives in the middle of a rollout
+                os.kill(os.getpid(), signal.SIGINT)
+            return super().step(actions)
+
+    class Module:
+        VecEnv = Interrupting
+        list_tasks = staticmethod(ENVS.list_tasks)
+
+    with pytest.raises(TrainingInterrupted, match="SIGINT at step .*--resume"):
+        train(cfg, tmp_path / "cut", env_module=Module)
+    saved = load_checkpoint(tmp_path / "cut")
+    assert 0 < saved["counters"]["global_step"] < 800
+    resumed = train(None, tmp_path / "cut", resume=True, env_module=ENVS)
+    assert resumed.global_step == 800
+    assert _logs(tmp_path / "cut") == _logs(full.run_dir)
