@@ -266,7 +266,7 @@ class Evaluator:
         return out
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def evaluate(
     agent: Maa2c,
     mate: TaskEmbedding | None,

@@ -218,7 +218,7 @@ class Maa2c(nn.Module):
         loss, parts = self.loss(batch, returns)
         if not torch.isfinite(loss):
             raise NonFiniteLossError(f"non-finite MAA2C loss {loss.item()}")
-        self.optimiser.zero_grad(set_to_none=False)
+        self.optimiser.zero_grad()
         loss.backward()
         if self.cfg.max_grad_norm:
             nn.utils.clip_grad_norm_(self.optimiser.param_groups[0]["params"], self.cfg.max_grad_norm, foreach=True)

@@ -215,7 +215,7 @@ class TaskEmbedding(nn.Module):
         total, metrics = self.loss(batch, valid)
         if not torch.isfinite(total):
             raise NonFiniteLossError(f"non-finite MATE loss {total.item()}")
-        self.optimiser.zero_grad(set_to_none=False)
+        self.optimiser.zero_grad()
         total.backward()
         nn.utils.clip_grad_norm_(self.optimiser.param_groups[0]["params"], self.cfg.max_grad_norm, foreach=True)
         self.optimiser.step()

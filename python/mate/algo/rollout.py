@@ -179,7 +179,7 @@ class RolloutCollector:
         b = self.batch
         self._np = {name: getattr(b, name).numpy() for name in ("obs", "next_obs", "actions", "rewards", "terminated", "truncated")}
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def collect(self, on_episode: Callable[[dict, int], None]) -> Rollout:
         """One rollout of T steps × E envs; `on_episode(episode, env_steps_so_far)` receives every
         finished episode and how many env steps of this rollout were taken when it ended."""
