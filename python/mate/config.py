@@ -3,10 +3,11 @@
 Everything a training run depends on lives in one `TrainConfig` (with nested `Maa2cConfig`,
 `MateConfig` and `ProfileConfig`), so a run folder's `config.json` fully describes the run.
 
-Sources of the numbers (see `shared/spec/algorithm.md`):
-- §6.2 / §6.3: MAA2C and MATE hyperparameters of the published runs.
-- §6.4: run lengths, learning rates and entropy coefficients per task family, phase and method.
-- §7: where the released code differs from the paper; the `reference` profile reproduces those
+Sources of the numbers (documented in docs/training.md):
+- docs/training.md "Hyperparameters": MAA2C and MATE hyperparameters of the published runs.
+- docs/training.md "Protocol and Table 1": run lengths, learning rates and entropy coefficients per
+  task family, phase and method.
+- docs/training.md "Profiles": where the released code differs from the paper; the `reference` profile reproduces those
   differences, the `paper` profile implements the method as the paper describes it.
 """
 
@@ -74,10 +75,10 @@ class ProfileConfig:
 
     returns_mask_offset: int = 1
     """1: `R_t = r_t + γ (1 − done_t) R_{t+1}` (correct). 0: the released code's
-    `R_t = r_t + γ m_t R_{t+1}` with `m_t = 1 − done_{t−1}` (spec §1.3 step 3, §7.9)."""
+    `R_t = r_t + γ m_t R_{t+1}` with `m_t = 1 − done_{t−1}` (docs/training.md, "Profiles")."""
     bootstrap_truncation: bool = True
     """True: a time-limit truncation bootstraps from the target critic on `final_obs`; true
-    termination does not. False: every episode end is terminal (spec §5.2, §8.12). Only applies
+    termination does not. False: every episode end is terminal (docs/training.md, "Profiles"). Only applies
     with `returns_mask_offset = 1` (the released recursion has no notion of truncation)."""
     adam_eps: float = 1e-8
     """Adam epsilon of both optimisers. 1e-8: what every published run used (the released code
@@ -85,12 +86,12 @@ class ProfileConfig:
     learn bpush-small-2ag within 800k steps (docs/training.md, "Adam epsilon")."""
     encoder_state: Literal["carried", "reference"] = "carried"
     """`carried`: the MATE encoder's GRU state is carried through the episode and reset at its
-    start. `reference`: as released (§2.5): Ind/Mix always start from zeros; Cen carries a state
+    start. `reference`: as released: Ind/Mix always start from zeros; Cen carries a state
     only into the first step of each rollout batch in training and fully in evaluation."""
     embedding_alignment: Literal["previous_transition", "reference"] = "previous_transition"
     """`previous_transition`: the embedding used with `o_t` encodes the episode's trajectory up
     to t−1; at an episode's first step it is the prior `[μ=0, log σ²=0]`; the bootstrap uses the
-    embedding that belongs to the bootstrap observation. `reference`: as released (§2.3): the
+    embedding that belongs to the bootstrap observation. `reference`: as released: the
     first step of a batch encodes `(o_t, a_{t−1}, r_{t−1})`, the first step of an episode
     encodes the previous episode's last transition, and the bootstrap uses `e_{T−1}`."""
     kl_reduction: Literal["mean", "sum"] = "mean"
@@ -112,7 +113,7 @@ class ProfileConfig:
     mixer_training: Literal["expected_loss", "none"] = "expected_loss"
     """Mix-MATE. `expected_loss`: the decoder loss is the mixture-weighted expectation
     `Σ_k w_k(o) ℓ_k` over components (exact, no sampling), which trains the mixing network.
-    `none`: one component sampled per transition; the mixer gets no gradient (§3, §7.6)."""
+    `none`: one component sampled per transition; the mixer gets no gradient."""
     mixture_kl: Literal["weighted", "per_agent"] = "weighted"
     """Mix-MATE's KL term. `weighted`: `Σ_k w_k(o) KL(q_k ‖ p)`, the convexity bound on the KL of
     the mixture posterior that the paper's ELBO implies. `per_agent`: each agent's Gaussian
@@ -122,13 +123,13 @@ class ProfileConfig:
     describes it. `mlp`: a hidden ReLU layer of `mixer_hidden` units first, as released."""
     mate_terminal_transitions: Literal["include", "drop"] = "include"
     """`include`: episode-ending transitions are decoder targets too, with `final_obs` as the next
-    observation. `drop`: such transitions are excluded, rewards included (§2.4)."""
+    observation. `drop`: such transitions are excluded, rewards included."""
     finetune_load_targets: bool = True
     """Fine-tuning: restore the target critics from the source run (True) or leave them as
-    fresh random networks that drift toward the loaded critics (False, as released, §4.7)."""
+    fresh random networks that drift toward the loaded critics (False, as released)."""
     finetune_load_optimiser: bool = False
     """Fine-tuning: restore the MAA2C Adam state (moments, step count) from the source run.
-    The released code does (§4.8); the configured learning rate is kept either way."""
+    The released code does; the configured learning rate is kept either way."""
 
 
 PROFILE_PRESETS: dict[str, dict[str, Any]] = {
@@ -203,7 +204,7 @@ def _check_choice(name: str, value: Any, choices: tuple[Any, ...]) -> None:
 
 @dataclass
 class Maa2cConfig:
-    """MAA2C hyperparameters (spec §6.2; the published runs' values are the defaults)."""
+    """MAA2C hyperparameters (docs/training.md "Hyperparameters"; the published runs' values are the defaults)."""
 
     lr: float = 5e-4
     """Adam learning rate of actors and critics (5e-4 RWARE, 3e-4 LBF/BPUSH/MPE in the runs)."""
@@ -214,7 +215,7 @@ class Maa2cConfig:
     num_envs: int = 10
     """Parallel training environments."""
     entropy_coef: float = 0.01
-    """Entropy bonus coefficient (1e-4 in some BPUSH runs, §6.4)."""
+    """Entropy bonus coefficient (1e-4 in some BPUSH runs, docs/training.md "Protocol and Table 1")."""
     value_coef: float = 0.5
     """Value-loss coefficient."""
     tau: float = 0.01
@@ -231,7 +232,7 @@ class Maa2cConfig:
 
 @dataclass
 class MateConfig:
-    """MATE hyperparameters (spec §6.3, paper-run values)."""
+    """MATE hyperparameters (docs/training.md "Hyperparameters", paper-run values)."""
 
     latent_dim: int = 3
     """Size d of μ and of log σ²; policies and critics receive 2d numbers."""
@@ -356,7 +357,7 @@ class TrainConfig:
 
 
 # ---------------------------------------------------------------------------------------------
-# presets per task family (spec §6.2-§6.4)
+# presets per task family (docs/training.md "Hyperparameters")
 
 
 FAMILY_PRESETS: dict[str, dict[str, Any]] = {
@@ -428,7 +429,7 @@ def make_config(
 
 
 # ---------------------------------------------------------------------------------------------
-# Table 1 rows (spec §6.4)
+# Table 1 rows (docs/training.md "Protocol and Table 1")
 
 
 METHODS = ("scratch", "fine-tune", "ind-mate", "cen-mate", "mix-mate")
@@ -463,7 +464,7 @@ class Table1Row:
     test: dict[str, PhaseSpec]
     """Per method: the testing phase (fine-tuning, or training from scratch)."""
     published_scratch_steps: int
-    """How long the published scratch baseline actually ran (it is plotted over N_test, §7.14)."""
+    """How long the published scratch baseline actually ran (it is plotted over N_test)."""
 
     def describe(self) -> str:
         return f"{self.name}: train {self.train_task} ({format_steps(self.n_train)}) -> test {self.test_task} ({format_steps(self.n_test)})"
@@ -519,7 +520,7 @@ TABLE1_ROWS: list[Table1Row] = [
     _row("lbf-8x8-4p-4f", "lbf-15x15-4p-6f", 5 * M, 5 * M, 3e-4, scratch_steps=10 * M),
     _row("lbf-8x8-4p-4f", "lbf-15x15-4p-4f-pen", 5 * M, 5 * M, 3e-4, scratch_steps=10 * M),
 ]
-"""Every row of Table 1 with the settings of the published runs (spec §6.4)."""
+"""Every row of Table 1 with the settings of the published runs (docs/training.md "Protocol and Table 1")."""
 
 
 def find_row(name: str) -> Table1Row:

@@ -1,6 +1,6 @@
 """The paper's teamwork-adaptation protocol and the Table-1 runs.
 
-Protocol (paper §4, spec §4.8): train on the training task set for N_train steps, then fine-tune on
+Protocol (paper sec. 4; docs/training.md "Protocol and Table 1"): train on the training task set for N_train steps, then fine-tune on
 the testing task for N_test steps, loading actors, critics and their target critics; with MATE the
 encoders, decoder and mixer are loaded and frozen. Baselines without MATE: **scratch** trains only
 on the testing task; **fine-tune** is pre-trained on the training task like the MATE methods.
