@@ -1,0 +1,115 @@
+"""Per-run learning curves in one stable CSV file (`mate curves`; docs/results/README.md).
+
+Columns `phase,train_task,test_task,method,profile,seed,step,return`, one row per hundredth of
+each run: `step` = k · total_steps / 100 (k = 1..100) and `return` = the mean return (summed over
+agents) of the training episodes that ended in the window `(step − total_steps/100, step]`,
+empty where none did. `phase` is `training` (a run from scratch, `test_task` empty) or
+`finetuning` (a run with `init_from`; `train_task` is its source's task). `method` is the Table-1
+method where the run sits in a `mate grid` / `table1-row` folder
+(`<out>/{train,test}/<...>/<method>/seed<k>`), else the run's algorithm.
+
+Reads only `config.json` and `episodes.csv` of each run folder, so the curves of a grid can be
+rebuilt at any time, also while it is still running (unfinished runs give their rows so far).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from mate.config import METHODS, TrainingError
+
+COLUMNS = ("phase", "train_task", "test_task", "method", "profile", "seed", "step", "return")
+POINTS = 100
+
+
+def find_runs(roots: Iterable[str | Path]) -> list[Path]:
+    """Every run folder (one holding config.json and episodes.csv) under the given folders."""
+    found: set[Path] = set()
+    for root in roots:
+        root = Path(root)
+        if not root.exists():
+            raise TrainingError(f"{root}: no such folder")
+        candidates = [root] if (root / "config.json").is_file() else [p.parent for p in root.rglob("config.json")]
+        found.update(p for p in candidates if (p / "episodes.csv").is_file())
+    return sorted(found)
+
+
+def _method(run_dir: Path, cfg: dict[str, Any]) -> str:
+    parts = run_dir.parts
+    if len(parts) >= 2 and parts[-1].startswith("seed") and parts[-2] in METHODS:
+        return parts[-2]
+    return str(cfg["algorithm"])
+
+
+def _source_task(cfg: dict[str, Any], run_dir: Path) -> str:
+    """The fine-tune source's task: from the grid folder name `<train>--<test>`, else from the
+    source run's config.json (`init_from` is a run folder or a checkpoint file)."""
+    pair = run_dir.parent.parent.name if len(run_dir.parts) >= 3 else ""
+    if "--" in pair:
+        return pair.split("--", 1)[0]
+    source = Path(cfg["init_from"])
+    path = source / "config.json" if source.is_dir() else source.parent / "config.json"
+    try:
+        return str(json.loads(path.read_text())["task"])
+    except (OSError, ValueError, KeyError):
+        return ""
+
+
+def run_curve(run_dir: str | Path, points: int = POINTS) -> list[dict[str, Any]]:
+    """The rows of one run folder."""
+    run_dir = Path(run_dir)
+    try:
+        cfg = json.loads((run_dir / "config.json").read_text())
+        total = int(cfg["total_steps"])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise TrainingError(f"{run_dir}/config.json is not a run config ({err})") from err
+    finetuning = bool(cfg.get("init_from"))
+    base = {
+        "phase": "finetuning" if finetuning else "training",
+        "train_task": _source_task(cfg, run_dir) if finetuning else cfg["task"],
+        "test_task": cfg["task"] if finetuning else "",
+        "method": _method(run_dir, cfg),
+        "profile": cfg.get("profile", "paper"),
+        "seed": int(cfg.get("seed", 0)),
+    }
+    sums, counts = [0.0] * points, [0] * points
+    width = total / points
+    with open(run_dir / "episodes.csv", newline="") as f:
+        for row in csv.DictReader(f):
+            try:
+                step, ret = int(row["step"]), float(row["return"])
+            except (KeyError, TypeError, ValueError) as err:
+                raise TrainingError(f"{run_dir}/episodes.csv: bad row {row} ({err})") from err
+            k = max(0, math.ceil(step / width) - 1)  # the window (k·w, (k+1)·w] holding step
+            if k < points:
+                sums[k] += ret
+                counts[k] += 1
+    last = max((k for k in range(points) if counts[k]), default=-1)
+    rows = []
+    for k in range(last + 1):
+        step = round((k + 1) * width)
+        rows.append({**base, "step": step, "return": sums[k] / counts[k] if counts[k] else None})
+    return rows
+
+
+def write_curves(runs: Iterable[str | Path], out: str | Path, points: int = POINTS) -> int:
+    """Write the curves of `runs` to `out` (atomically); returns the number of rows."""
+    from mate.rundir import atomic_write_text
+
+    rows = [r for run in runs for r in run_curve(run, points)]
+    rows.sort(key=lambda r: (r["phase"], r["train_task"], r["test_task"], r["method"], r["profile"], r["seed"], r["step"]))
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(COLUMNS)
+    for r in rows:
+        ret = "" if r["return"] is None else f"{r['return']:.6g}"
+        w.writerow([r["phase"], r["train_task"], r["test_task"], r["method"], r["profile"], r["seed"], r["step"], ret])
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out, buf.getvalue())
+    return len(rows)
