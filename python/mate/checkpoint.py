@@ -1,48 +1,354 @@
-"""Checkpoint files: atomic writes and validated reads.
+"""Checkpoint files: plain data and tensors only, hashed, written atomically.
 
-A checkpoint is one `torch.save` file (`checkpoint.pt` in the run folder) holding everything needed
-to continue a run bit-exactly: networks, target critics, both optimisers, torch/numpy/Python RNG
-states, the training envs' full state (`VecEnv.get_state()` and `rng_state()`), the rollout state
-carried between updates (current observation, actor and encoder hidden states, embeddings),
-counters, and the sizes of the run's log files at that moment (used to cut logs back on resume).
+A checkpoint (`checkpoint.pt` in the run folder) holds everything needed to continue a run
+bit-exactly: networks, target critics, both optimisers, torch/numpy/Python RNG states, the
+training envs' full state, the rollout state carried between updates, counters, and the record of
+the run's log files at that moment.
 
-It is written to a temporary file in the same folder, flushed and fsync'ed, then renamed over the
-old one (`os.replace` is atomic on POSIX and Windows), so an interruption leaves either the old or
-the new checkpoint, never a partial one.
+Format 2 (this version) never unpickles anything, so loading a file cannot run code:
+
+    b"MATE-CHECKPOINT 2\\n"
+    b"sha256:<64 hex digits>\\n"      SHA-256 of every byte after this line
+    <8-byte little-endian length n> <n bytes of UTF-8 JSON: the payload's structure>
+    <a safetensors blob: the payload's tensors>
+
+The JSON holds the plain data (dicts, lists, str, int, float, bool, None) and tagged objects for
+what JSON lacks: tuples, bytes, dicts with non-string keys, `OrderedDict` (with a module
+state_dict's `_metadata`), non-finite floats, numpy arrays and scalars (raw bytes, dtype, shape)
+and references to the tensors, which are stored by `safetensors` (raw bytes, so bit-exact). Any
+other type is refused at save time, with the path of the offending value in the payload.
+
+The hash is checked before anything is parsed: a flipped bit anywhere in the file is a
+`TrainingError` naming it. Format-1 files (`torch.save` pickles of earlier versions) are refused
+with a clear message rather than unpickled.
+
+Writes go through :func:`mate.rundir.atomic_write_bytes` (temp file in the same folder, fsync,
+rename), so an interruption leaves the old or the new checkpoint, never a partial one; a killed
+write can leave a `checkpoint.pt.<random>.tmp`, which :func:`mate.rundir.clean_stale_temps`
+removes. The run-folder helpers (:class:`RunLock`, :func:`log_record`, :func:`check_logs`, ...)
+live in :mod:`mate.rundir` and are re-exported here.
 """
 
 from __future__ import annotations
 
+import base64
+import dataclasses
+import hashlib
+import json
+import math
 import os
-import tempfile
+import stat
+import struct
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
-from mate.config import TrainingError
+from mate.config import TrainConfig, TrainingError
+from mate.errors import MateIOError
+from mate.rundir import (
+    LOCK_NAME,
+    RunLock,
+    atomic_write_bytes,
+    atomic_write_text,
+    check_logs,
+    clean_stale_temps,
+    log_record,
+    truncate_logs,
+)
+
+__all__ = [
+    "CHECKPOINT_NAME",
+    "FORMAT_VERSION",
+    "LOCK_NAME",
+    "REQUIRED_KEYS",
+    "RunLock",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "check_logs",
+    "clean_stale_temps",
+    "decode_checkpoint",
+    "encode_checkpoint",
+    "load_checkpoint",
+    "log_record",
+    "resolve_checkpoint",
+    "save_checkpoint",
+    "truncate_logs",
+]
 
 CHECKPOINT_NAME = "checkpoint.pt"
-REQUIRED_KEYS = ("format", "config", "env_spec", "agent", "optimiser", "counters")
+FORMAT_VERSION = 2
+REQUIRED_KEYS = ("config", "env_spec", "agent", "optimiser", "counters")
+"""Keys every training checkpoint's payload has (checked by :func:`load_checkpoint`)."""
+
+_MAGIC = b"MATE-CHECKPOINT "
+_HASH_PREFIX = b"sha256:"
+_TAG = "__t__"
+_MAX_JSON = 1 << 31
+
+
+class CheckpointEncodeError(TrainingError, TypeError):
+    """A payload value that a checkpoint cannot hold (not a tensor, array or plain data)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# payload <-> JSON + tensors
+
+
+class _Encoder:
+    def __init__(self) -> None:
+        self.tensors: dict[str, torch.Tensor] = {}
+        self._ids: dict[int, str] = {}
+        self._keep: list[Any] = []  # keeps encoded tensors alive so that id() stays unique
+
+    def encode(self, obj: Any, where: str) -> Any:
+        # exact types only: a subclass (a namedtuple, a defaultdict, an IntEnum...) would come
+        # back as its base type, which resume must not get silently
+        t = type(obj)
+        if obj is None or t is bool or t is str:
+            return obj
+        if t is int:
+            return obj
+        if t is float:
+            if math.isfinite(obj):
+                return obj
+            return {_TAG: "float", "v": repr(obj)}
+        if isinstance(obj, torch.Tensor):
+            return self._tensor(obj, where)
+        if t is list:
+            return [self.encode(v, f"{where}[{i}]") for i, v in enumerate(obj)]
+        if t is tuple:
+            return {_TAG: "tuple", "v": [self.encode(v, f"{where}[{i}]") for i, v in enumerate(obj)]}
+        if t is torch.Size:
+            return {_TAG: "size", "v": [int(v) for v in obj]}
+        if t is dict:
+            if all(type(k) is str for k in obj) and _TAG not in obj:
+                return {k: self.encode(v, f"{where}[{k!r}]") for k, v in obj.items()}
+            return {_TAG: "dict", "v": self._items(obj, where)}
+        if t is OrderedDict:
+            out: dict[str, Any] = {_TAG: "odict", "v": self._items(obj, where)}
+            meta = getattr(obj, "_metadata", None)
+            if meta is not None:  # nn.Module.state_dict() versions, read by load_state_dict
+                out["meta"] = self.encode(meta, f"{where}._metadata")
+            return out
+        if t is bytes or t is bytearray:
+            return {_TAG: t.__name__, "v": base64.b64encode(obj).decode("ascii")}
+        if t is np.ndarray:
+            if obj.dtype.hasobject or obj.dtype.fields is not None:
+                raise CheckpointEncodeError(f"checkpoint payload{where}: numpy arrays of dtype {obj.dtype} cannot be stored")
+            arr = np.ascontiguousarray(obj)
+            return {_TAG: "ndarray", "dtype": arr.dtype.str, "shape": list(arr.shape), "v": base64.b64encode(arr.tobytes()).decode("ascii")}
+        if isinstance(obj, np.generic) and type(obj).__module__ == "numpy" and not obj.dtype.hasobject:
+            return {_TAG: "npscalar", "dtype": obj.dtype.str, "v": base64.b64encode(obj.tobytes()).decode("ascii")}
+        raise CheckpointEncodeError(
+            f"checkpoint payload{where}: cannot store a {t.__module__}.{t.__qualname__}; checkpoints hold tensors, "
+            "numpy arrays and plain data (dict, list, tuple, str, int, float, bool, None, bytes) only"
+        )
+
+    def _items(self, obj: dict[Any, Any], where: str) -> list[list[Any]]:
+        return [[self.encode(k, f"{where}.key({k!r})"), self.encode(v, f"{where}[{k!r}]")] for k, v in obj.items()]
+
+    def _tensor(self, obj: torch.Tensor, where: str) -> dict[str, Any]:
+        if type(obj) not in (torch.Tensor, torch.nn.Parameter):
+            raise CheckpointEncodeError(f"checkpoint payload{where}: tensor subclass {type(obj).__qualname__} cannot be stored")
+        if obj.layout != torch.strided or obj.is_quantized or obj.is_meta:
+            raise CheckpointEncodeError(f"checkpoint payload{where}: only dense tensors can be stored (got layout {obj.layout})")
+        key = self._ids.get(id(obj))
+        if key is None:  # the same tensor object twice: stored once, one object again on load
+            key = f"t{len(self.tensors)}"
+            self._ids[id(obj)] = key
+            self._keep.append(obj)
+            # own contiguous storage per tensor: safetensors refuses tensors that share memory
+            self.tensors[key] = obj.detach().resolve_conj().resolve_neg().to("cpu").clone(memory_format=torch.contiguous_format)
+        out: dict[str, Any] = {_TAG: "tensor", "k": key}
+        if obj.requires_grad:
+            out["grad"] = True
+        if type(obj) is torch.nn.Parameter:
+            out["param"] = True
+        return out
+
+
+class _Decoder:
+    def __init__(self, tensors: dict[str, torch.Tensor], path: Path):
+        self.tensors = tensors
+        self.path = path
+        self.used: set[str] = set()
+        self._made: dict[tuple[str, bool, bool], torch.Tensor] = {}
+
+    def fail(self, what: str) -> TrainingError:
+        return TrainingError(f"corrupt checkpoint {self.path}: {what}")
+
+    def decode(self, obj: Any) -> Any:
+        if obj is None or isinstance(obj, bool | str | int | float):
+            return obj
+        if isinstance(obj, list):
+            return [self.decode(v) for v in obj]
+        if not isinstance(obj, dict):
+            raise self.fail(f"unexpected JSON value {type(obj).__name__}")
+        tag = obj.get(_TAG)
+        if tag is None:
+            return {k: self.decode(v) for k, v in obj.items()}
+        try:
+            return self._tagged(tag, obj)
+        except TrainingError:
+            raise
+        except (KeyError, TypeError, ValueError, OverflowError) as err:
+            raise self.fail(f"malformed {tag!r} entry ({type(err).__name__}: {err})") from None
+
+    def _pairs(self, obj: dict[str, Any]) -> list[tuple[Any, Any]]:
+        pairs = []
+        for item in obj["v"]:
+            if not isinstance(item, list) or len(item) != 2:
+                raise self.fail("malformed dict entry")
+            key = self.decode(item[0])
+            try:
+                hash(key)
+            except TypeError:
+                raise self.fail(f"unhashable dict key of type {type(key).__name__}") from None
+            pairs.append((key, self.decode(item[1])))
+        return pairs
+
+    def _tagged(self, tag: Any, obj: dict[str, Any]) -> Any:
+        if tag == "float":
+            value = float(obj["v"])
+            if math.isfinite(value):
+                raise self.fail("a tagged float that is finite")
+            return value
+        if tag == "tuple":
+            return tuple(self.decode(v) for v in obj["v"])
+        if tag == "size":
+            return torch.Size(int(v) for v in obj["v"])
+        if tag == "dict":
+            return dict(self._pairs(obj))
+        if tag == "odict":
+            out = OrderedDict(self._pairs(obj))
+            if "meta" in obj:
+                out._metadata = self.decode(obj["meta"])  # type: ignore[attr-defined]
+            return out
+        if tag in ("bytes", "bytearray"):
+            raw = base64.b64decode(obj["v"], validate=True)
+            return raw if tag == "bytes" else bytearray(raw)
+        if tag in ("ndarray", "npscalar"):
+            dtype = np.dtype(str(obj["dtype"]))
+            if dtype.hasobject or dtype.fields is not None:
+                raise self.fail(f"numpy dtype {dtype} is not allowed")
+            raw = base64.b64decode(obj["v"], validate=True)
+            if tag == "npscalar":
+                if len(raw) != dtype.itemsize:
+                    raise self.fail("numpy scalar of the wrong size")
+                return np.frombuffer(raw, dtype=dtype)[0].copy()
+            shape = tuple(int(s) for s in obj["shape"])
+            if any(s < 0 for s in shape) or math.prod(shape) * dtype.itemsize != len(raw):
+                raise self.fail(f"numpy array of shape {shape} and dtype {dtype} does not match its {len(raw)} bytes")
+            return np.frombuffer(raw, dtype=dtype).reshape(shape).copy()
+        if tag == "tensor":
+            key = obj["k"]
+            if not isinstance(key, str) or key not in self.tensors:
+                raise self.fail(f"reference to a missing tensor {key!r}")
+            self.used.add(key)
+            grad, param = bool(obj.get("grad", False)), bool(obj.get("param", False))
+            made = self._made.get((key, grad, param))
+            if made is None:
+                t = self.tensors[key]
+                made = torch.nn.Parameter(t, requires_grad=grad) if param else t.requires_grad_(grad) if grad else t
+                self._made[(key, grad, param)] = made
+            return made
+        raise self.fail(f"unknown entry type {tag!r}")
+
+
+def encode_checkpoint(payload: dict[str, Any]) -> bytes:
+    """The bytes of a format-2 checkpoint of `payload` (see the module docstring)."""
+    from safetensors.torch import save as st_save
+
+    if type(payload) is not dict:
+        raise CheckpointEncodeError(f"a checkpoint payload must be a dict, not {type(payload).__name__}")
+    enc = _Encoder()
+    tree = enc.encode(payload, "")
+    structure = json.dumps(tree, separators=(",", ":"), ensure_ascii=False, allow_nan=False).encode("utf-8")
+    blob = st_save(enc.tensors) if enc.tensors else b""
+    body = struct.pack("<Q", len(structure)) + structure + blob
+    return _MAGIC + str(FORMAT_VERSION).encode() + b"\n" + _HASH_PREFIX + hashlib.sha256(body).hexdigest().encode() + b"\n" + body
+
+
+def _format_error(path: Path, head: bytes) -> TrainingError:
+    if head.startswith(b"PK\x03\x04") or head[:1] == b"\x80":
+        return TrainingError(
+            f"checkpoint {path} is in format 1 (a torch.save pickle written by an earlier version of mate); this version reads "
+            f"format {FORMAT_VERSION} only and never unpickles files, since unpickling can run code. "
+            "Train the run again with this version, or load it with the version that wrote it"
+        )
+    if head.startswith(_MAGIC):
+        version = head[len(_MAGIC) :].split(b"\n", 1)[0][:16].decode("ascii", "replace")
+        return TrainingError(f"checkpoint {path} has format {version!r}; this version of mate reads format {FORMAT_VERSION} only")
+    if not head:
+        return TrainingError(f"corrupt checkpoint {path}: the file is empty")
+    return TrainingError(f"corrupt checkpoint {path}: not a MATE checkpoint file")
+
+
+def decode_checkpoint(data: bytes, path: str | Path = "<bytes>") -> dict[str, Any]:
+    """The payload of format-2 checkpoint bytes; the hash is checked before anything is parsed."""
+    from safetensors import SafetensorsError
+    from safetensors.torch import load as st_load
+
+    path = Path(path)
+    header = _MAGIC + str(FORMAT_VERSION).encode() + b"\n"
+    if not data.startswith(header):
+        raise _format_error(path, data[:64])
+    rest = data[len(header) :]
+    if not rest.startswith(_HASH_PREFIX) or len(rest) < len(_HASH_PREFIX) + 65 or rest[len(_HASH_PREFIX) + 64 : len(_HASH_PREFIX) + 65] != b"\n":
+        raise TrainingError(f"corrupt checkpoint {path}: its hash line is damaged")
+    expected = rest[len(_HASH_PREFIX) : len(_HASH_PREFIX) + 64]
+    body = rest[len(_HASH_PREFIX) + 65 :]
+    if hashlib.sha256(body).hexdigest().encode() != expected:
+        raise TrainingError(
+            f"corrupt checkpoint {path}: its content does not match its SHA-256 (the file was damaged or edited); "
+            "restore it from a backup or start the run again"
+        )
+    if len(body) < 8:
+        raise TrainingError(f"corrupt checkpoint {path}: truncated")
+    (n,) = struct.unpack("<Q", body[:8])
+    if n > min(len(body) - 8, _MAX_JSON):
+        raise TrainingError(f"corrupt checkpoint {path}: its structure length {n} exceeds the file")
+    try:
+        tree = json.loads(body[8 : 8 + n].decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
+        raise TrainingError(f"corrupt checkpoint {path}: its structure is not valid JSON ({err})") from None
+    blob = body[8 + n :]
+    try:
+        tensors = st_load(bytes(blob)) if blob else {}
+    except (SafetensorsError, ValueError, RuntimeError) as err:
+        raise TrainingError(f"corrupt checkpoint {path}: its tensors cannot be read ({err})") from None
+    dec = _Decoder(tensors, path)
+    try:
+        payload = dec.decode(tree)
+    except RecursionError:
+        raise TrainingError(f"corrupt checkpoint {path}: its structure is nested too deeply") from None
+    if set(tensors) - dec.used:
+        raise TrainingError(f"corrupt checkpoint {path}: it holds tensors its structure does not use")
+    if not isinstance(payload, dict):
+        raise TrainingError(f"corrupt checkpoint {path}: its payload is not a dict")
+    return payload
+
+
+# ---------------------------------------------------------------------------------------------
+# files
 
 
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> None:
-    """Write `payload` to `path` atomically (write to a temp file, fsync, rename)."""
+    """Write `payload` to `path` atomically (temp file in the same folder, fsync, rename).
+
+    Raises `CheckpointEncodeError` (a `TrainingError`) for a value that a checkpoint cannot hold,
+    `MateIOError` when the file cannot be written (the old checkpoint is then untouched).
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    data = encode_checkpoint(payload)
     try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise MateIOError(f"cannot create the folder of checkpoint {path}: {err.strerror or err}") from None
+    atomic_write_bytes(path, data)
 
 
 def resolve_checkpoint(path: str | Path) -> Path:
@@ -52,18 +358,59 @@ def resolve_checkpoint(path: str | Path) -> Path:
         path = path / CHECKPOINT_NAME
     if not path.exists():
         raise TrainingError(f"checkpoint not found: {path}")
+    if not path.is_file():
+        raise TrainingError(f"checkpoint {path} is not a regular file")
     return path
 
 
+def _unknown_keys(cls: type, data: dict[str, Any], prefix: str = "") -> list[str]:
+    """Keys of `data` that no field of the dataclass `cls` (recursively) has."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    out = []
+    for key, value in data.items():
+        field = fields.get(key)
+        if field is None:
+            out.append(prefix + str(key))
+            continue
+        if isinstance(value, dict) and field.default_factory is not dataclasses.MISSING:
+            default = field.default_factory()
+            if dataclasses.is_dataclass(default):
+                out += _unknown_keys(type(default), value, f"{prefix}{key}.")
+    return out
+
+
+def check_config(config: Any, path: str | Path) -> TrainConfig:
+    """The checkpoint's config as a `TrainConfig`; unknown or malformed settings: a clear error."""
+    if not isinstance(config, dict):
+        raise TrainingError(f"checkpoint {path} holds no valid config (a {type(config).__name__})")
+    unknown = _unknown_keys(TrainConfig, config)
+    if unknown:
+        raise TrainingError(
+            f"checkpoint {path} holds settings this version of mate does not know: {', '.join(unknown)}; "
+            "it was written by another version (or edited)"
+        )
+    try:
+        return TrainConfig.from_dict(config)
+    except TrainingError as err:
+        raise TrainingError(f"checkpoint {path} holds an invalid config: {err}") from None
+    except (TypeError, ValueError, KeyError) as err:
+        raise TrainingError(f"checkpoint {path} holds a config this version of mate cannot read ({err})") from None
+
+
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Read and validate a checkpoint; a missing or corrupt file raises `TrainingError`."""
+    """Read and validate a checkpoint; a missing, damaged, old-format or foreign file raises
+    `TrainingError` naming it. Never unpickles: loading cannot run code."""
     path = resolve_checkpoint(path)
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:
-        raise TrainingError(f"corrupt checkpoint {path}: {type(err).__name__}: {err}") from err
-    if not isinstance(payload, dict) or any(k not in payload for k in REQUIRED_KEYS):
-        raise TrainingError(f"corrupt checkpoint {path}: not a MATE training checkpoint")
-    if payload["format"] != 1:
-        raise TrainingError(f"checkpoint {path} has unsupported format {payload['format']!r}")
+        with open(path, "rb") as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                raise TrainingError(f"checkpoint {path} is not a regular file")
+            data = f.read()
+    except OSError as err:
+        raise TrainingError(f"cannot read checkpoint {path}: {err.strerror or err}") from None
+    payload = decode_checkpoint(data, path)
+    missing = [k for k in REQUIRED_KEYS if k not in payload]
+    if missing:
+        raise TrainingError(f"checkpoint {path} is not a MATE training checkpoint (it lacks {', '.join(missing)})")
+    check_config(payload["config"], path)
     return payload
