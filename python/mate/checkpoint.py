@@ -5,9 +5,9 @@ bit-exactly: networks, target critics, both optimisers, torch/numpy/Python RNG s
 training envs' full state, the rollout state carried between updates, counters, and the record of
 the run's log files at that moment.
 
-Format 2 (this version) never unpickles anything, so loading a file cannot run code:
+Format 3 (this version) never unpickles anything, so loading a file cannot run code:
 
-    b"MATE-CHECKPOINT 2\\n"
+    b"MATE-CHECKPOINT 3\\n"
     b"sha256:<64 hex digits>\\n"      SHA-256 of every byte after this line
     <8-byte little-endian length n> <n bytes of UTF-8 JSON: the payload's structure>
     <a safetensors blob: the payload's tensors>
@@ -19,8 +19,8 @@ and references to the tensors, which are stored by `safetensors` (raw bytes, so 
 other type is refused at save time, with the path of the offending value in the payload.
 
 The hash is checked before anything is parsed: a flipped bit anywhere in the file is a
-`TrainingError` naming it. Format-1 files (`torch.save` pickles of earlier versions) are refused
-with a clear message rather than unpickled.
+`TrainingError` naming it. Files of formats 1 and 2 (`torch.save` pickles of earlier versions) are
+refused with a clear message rather than unpickled.
 
 Writes go through :func:`mate.rundir.atomic_write_bytes` (temp file in the same folder, fsync,
 rename), so an interruption leaves the old or the new checkpoint, never a partial one; a killed
@@ -79,7 +79,7 @@ __all__ = [
 ]
 
 CHECKPOINT_NAME = "checkpoint.pt"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 REQUIRED_KEYS = ("config", "env_spec", "agent", "optimiser", "counters")
 """Keys every training checkpoint's payload has (checked by :func:`load_checkpoint`)."""
 
@@ -138,7 +138,7 @@ class _Encoder:
         if t is np.ndarray:
             if obj.dtype.hasobject or obj.dtype.fields is not None:
                 raise CheckpointEncodeError(f"checkpoint payload{where}: numpy arrays of dtype {obj.dtype} cannot be stored")
-            arr = np.ascontiguousarray(obj)
+            arr = obj if obj.flags.c_contiguous else obj.copy(order="C")  # (ascontiguousarray makes 0-d arrays 1-d)
             return {_TAG: "ndarray", "dtype": arr.dtype.str, "shape": list(arr.shape), "v": base64.b64encode(arr.tobytes()).decode("ascii")}
         if isinstance(obj, np.generic) and type(obj).__module__ == "numpy" and not obj.dtype.hasobject:
             return {_TAG: "npscalar", "dtype": obj.dtype.str, "v": base64.b64encode(obj.tobytes()).decode("ascii")}
@@ -259,7 +259,7 @@ class _Decoder:
 
 
 def encode_checkpoint(payload: dict[str, Any]) -> bytes:
-    """The bytes of a format-2 checkpoint of `payload` (see the module docstring)."""
+    """The bytes of a format-3 checkpoint of `payload` (see the module docstring)."""
     from safetensors.torch import save as st_save
 
     if type(payload) is not dict:
@@ -275,7 +275,7 @@ def encode_checkpoint(payload: dict[str, Any]) -> bytes:
 def _format_error(path: Path, head: bytes) -> TrainingError:
     if head.startswith(b"PK\x03\x04") or head[:1] == b"\x80":
         return TrainingError(
-            f"checkpoint {path} is in format 1 (a torch.save pickle written by an earlier version of mate); this version reads "
+            f"checkpoint {path} is a torch.save pickle (format 1 or 2, written by an earlier version of mate); this version reads "
             f"format {FORMAT_VERSION} only and never unpickles files, since unpickling can run code. "
             "Train the run again with this version, or load it with the version that wrote it"
         )
@@ -288,8 +288,8 @@ def _format_error(path: Path, head: bytes) -> TrainingError:
 
 
 def decode_checkpoint(data: bytes, path: str | Path = "<bytes>") -> dict[str, Any]:
-    """The payload of format-2 checkpoint bytes; the hash is checked before anything is parsed."""
-    from safetensors import SafetensorsError
+    """The payload of format-3 checkpoint bytes; the hash is checked before anything is parsed."""
+    from safetensors import SafetensorError
     from safetensors.torch import load as st_load
 
     path = Path(path)
@@ -297,7 +297,11 @@ def decode_checkpoint(data: bytes, path: str | Path = "<bytes>") -> dict[str, An
     if not data.startswith(header):
         raise _format_error(path, data[:64])
     rest = data[len(header) :]
-    if not rest.startswith(_HASH_PREFIX) or len(rest) < len(_HASH_PREFIX) + 65 or rest[len(_HASH_PREFIX) + 64 : len(_HASH_PREFIX) + 65] != b"\n":
+    if (
+        not rest.startswith(_HASH_PREFIX)
+        or len(rest) < len(_HASH_PREFIX) + 65
+        or rest[len(_HASH_PREFIX) + 64 : len(_HASH_PREFIX) + 65] != b"\n"
+    ):
         raise TrainingError(f"corrupt checkpoint {path}: its hash line is damaged")
     expected = rest[len(_HASH_PREFIX) : len(_HASH_PREFIX) + 64]
     body = rest[len(_HASH_PREFIX) + 65 :]
@@ -318,7 +322,7 @@ def decode_checkpoint(data: bytes, path: str | Path = "<bytes>") -> dict[str, An
     blob = body[8 + n :]
     try:
         tensors = st_load(bytes(blob)) if blob else {}
-    except (SafetensorsError, ValueError, RuntimeError) as err:
+    except (SafetensorError, ValueError, RuntimeError, TypeError, OverflowError) as err:
         raise TrainingError(f"corrupt checkpoint {path}: its tensors cannot be read ({err})") from None
     dec = _Decoder(tensors, path)
     try:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import io
 import math
+import os
 import pickle
 import random
 import struct
@@ -33,15 +34,20 @@ from mate.config import TrainConfig, TrainingError  # noqa: E402
 from mate.errors import MateIOError  # noqa: E402
 
 
+def _raw(t: Any) -> bytes:
+    t = t.detach().contiguous()
+    if t.dtype == torch.bfloat16:  # numpy has no bfloat16: compare its bits
+        t = t.view(torch.int16)
+    return t.numpy().tobytes()
+
+
 def _same(a: Any, b: Any, where: str = "") -> None:
     """Deep equality that is bitwise for tensors and arrays and strict about types."""
     assert type(a) is type(b), f"{where}: {type(a)} != {type(b)}"
     if isinstance(a, torch.Tensor):
         assert a.dtype == b.dtype and a.shape == b.shape and a.requires_grad == b.requires_grad, where
         assert a.device == b.device, where
-        ab = a.detach().contiguous().view(torch.uint8) if a.numel() and a.dtype != torch.bool else a.detach()
-        bb = b.detach().contiguous().view(torch.uint8) if b.numel() and b.dtype != torch.bool else b.detach()
-        assert torch.equal(ab, bb), where
+        assert _raw(a) == _raw(b), where
     elif isinstance(a, np.ndarray):
         assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), where
     elif isinstance(a, np.generic):
@@ -301,7 +307,7 @@ def test_a_malicious_pickle_never_runs_its_payload(tmp_path: Path, how: str) -> 
     with pytest.raises(TrainingError, match=str(path)) as info:
         load_checkpoint(path)
     if how != "pickle-after-magic":
-        assert "format 1" in str(info.value) and "never unpickles" in str(info.value)
+        assert "torch.save pickle" in str(info.value) and "never unpickles" in str(info.value)
     assert not marker.exists()
     with pytest.raises(TrainingError):
         load_checkpoint(tmp_path)  # via the run folder
@@ -325,8 +331,8 @@ def test_format_version_is_checked(tmp_path: Path) -> None:
     data = encode_checkpoint(_payload())
     path = tmp_path / CHECKPOINT_NAME
     header = f"MATE-CHECKPOINT {FORMAT_VERSION}\n".encode()
-    path.write_bytes(b"MATE-CHECKPOINT 3\n" + data[len(header) :])
-    with pytest.raises(TrainingError, match=f"format '3'.*reads format {FORMAT_VERSION} only"):
+    path.write_bytes(b"MATE-CHECKPOINT 4\n" + data[len(header) :])
+    with pytest.raises(TrainingError, match=f"format .4.*reads format {FORMAT_VERSION} only"):
         load_checkpoint(path)
     path.write_bytes(b"something else entirely")
     with pytest.raises(TrainingError, match="not a MATE checkpoint"):
@@ -338,7 +344,7 @@ def test_unknown_config_keys_are_a_clear_error(tmp_path: Path) -> None:
     payload["config"]["warp_drive"] = True
     payload["config"]["maa2c"]["flux"] = 1
     save_checkpoint(tmp_path / CHECKPOINT_NAME, payload)
-    with pytest.raises(TrainingError, match=r"does not know: warp_drive, maa2c\.flux"):
+    with pytest.raises(TrainingError, match=r"does not know: maa2c\.flux, warp_drive"):
         load_checkpoint(tmp_path)
     payload = _payload()
     payload["config"] = "not a dict"
@@ -356,10 +362,12 @@ def test_missing_required_keys_are_an_error(tmp_path: Path) -> None:
 def test_resolve_checkpoint(tmp_path: Path) -> None:
     with pytest.raises(TrainingError, match="not found"):
         resolve_checkpoint(tmp_path)
-    (tmp_path / CHECKPOINT_NAME).mkdir()
+    os.mkfifo(tmp_path / CHECKPOINT_NAME)  # would hang a reader
     with pytest.raises(TrainingError, match="not a regular file"):
-        resolve_checkpoint(tmp_path / CHECKPOINT_NAME)
-    (tmp_path / CHECKPOINT_NAME).rmdir()
+        resolve_checkpoint(tmp_path)
+    with pytest.raises(TrainingError, match="not a regular file"):
+        load_checkpoint(tmp_path / CHECKPOINT_NAME)
+    (tmp_path / CHECKPOINT_NAME).unlink()
     save_checkpoint(tmp_path / CHECKPOINT_NAME, _payload())
     assert resolve_checkpoint(tmp_path) == tmp_path / CHECKPOINT_NAME
     assert resolve_checkpoint(tmp_path / CHECKPOINT_NAME) == tmp_path / CHECKPOINT_NAME
