@@ -315,11 +315,11 @@ def _log_path(run_dir: Path, name: str) -> Path:
 def log_record(run_dir: str | Path, names: Iterable[str]) -> dict[str, dict[str, Any]]:
     """Sizes and SHA-256 of the run's log files, to store in a checkpoint.
 
-    Returns ``{name: {"size": bytes, "sha256": hex}}`` (plain JSON data). Flush the open log
-    files first. A missing log is a `TrainingError`: the run should have created it.
+    Returns ``{"sizes": {name: bytes}, "sha256": {name: hex}}`` (plain JSON data). Flush the
+    open log files first. A missing log is a `TrainingError`: the run should have created it.
     """
     run_dir = Path(run_dir)
-    out: dict[str, dict[str, Any]] = {}
+    out: dict[str, dict[str, Any]] = {"sizes": {}, "sha256": {}}
     for name in names:
         path = _log_path(run_dir, name)
         try:
@@ -330,17 +330,25 @@ def log_record(run_dir: str | Path, names: Iterable[str]) -> dict[str, dict[str,
             raise TrainingError(f"log {path} is missing; it was deleted while the run was writing it") from None
         except OSError as err:
             raise TrainingError(f"cannot read log {path}: {_reason(err)}") from None
-        out[name] = {"size": size, "sha256": digest}
+        out["sizes"][name], out["sha256"][name] = size, digest
     return out
 
 
+def _names(record: Mapping[str, Any], names: Iterable[str] | None) -> list[str]:
+    if names is not None:
+        return list(names)
+    sizes = record.get("sizes") if isinstance(record, Mapping) else None
+    return list(sizes) if isinstance(sizes, Mapping) else []
+
+
 def _recorded(record: Mapping[str, Any], name: str, where: Path) -> tuple[int, str]:
-    entry = record.get(name) if isinstance(record, Mapping) else None
-    if not isinstance(entry, Mapping):
+    sizes = record.get("sizes") if isinstance(record, Mapping) else None
+    hashes = record.get("sha256") if isinstance(record, Mapping) else None
+    if not isinstance(sizes, Mapping) or not isinstance(hashes, Mapping) or name not in sizes:
         raise TrainingError(f"the checkpoint of {where} records nothing for log {name}; the checkpoint is not from this run layout")
-    size, digest = entry.get("size"), entry.get("sha256")
+    size, digest = sizes.get(name), hashes.get(name)
     if isinstance(size, bool) or not isinstance(size, int) or size < 0 or not isinstance(digest, str) or not _SHA256.fullmatch(digest):
-        raise TrainingError(f"the checkpoint of {where} holds a malformed record for log {name}: {dict(entry)!r}")
+        raise TrainingError(f"the checkpoint of {where} holds a malformed record for log {name}: size {size!r}, sha256 {digest!r}")
     return size, digest
 
 
@@ -354,7 +362,7 @@ def check_logs(run_dir: str | Path, record: Mapping[str, Any], names: Iterable[s
     `names` defaults to every log in the record.
     """
     run_dir = Path(run_dir)
-    names = list(record) if names is None else list(names)
+    names = _names(record, names)
     extra: dict[str, int] = {}
     for name in names:
         size, digest = _recorded(record, name, run_dir)
@@ -379,7 +387,7 @@ def check_logs(run_dir: str | Path, record: Mapping[str, Any], names: Iterable[s
 def truncate_logs(run_dir: str | Path, record: Mapping[str, Any], names: Iterable[str] | None = None) -> None:
     """Cut each log back to its recorded size (after :func:`check_logs` passed) and fsync it."""
     run_dir = Path(run_dir)
-    for name in list(record) if names is None else list(names):
+    for name in _names(record, names):
         size, _ = _recorded(record, name, run_dir)
         path = _log_path(run_dir, name)
         try:

@@ -131,7 +131,7 @@ def _payload() -> dict[str, Any]:
             "size": torch.Size([2, 3]),
         },
         "mate": None,
-        "log_record": {"episodes.csv": {"size": 12, "sha256": "0" * 64}},
+        "logs": {"sizes": {"episodes.csv": 12}, "sha256": {"episodes.csv": "0" * 64}},
     }
 
 

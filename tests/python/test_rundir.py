@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import json
 import os
 import signal
 import subprocess
@@ -201,8 +202,9 @@ def _logs(run: Path) -> list[str]:
 def test_log_record_is_plain_data_and_checks_back(tmp_path: Path) -> None:
     names = _logs(tmp_path)
     record = log_record(tmp_path, names)
-    assert record["episodes.csv"]["size"] == len("step,return\n1,0.5\n")
-    assert all(len(r["sha256"]) == 64 for r in record.values())
+    assert record["sizes"] == {"episodes.csv": len("step,return\n1,0.5\n"), "eval.csv": len("step,greedy\n")}
+    assert all(len(h) == 64 for h in record["sha256"].values())
+    assert json.loads(json.dumps(record)) == record
     assert check_logs(tmp_path, record, names) == {"episodes.csv": 0, "eval.csv": 0}
     assert check_logs(tmp_path, record) == {"episodes.csv": 0, "eval.csv": 0}
 
@@ -248,10 +250,12 @@ def test_malformed_records_and_names_are_errors(tmp_path: Path) -> None:
     record = log_record(tmp_path, names)
     with pytest.raises(TrainingError, match="records nothing"):
         check_logs(tmp_path, {}, names)
-    bad = {"episodes.csv": {"size": -1, "sha256": record["episodes.csv"]["sha256"]}}
+    bad = {"sizes": {"episodes.csv": -1}, "sha256": record["sha256"]}
     with pytest.raises(TrainingError, match="malformed record"):
         check_logs(tmp_path, bad, ["episodes.csv"])
-    bad = {"episodes.csv": {"size": True, "sha256": "x"}}
+    with pytest.raises(TrainingError, match="records nothing"):
+        check_logs(tmp_path, {"sizes": record["sizes"]}, ["episodes.csv"])
+    bad = {"sizes": {"episodes.csv": True}, "sha256": {"episodes.csv": "x"}}
     with pytest.raises(TrainingError, match="malformed record"):
         truncate_logs(tmp_path, bad, ["episodes.csv"])
     for name in ("../x.csv", "", "a/b.csv", ".."):
