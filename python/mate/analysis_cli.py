@@ -11,18 +11,10 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from mate import cli_types as ct
+
 if TYPE_CHECKING:
     from mate.analysis import MixingResult, TsneResult
-
-
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
 
 
 def _print_tsne(res: TsneResult) -> None:
@@ -114,7 +106,9 @@ def _add_tsne_options(p: argparse.ArgumentParser) -> None:
         default="row",
         help="one point per (episode, step, agent) ('row', default) or per (episode, step) with the agents averaged ('step')",
     )
-    p.add_argument("--max-points", type=_positive, default=5000, help="keep at most this many points, a seeded subsample (default 5000)")
+    p.add_argument(
+        "--max-points", type=ct.count(1, 10_000_000), default=5000, help="keep at most this many points, a seeded subsample (default 5000)"
+    )
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -128,8 +122,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--out", type=Path, default=Path("out/analysis"), metavar="DIR", help="folder for NAME.png and NAME.pdf (default out/analysis)"
     )
     _add_tsne_options(t)
-    t.add_argument("--perplexity", type=float, default=30.0, help="t-SNE perplexity, clipped to (points - 1) / 3 (default 30)")
-    t.add_argument("--seed", type=int, default=0, help="t-SNE random_state and subsampling seed (default 0)")
+    t.add_argument(
+        "--perplexity",
+        type=ct.float_range(0.0, 1e5, low_open=True),
+        default=30.0,
+        help="t-SNE perplexity, clipped to (points - 1) / 3 (default 30)",
+    )
+    t.add_argument("--seed", type=ct.seed, default=0, help="t-SNE random_state and subsampling seed (default 0)")
     t.add_argument("--name", default="tsne", help="figure file name without extension (default tsne)")
     t.set_defaults(func=cmd_tsne)
 
@@ -144,9 +143,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="GIF of that episode (`mate-rt render --bundle B --greedy --seed X`, X as printed by a mismatch); "
         "checked against a Python replay. Default: replay the recorded actions in Python",
     )
-    m.add_argument("--episode", type=int, default=0, help="episode (env index of `mate-rt embed`) to plot (default 0)")
-    m.add_argument("--seed", type=int, default=0, help="the --seed given to `mate-rt embed` (for the replay; default 0)")
-    m.add_argument("--n-frames", type=_positive, default=5, help="frames in the strip, at evenly spaced steps (default 5)")
+    m.add_argument("--episode", type=ct.count(0, ct.MAX_ENVS), default=0, help="episode (env index of `mate-rt embed`) to plot (default 0)")
+    m.add_argument("--seed", type=ct.seed, default=0, help="the --seed given to `mate-rt embed` (for the replay; default 0)")
+    m.add_argument("--n-frames", type=ct.count(1, 1000), default=5, help="frames in the strip, at evenly spaced steps (default 5)")
     m.add_argument("--no-verify", action="store_true", help="check a --frames GIF by its frame count only, not against the replay")
     m.add_argument(
         "--out", type=Path, default=Path("out/analysis"), metavar="DIR", help="folder for NAME.png and NAME.pdf (default out/analysis)"
@@ -158,13 +157,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     a.add_argument("bundle", type=Path, metavar="BUNDLE", help="team bundle folder (`mate export`)")
     a.add_argument("--task", default=None, help="task id (default: the bundle's task)")
     a.add_argument("--out", type=Path, default=Path("out/analysis"), metavar="DIR", help="output folder (default out/analysis)")
-    a.add_argument("--episodes", type=_positive, default=16, help="episodes to embed, one env each (default 16)")
-    a.add_argument("--seed", type=int, default=0, help="seed of `mate-rt embed` and of the t-SNE (default 0)")
+    a.add_argument("--episodes", type=ct.count(1, ct.MAX_ENVS), default=16, help="episodes to embed, one env each (default 16)")
+    a.add_argument("--seed", type=ct.seed, default=0, help="seed of `mate-rt embed` and of the t-SNE (default 0)")
     a.add_argument(
         "--sampled", action="store_true", help="sample actions instead of greedy (the GIF then cannot match; frames are replayed)"
     )
-    a.add_argument("--episode", type=int, default=0, help="episode shown in the mixing figure (default 0)")
-    a.add_argument("--n-frames", type=_positive, default=5, help="frames in the mixing figure's strip (default 5)")
+    a.add_argument("--episode", type=ct.count(0, ct.MAX_ENVS), default=0, help="episode shown in the mixing figure (default 0)")
+    a.add_argument("--n-frames", type=ct.count(1, 1000), default=5, help="frames in the mixing figure's strip (default 5)")
     _add_tsne_options(a)
     a.add_argument(
         "--mate-rt", type=Path, default=None, metavar="PATH", help="mate-rt binary (default: $MATE_RT, target/release, target/debug)"

@@ -1,28 +1,44 @@
 """The ``mate`` command.
 
 Subcommands: ``demo`` (the built-in default job: random play on a default task, returns, steps/s
-and a GIF), ``tasks`` (the task registry), ``render`` (a GIF of random play for any task). When
-the training extras are installed, the training commands are added too.
+and a GIF), ``tasks`` (the task registry), ``render`` (a GIF of random play for any task), and the
+training, export, report and analysis commands of the `*_cli` modules.
+
+The parser is built from the `*_cli` modules only, which import neither torch nor scipy (nor the
+modules that do): `mate --help`, `mate <command> --help` and `mate tasks` answer in a fraction of
+a second with only the base install. A command's implementation is imported when it runs; a
+command whose optional dependencies are missing says which extra to install
+(`pip install 'mate-rl[analysis]'`), before anything starts.
+
+Errors: every expected failure (a bad option, a bad file, an I/O error, a full disk) is one
+``mate: error: ...`` line on stderr and exit code 2; an interrupt is ``mate: interrupted`` and exit
+code 130; a closed stdout (``mate tasks | head -1``) ends quietly with exit code 141, as a
+SIGPIPE would. ``mate --debug ...`` shows the Python traceback instead.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
+import os
 import sys
 import time
 from pathlib import Path
+from typing import NoReturn
 
-import numpy as np
-
-from mate import envs
-from mate.errors import MateError
+from mate import cli_types as ct
+from mate.errors import MateError, MissingExtraError
 
 DEFAULT_TASK = "rware-tiny-2ag"
 
 
 def _random_gif(task: str, seed: int, steps: int, out: Path, variant: int | None = None) -> tuple[int, list[float]]:
     """Play uniformly random actions for up to ``steps`` steps (one episode) and write a GIF."""
+    import numpy as np
+
+    from mate import envs
+
     env = envs.make(task, seed=seed, render_mode="rgb_array", variant=variant)
     rng = np.random.default_rng(seed)
     env.reset()
@@ -41,6 +57,10 @@ def _random_gif(task: str, seed: int, steps: int, out: Path, variant: int | None
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from mate import envs
+
     info = envs.task_info(args.task)
     print(f"task {info.id}: {info.description}")
     print(
@@ -78,21 +98,21 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_tasks(args: argparse.Namespace) -> int:
-    tasks = envs.list_tasks()
+    # straight from the compiled registry (the source of `mate.envs.list_tasks`): a listing must
+    # not wait for numpy, gymnasium and pettingzoo to import
+    from mate import _core
+
+    tasks = sorted(_core.list_tasks(), key=lambda t: t["id"])
     if args.json:
-        print(
-            json.dumps(
-                [
-                    {k: getattr(t, k) for k in ("id", "family", "n_agents", "obs_dim", "n_actions", "episode_limit", "variants")}
-                    for t in tasks
-                ],
-                indent=1,
-            )
-        )
+        keys = ("id", "family", "n_agents", "obs_dim", "n_actions", "episode_limit", "variants")
+        print(json.dumps([{k: t[k] for k in keys} for t in tasks], indent=1))
         return 0
-    print(f"{'id':28} {'agents':>6} {'obs':>5} {'acts':>4} {'limit':>5} {'variants':>8}  description")
+    lines = [f"{'id':28} {'agents':>6} {'obs':>5} {'acts':>4} {'limit':>5} {'variants':>8}  description"]
     for t in tasks:
-        print(f"{t.id:28} {t.n_agents:6} {t.obs_dim:5} {t.n_actions:4} {t.episode_limit:5} {t.n_variants:8}  {t.description}")
+        lines.append(
+            f"{t['id']:28} {t['n_agents']:6} {t['obs_dim']:5} {t['n_actions']:4} {t['episode_limit']:5} {len(t['variants']):8}  {t['description']}"
+        )
+    print("\n".join(lines))
     return 0
 
 
@@ -102,21 +122,101 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------------------
+# optional dependencies
+
+EXTRA_MODULES: dict[str, tuple[str, ...]] = {
+    "train": ("torch", "safetensors", "tensorboard", "tqdm"),
+    "export": ("torch", "safetensors", "onnx", "onnxruntime"),
+    "analysis": ("scipy", "matplotlib", "sklearn", "PIL", "ray"),
+}
+"""The import names behind each extra of pyproject.toml (tests/python/test_packaging.py checks
+that the two agree)."""
+
+COMMAND_NEEDS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "train": ("train", ("torch", "safetensors")),
+    "fine-tune": ("train", ("torch", "safetensors")),
+    "table1-row": ("train", ("torch", "safetensors")),
+    "grid": ("train", ("torch", "safetensors")),
+    "train-bench": ("train", ("torch", "safetensors")),
+    "export": ("export", ("torch", "safetensors", "onnx", "onnxruntime")),
+    "report": ("analysis", ("scipy", "matplotlib")),
+    "tsne": ("analysis", ("sklearn", "matplotlib")),
+    "mixing": ("analysis", ("matplotlib", "PIL")),
+    "analyse": ("analysis", ("sklearn", "matplotlib", "PIL")),
+}
+"""Command -> (the extra it needs, the modules checked before it starts). The other commands run
+with the base install."""
+
+
+def missing_extra(module: str, extra: str, command: str | None = None) -> MissingExtraError:
+    """The error for a missing optional dependency: names the extra to install."""
+    who = f"`mate {command}` needs" if command else "this needs"
+    return MissingExtraError(
+        f"{who} the '{extra}' extra ({module} is not installed): pip install 'mate-rl[{extra}]' "
+        f"(in a source checkout: pip install -r requirements/{extra}.txt)",
+        extra=extra,
+        module=module,
+    )
+
+
+def check_extra(command: str) -> None:
+    """Raise `MissingExtraError` when a module that `command` needs is not installed (found
+    without importing it)."""
+    need = COMMAND_NEEDS.get(command)
+    if need is None:
+        return
+    extra, modules = need
+    for module in modules:
+        if not _installed(module):
+            raise missing_extra(module, extra, command)
+
+
+def _installed(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ValueError, ImportError):  # sys.modules[module] is None: blocked on purpose
+        return False
+
+
+def _extra_of(module: str | None) -> str | None:
+    top = (module or "").split(".", 1)[0]
+    for extra, modules in EXTRA_MODULES.items():
+        if top in modules:
+            return extra
+    return None
+
+
+# ---------------------------------------------------------------------------------------------
+# the parser
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``mate: error: <what> (see `mate <command> --help`)``."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"mate: error: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mate", description="MATE-RL: multi-agent task embeddings for teamwork adaptation.")
+    """The `mate` parser; imports only the `*_cli` modules (no torch, no scipy)."""
+    from mate import analysis_cli, export_cli, report_cli, train_cli
+
+    p = _Parser(prog="mate", description="MATE-RL: multi-agent task embeddings for teamwork adaptation.")
     p.add_argument(
         "--tasks-file", action="append", default=[], metavar="PATH", help="register the tasks of a .toml/.json task file first (repeatable)"
     )
-    sub = p.add_subparsers(dest="command", required=True)
+    p.add_argument("--debug", action="store_true", help="show Python tracebacks instead of one-line error messages")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     d = sub.add_parser("demo", help="random play on a task: returns, steps/s and a GIF (the default job)")
     d.add_argument("--task", default=DEFAULT_TASK, help=f"task id (default {DEFAULT_TASK}; see `mate tasks`)")
-    d.add_argument("--num-envs", type=int, default=64, help="parallel envs for the throughput run (default 64)")
-    d.add_argument("--steps", type=int, default=200_000, help="total env steps of random play (default 200000)")
-    d.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    d.add_argument("--num-envs", type=ct.count(1, ct.MAX_ENVS), default=64, help="parallel envs for the throughput run (default 64)")
+    d.add_argument("--steps", type=ct.steps(1, 10**10), default=200_000, help="total env steps of random play (default 200000)")
+    d.add_argument("--seed", type=ct.seed, default=0, help="seed (default 0)")
     d.add_argument("--gif", default="out/demo.gif", help="GIF path (default out/demo.gif)")
-    d.add_argument("--gif-steps", type=int, default=0, help="steps in the GIF (default: one full episode)")
-    d.add_argument("--show", type=int, default=5, help="episodes to list (default 5)")
+    d.add_argument("--gif-steps", type=ct.count(0, 100_000), default=0, help="steps in the GIF (default: one full episode)")
+    d.add_argument("--show", type=ct.count(0, 1_000_000), default=5, help="episodes to list (default 5)")
     d.set_defaults(func=cmd_demo)
 
     t = sub.add_parser("tasks", help="list the registered tasks")
@@ -125,37 +225,102 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("render", help="write a GIF of random play for any task")
     r.add_argument("--task", default=DEFAULT_TASK, help=f"task id (default {DEFAULT_TASK})")
-    r.add_argument("--steps", type=int, default=100, help="max steps (default 100; stops at episode end)")
-    r.add_argument("--seed", type=int, default=0, help="seed (default 0)")
-    r.add_argument("--variant", type=int, default=None, help="pin one variant (default: drawn)")
+    r.add_argument("--steps", type=ct.count(1, 100_000), default=100, help="max steps (default 100; stops at episode end)")
+    r.add_argument("--seed", type=ct.seed, default=0, help="seed (default 0)")
+    r.add_argument("--variant", type=ct.count(0, 1_000_000), default=None, help="pin one variant (default: drawn)")
     r.add_argument("--out", default="out/random.gif", help="GIF path (default out/random.gif)")
     r.set_defaults(func=cmd_render)
 
-    try:  # training commands need the `train` extras (torch)
-        from mate import train_cli
-    except ImportError:
-        pass
-    else:
-        train_cli.register(sub)
-        from mate import export_cli
-
-        export_cli.register(sub)
-        # reports and embedding analysis (scipy, matplotlib and scikit-learn are imported when used)
-        from mate import analysis_cli, report_cli
-
-        report_cli.register(sub)
-        analysis_cli.register(sub)
+    train_cli.register(sub)
+    export_cli.register(sub)
+    report_cli.register(sub)
+    analysis_cli.register(sub)
+    for name, sp in sub.choices.items():
+        # `mate train --debug ...` works too; SUPPRESS keeps a flag given before the command
+        sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+        need = COMMAND_NEEDS.get(name)
+        if need is not None and sp.epilog is None:
+            sp.epilog = f"needs the '{need[0]}' extra: pip install 'mate-rl[{need[0]}]'"
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+# ---------------------------------------------------------------------------------------------
+# running a command
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(line.strip() for line in str(err).splitlines() if line.strip())
+    return text or type(err).__name__
+
+
+def _io_message(err: OSError) -> str:
+    what = err.strerror or str(err)
+    where = f"{err.filename}: " if err.filename else ""
+    if isinstance(err, MateError):
+        return _one_line(err)
+    return f"{where}{what}"
+
+
+def _drop_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's final flush cannot fail again."""
     try:
-        for path in args.tasks_file:
-            envs.register_task_file(path)
-        return int(args.func(args) or 0)
-    except MateError as e:
-        print(f"mate: error: {e}", file=sys.stderr)
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+        os.close(fd)
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
+def _flush_stdout() -> None:
+    if sys.stdout is not None:
+        sys.stdout.flush()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run `mate` with `argv` (default: the process's arguments); returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    debug = bool(getattr(args, "debug", False))
+    try:
+        check_extra(args.command)
+        if args.tasks_file:
+            from mate import _core
+
+            for path in args.tasks_file:
+                _core.register_task_file(str(path))
+        code = int(args.func(args) or 0)
+        _flush_stdout()
+        return code
+    except BrokenPipeError:
+        # the reader went away (`mate tasks | head -1`): stop quietly, as a SIGPIPE would
+        _drop_stdout()
+        if debug:
+            raise
+        return 141
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print("mate: interrupted", file=sys.stderr)
+        return 130
+    except ModuleNotFoundError as err:
+        extra = _extra_of(err.name)
+        if debug or extra is None:
+            raise
+        print(f"mate: error: {missing_extra(str(err.name), extra, args.command)}", file=sys.stderr)
+        return 2
+    except MateError as err:
+        if debug:
+            raise
+        print(f"mate: error: {_one_line(err)}", file=sys.stderr)
+        return 2
+    except OSError as err:  # I/O: a full disk, a read-only folder, a path that is a file...
+        if debug:
+            raise
+        try:
+            _flush_stdout()
+        except OSError:
+            _drop_stdout()
+        print(f"mate: error: {_io_message(err)}", file=sys.stderr)
         return 2
 
 

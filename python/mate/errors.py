@@ -71,3 +71,21 @@ class MateIOError(MateError, OSError):
 class AnalysisError(MateError, ValueError):
     """Embedding analysis input that cannot be used: a missing, empty or malformed embedding file,
     frames of a different episode, or a missing ``mate-rt`` binary."""
+
+
+class UsageError(MateError, ValueError):
+    """Command-line options that are invalid together (the `mate` command prints them as
+    ``mate: error: ...`` with exit code 2, like argparse's own errors)."""
+
+
+class MissingExtraError(MateError, ImportError):
+    """A command needs an optional dependency group (``pip install 'mate-rl[EXTRA]'``) that is
+    not installed; ``extra`` names the group, ``module`` the missing module."""
+
+    def __init__(self, message: str, *, extra: str, module: str):
+        super().__init__(message)
+        self.extra = extra
+        self.module = module
+
+
+__all__ += ["UsageError", "MissingExtraError"]

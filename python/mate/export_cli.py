@@ -9,6 +9,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from mate import cli_types as ct
+
+DEFAULT_OPSET = 17
+"""`mate.export.DEFAULT_OPSET`, repeated here so that building the parser does not import torch
+(tests/python/test_cli.py checks that the two agree)."""
+MIN_OPSET, MAX_OPSET = 13, 20
+"""Opsets `mate export` accepts: from 13, the oldest whose Softmax and Reduce semantics the native
+backend of `mate-rt` implements (rust/mate-runtime/src/native/plan.rs), to 20, the newest that
+torch's TorchScript exporter writes (tests/python/test_cli.py checks it against torch)."""
+
 
 def cmd_export(args: argparse.Namespace) -> int:
     from mate.export import export_run
@@ -27,11 +37,14 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add `export` to the `mate` command's subparsers."""
-    from mate.export import DEFAULT_OPSET
-
     p = subparsers.add_parser("export", help="export a trained team to ONNX (a bundle mate-rt and the Rust runtime load)")
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="training run folder (or its checkpoint.pt)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="bundle folder to write, e.g. models/NAME")
-    p.add_argument("--opset", type=int, default=DEFAULT_OPSET, help=f"ONNX opset (default {DEFAULT_OPSET})")
+    p.add_argument(
+        "--opset",
+        type=ct.count(MIN_OPSET, MAX_OPSET),
+        default=DEFAULT_OPSET,
+        help=f"ONNX opset {MIN_OPSET}-{MAX_OPSET} (default {DEFAULT_OPSET})",
+    )
     p.add_argument("--force", action="store_true", help="replace a non-empty output folder")
     p.set_defaults(func=cmd_export)

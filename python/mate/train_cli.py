@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mate import cli_types as ct
 from mate.config import (
     ALGORITHMS,
     FAMILY_PRESETS,
@@ -24,27 +25,32 @@ from mate.config import (
     PROFILE_PRESETS,
     PROFILES,
     TABLE1_ROWS,
+    Maa2cConfig,
     ProfileConfig,
-    TrainConfig,
     format_steps,
     make_config,
     make_profile,
-    parse_steps,
 )
+from mate.errors import UsageError
 
 PROFILE_FIELDS = [f.name for f in dataclasses.fields(ProfileConfig)]
 
 
-def _steps(text: str) -> int:
-    try:
-        return parse_steps(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from err
+def _check_budget(args: argparse.Namespace, **budgets: int | None) -> None:
+    """Each step budget must cover at least one update (num_envs × n_steps env steps)."""
+    per_update = (args.num_envs or Maa2cConfig.num_envs) * (args.n_steps or Maa2cConfig.n_steps)
+    for option, value in budgets.items():
+        if value is not None and value < per_update:
+            raise UsageError(
+                f"argument --{option.replace('_', '-')}: {value} steps are fewer than one update "
+                f"({args.num_envs or Maa2cConfig.num_envs} envs x {args.n_steps or Maa2cConfig.n_steps} steps = {per_update}); "
+                f"use at least {per_update}"
+            )
 
 
 def _add_common(p: argparse.ArgumentParser, *, task_default: str | None = "lbf-8x8-2p-2f", seed: bool = True) -> None:
     if seed:
-        p.add_argument("--seed", type=int, default=0, help="seed of torch, numpy, random and the envs (default 0)")
+        p.add_argument("--seed", type=ct.seed, default=0, help="seed of torch, numpy, random and the envs (default 0)")
     p.add_argument(
         "--profile",
         choices=PROFILES,
@@ -65,7 +71,7 @@ def _add_common(p: argparse.ArgumentParser, *, task_default: str | None = "lbf-8
         default=None,
         help="bootstrap time-limit truncations from final_obs (paper) instead of treating them as terminal",
     )
-    g.add_argument("--adam-eps", type=float, default=None, help="Adam epsilon of both optimisers (paper 1e-3, reference 1e-8)")
+    g.add_argument("--adam-eps", type=ct.positive_float, default=None, help="Adam epsilon of both optimisers (paper 1e-3, reference 1e-8)")
     g.add_argument(
         "--encoder-state",
         choices=("carried", "reference"),
@@ -104,18 +110,23 @@ def _add_common(p: argparse.ArgumentParser, *, task_default: str | None = "lbf-8
         help="fine-tuning restores the MAA2C Adam state (reference) or starts it fresh (paper)",
     )
     h = p.add_argument_group("hyperparameters (defaults: the task family's published values)")
-    h.add_argument("--lr", type=float, default=None, help="MAA2C learning rate (RWARE 5e-4, others 3e-4)")
-    h.add_argument("--entropy-coef", type=float, default=None, help="entropy coefficient (default 0.01)")
-    h.add_argument("--num-envs", type=int, default=None, help="parallel training envs (default 10)")
-    h.add_argument("--n-steps", type=int, default=None, help="rollout length / n of n-step returns (default 5)")
-    h.add_argument("--gamma", type=float, default=None, help="discount (default 0.99)")
-    h.add_argument("--mate-lr", type=float, default=None, help="MATE learning rate (default 1e-4)")
-    h.add_argument("--latent-dim", type=int, default=None, help="MATE embedding size d (default 3)")
+    h.add_argument("--lr", type=ct.positive_float, default=None, help="MAA2C learning rate (RWARE 5e-4, others 3e-4)")
+    h.add_argument("--entropy-coef", type=ct.float_range(0.0, 100.0), default=None, help="entropy coefficient (default 0.01)")
+    h.add_argument("--num-envs", type=ct.count(1, ct.MAX_ENVS), default=None, help="parallel training envs (default 10)")
+    h.add_argument("--n-steps", type=ct.count(1, 10_000), default=None, help="rollout length / n of n-step returns (default 5)")
+    h.add_argument("--gamma", type=ct.probability, default=None, help="discount (default 0.99)")
+    h.add_argument("--mate-lr", type=ct.positive_float, default=None, help="MATE learning rate (default 1e-4)")
+    h.add_argument("--latent-dim", type=ct.count(1, 1024), default=None, help="MATE embedding size d (default 3)")
     r = p.add_argument_group("logging")
-    r.add_argument("--eval-interval", type=_steps, default=None, help="evaluate every N env steps (default: only at the end)")
-    r.add_argument("--eval-episodes", type=int, default=None, help="episodes per evaluation, stochastic and greedy each (default 8)")
-    r.add_argument("--save-interval", type=_steps, default=None, help="checkpoint every N env steps (default: only at the end)")
-    r.add_argument("--log-interval", type=_steps, default=None, help="write losses every N env steps (default 10k)")
+    r.add_argument("--eval-interval", type=ct.steps(0), default=None, help="evaluate every N env steps (default: only at the end)")
+    r.add_argument(
+        "--eval-episodes",
+        type=ct.count(0, ct.MAX_ENVS),
+        default=None,
+        help="episodes per evaluation, stochastic and greedy each (default 8)",
+    )
+    r.add_argument("--save-interval", type=ct.steps(0), default=None, help="checkpoint every N env steps (default: only at the end)")
+    r.add_argument("--log-interval", type=ct.steps(0), default=None, help="write losses every N env steps (default 10k)")
     r.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard event files")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -153,6 +164,8 @@ def _print_result(result: Any) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    if not args.resume:
+        _check_budget(args, steps=args.steps)
     from mate.train import train
 
     if args.resume:
@@ -178,6 +191,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_fine_tune(args: argparse.Namespace) -> int:
+    _check_budget(args, steps=args.steps)
     from mate.experiments import fine_tune_config
     from mate.train import train
 
@@ -197,6 +211,7 @@ def cmd_fine_tune(args: argparse.Namespace) -> int:
 
 
 def cmd_table1(args: argparse.Namespace) -> int:
+    _check_budget(args, train_steps=args.train_steps, test_steps=args.test_steps)
     from mate.experiments import run_table1
 
     phases = run_table1(
@@ -220,6 +235,7 @@ def cmd_table1(args: argparse.Namespace) -> int:
 
 
 def cmd_grid(args: argparse.Namespace) -> int:
+    _check_budget(args, train_steps=args.train_steps, test_steps=args.test_steps)
     from mate import grid
 
     spec = grid.GridSpec(
@@ -245,21 +261,23 @@ def cmd_grid(args: argparse.Namespace) -> int:
         return 0
     if args.ray is not None:
         grid.check_ray_address(args.ray)
-    grid.record_spec(spec)
-    started = time.perf_counter()
-    total = len(phases)
+    with grid.lock_grid(spec.out):  # a second grid into this folder stops here, with a clear error
+        grid.record_spec(spec)
+        status = grid.StatusFile(spec.out, phases)
+        started = time.perf_counter()
+        total = len(phases)
+        counter = itertools.count(1)
 
-    counter = itertools.count(1)
+        def show(o: grid.Outcome) -> None:
+            status.update(o)
+            seen = next(counter)
+            line = f"[{seen}/{total} {time.perf_counter() - started:7.0f}s] {o.status:<8} {o.label} ({o.wall_s:.0f}s)"
+            print(line + (f"\n    {o.error}" if o.error else ""), flush=True)
 
-    def show(o: grid.Outcome) -> None:
-        seen = next(counter)
-        line = f"[{seen}/{total} {time.perf_counter() - started:7.0f}s] {o.status:<8} {o.label} ({o.wall_s:.0f}s)"
-        print(line + (f"\n    {o.error}" if o.error else ""), flush=True)
-
-    if args.ray is not None:
-        report = grid.run_ray(phases, args.ray, args.cpus_per_run, on_outcome=show)
-    else:
-        report = grid.run_local(phases, args.workers, on_outcome=show)
+        if args.ray is not None:
+            report = grid.run_ray(phases, args.ray, args.cpus_per_run, on_outcome=show)
+        else:
+            report = grid.run_local(phases, args.workers, on_outcome=show)
     print(report.summary())
     if not report.ok:
         print("grid: some phases failed or were blocked; fix the cause and run the same command again to continue", file=sys.stderr)
@@ -323,7 +341,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t = subparsers.add_parser("train", help="train MAA2C (optionally with Ind/Cen/Mix-MATE) on a task")
     t.add_argument("--task", default="lbf-8x8-2p-2f", help="task id (see `mate tasks`; default lbf-8x8-2p-2f)")
     t.add_argument("--algorithm", choices=ALGORITHMS, default="maa2c", help="maa2c (no MATE) or a MATE variant (default maa2c)")
-    t.add_argument("--steps", type=_steps, default=None, help="env steps summed over envs, e.g. 100k, 5M (default 100k)")
+    t.add_argument("--steps", type=ct.steps(1), default=None, help="env steps summed over envs, e.g. 100k, 5M (default 100k)")
     t.add_argument("--run-dir", default=None, help="run folder (default runs/<task>-<algorithm>-<profile>-s<seed>)")
     t.add_argument(
         "--resume",
@@ -337,7 +355,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     f = subparsers.add_parser("fine-tune", help="fine-tune a trained run on a testing task (MATE modules frozen)")
     f.add_argument("--from", dest="source", required=True, help="finished training run folder (or checkpoint file)")
     f.add_argument("--task", required=True, help="testing task id")
-    f.add_argument("--steps", type=_steps, default=100_000, help="fine-tuning env steps (default 100k)")
+    f.add_argument("--steps", type=ct.steps(1), default=100_000, help="fine-tuning env steps (default 100k)")
     f.add_argument("--run-dir", default=None, help="run folder (default runs/<task>-<algorithm>-finetune-s<seed>)")
     _add_common(f)
     f.set_defaults(func=cmd_fine_tune)
@@ -346,8 +364,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument("--row", required=True, help="row name TRAIN/TEST or its testing task (see `mate presets`)")
     r.add_argument("--method", choices=METHODS, required=True, help="scratch, fine-tune or a MATE variant")
     r.add_argument("--out", default="runs/table1", help="output root (default runs/table1)")
-    r.add_argument("--train-steps", type=_steps, default=None, help="override N_train (default: the paper's)")
-    r.add_argument("--test-steps", type=_steps, default=None, help="override N_test (default: the paper's)")
+    r.add_argument("--train-steps", type=ct.steps(1), default=None, help="override N_train (default: the paper's)")
+    r.add_argument("--test-steps", type=ct.steps(1), default=None, help="override N_test (default: the paper's)")
     _add_common(r)
     r.set_defaults(func=cmd_table1)
 
@@ -361,25 +379,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--rows", nargs="+", default=["lbf"], help="blocks (rware, mpe, bpush, lbf, all), row names or testing tasks (default lbf)"
     )
     g.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS), help="methods (default all five)")
-    g.add_argument("--seeds", type=int, default=3, help="seeds 0..K-1 (default 3)")
-    g.add_argument("--seed-list", type=int, nargs="+", default=None, help="explicit seeds (overrides --seeds)")
+    g.add_argument("--seeds", type=ct.count(1, 1000), default=3, help="seeds 0..K-1 (default 3)")
+    g.add_argument("--seed-list", type=ct.seed, nargs="+", default=None, help="explicit seeds (overrides --seeds)")
     g.add_argument("--out", default="runs/grid", help="output folder shared by all runs (default runs/grid)")
-    g.add_argument("--train-steps", type=_steps, default=None, help="N_train of every row (default: the paper's)")
-    g.add_argument("--test-steps", type=_steps, default=None, help="N_test of every row (default: the paper's)")
-    g.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2)), help="local worker processes (default: CPU count)")
+    g.add_argument("--train-steps", type=ct.steps(1), default=None, help="N_train of every row (default: the paper's)")
+    g.add_argument("--test-steps", type=ct.steps(1), default=None, help="N_test of every row (default: the paper's)")
+    g.add_argument(
+        "--workers", type=ct.count(1, 1024), default=max(1, (os.cpu_count() or 2)), help="local worker processes (default: CPU count)"
+    )
     g.add_argument(
         "--ray", metavar="ADDRESS", default=None, help="run on Ray: HOST:PORT, ray://HOST:PORT, auto (a running cluster) or local"
     )
-    g.add_argument("--cpus-per-run", type=int, default=1, help="CPUs reserved by each Ray task (default 1)")
+    g.add_argument("--cpus-per-run", type=ct.count(1, 1024), default=1, help="CPUs reserved by each Ray task (default 1)")
     g.add_argument("--dry-run", action="store_true", help="list the phases and their state, run nothing")
     _add_common(g, seed=False)
     g.set_defaults(func=cmd_grid)
 
     b = subparsers.add_parser("train-bench", help="training throughput: wall time, steps/s and MATE overhead")
     b.add_argument("--tasks", nargs="+", default=["rware-tiny-2ag", "rware-tiny-4ag"], help="tasks (default rware tiny 2ag and 4ag)")
-    b.add_argument("--steps", type=_steps, default=100_000, help="env steps per run (default 100k)")
+    b.add_argument("--steps", type=ct.steps(1), default=100_000, help="env steps per run (default 100k)")
     b.add_argument("--algorithms", nargs="+", choices=ALGORITHMS, default=list(ALGORITHMS), help="algorithms (default all)")
-    b.add_argument("--num-envs", type=int, default=10, help="parallel envs (default 10; more for the throughput setting)")
+    b.add_argument(
+        "--num-envs", type=ct.count(1, ct.MAX_ENVS), default=10, help="parallel envs (default 10; more for the throughput setting)"
+    )
     b.add_argument("--out", default=None, help="folder for the runs (default a temp folder)")
     b.set_defaults(func=cmd_bench)
 
