@@ -3,15 +3,20 @@
 Input: run folders (each with `config.json`, `episodes.csv`, `eval.csv` and, once finished,
 `summary.json`) or roots to search for them, such as a `mate grid` output folder.
 
-What is reported (paper §5, spec §4.6):
+What is reported (the paper's evaluation protocol; docs/results/README.md):
 - The return of an episode is the sum over agents of its undiscounted rewards.
 - By default the curves are the **training episodes** (the stochastic behaviour policy), as the
   paper plots them: per seed, the mean return in `bins` equal windows of the run; the *final
   return* of a seed is its last window. `--source eval-greedy` / `eval-stochastic` use the
   separate evaluation runs instead (final = the last evaluation).
-- Per testing task and method: IQM and standard deviation (ddof 1) of the final returns across
-  seeds; the highest IQM, and every IQM within one standard deviation (of the best method) of it,
-  in bold, as in Table 1.
+- Per testing task and method: IQM and standard deviation of the final returns across seeds
+  (ddof 0, the population std, as the paper's Table 1; `--ddof 1` for the sample std). Bold: the
+  highest IQM and every IQM within one standard deviation (of the best method) of it, the rule the
+  paper's caption states. Both the best and the ties are judged on the numbers as printed (two
+  decimals), so cells that all print 0.00 tie rather than one of them winning.
+- `--compare CSV` sets a published table beside ours. Its bold marks are read from the CSV's
+  `bold` column (transcribed from the paper, docs/results/paper-table1.csv): the paper's own marks
+  do not follow its stated rule in 7 of its 18 rows, so they are never re-derived.
 - Curves: IQM across seeds with stratified-bootstrap 95 % CIs, per testing task (fine-tuning)
   and per training task (training phase).
 
@@ -23,6 +28,7 @@ unfinished runs is reported from its finished ones and marked partial (`--strict
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from collections import defaultdict
@@ -35,9 +41,12 @@ import numpy as np
 
 from mate.config import METHODS, TABLE1_ROWS, format_steps
 from mate.errors import MateError
-from mate.stats import bin_curve, iqm, seed_std, stratified_bootstrap_ci
+from mate.rundir import atomic_write_bytes, atomic_write_text
+from mate.stats import DEFAULT_DDOF, bin_curve, iqm, seed_std, stratified_bootstrap_ci
 
 SOURCES = ("train", "eval-greedy", "eval-stochastic")
+PRECISION = 2
+"""Decimals of the table cells; ties and the best method are judged at this precision."""
 METHOD_LABELS = {"scratch": "Scratch", "fine-tune": "Fine-tune", "ind-mate": "Ind-MATE", "cen-mate": "Cen-MATE", "mix-mate": "Mix-MATE"}
 METHOD_COLOURS = {"scratch": "#7f7f7f", "fine-tune": "#1f77b4", "ind-mate": "#2ca02c", "cen-mate": "#d62728", "mix-mate": "#9467bd"}
 # Settings that legitimately differ between the seeds of one group.
@@ -318,25 +327,54 @@ class Cell:
     bold: bool = False
 
 
+def printed(value: float) -> float:
+    """`value` as the table prints it (PRECISION decimals), as a float; -0.00 counts as 0.00."""
+    return float(f"{value:.{PRECISION}f}") + 0.0
+
+
+def _tol() -> float:
+    return 0.5 * 10.0**-PRECISION * 1e-6  # float noise of the printed values' subtraction only
+
+
+def bold_set(values: dict[str, tuple[float, float]]) -> set[str]:
+    """Methods whose printed IQM is the highest printed IQM, or within one printed standard
+    deviation (of that best method) of it. `values`: method -> (iqm, std)."""
+    shown = {m: (printed(v), printed(sd)) for m, (v, sd) in values.items() if not math.isnan(v)}
+    if not shown:
+        return set()
+    top = max(v for v, _ in shown.values())
+    best_std = max(sd for v, sd in shown.values() if v == top)  # several tie for the best: the widest
+    return {m for m, (v, _) in shown.items() if v >= top - best_std - _tol()}
+
+
+def best_set(values: dict[str, float]) -> set[str]:
+    """Methods whose printed IQM is the highest printed IQM (several when they tie)."""
+    shown = {m: printed(v) for m, v in values.items() if not math.isnan(v)}
+    if not shown:
+        return set()
+    top = max(shown.values())
+    return {m for m, v in shown.items() if v == top}
+
+
 def final_returns(group: Group, source: str, bins: int) -> np.ndarray:
     return np.array([run_curve(r, source, bins)[1][-1] for r in group.runs], dtype=np.float64)
 
 
-def table_cells(groups: Sequence[Group], source: str, bins: int) -> dict[tuple[str, str | None, str], dict[str, Cell]]:
-    """(profile, train task, test task) -> method -> cell, with the bold marks of Table 1."""
+def table_cells(
+    groups: Sequence[Group], source: str, bins: int, ddof: int = DEFAULT_DDOF
+) -> dict[tuple[str, str | None, str], dict[str, Cell]]:
+    """(profile, train task, test task) -> method -> cell, with the bold marks of Table 1 (see
+    :func:`bold_set`); `ddof` of the standard deviation across seeds."""
     table: dict[tuple[str, str | None, str], dict[str, Cell]] = defaultdict(dict)
     for g in groups:
         if g.phase != "test" or g.test_task is None or not g.runs:
             continue
         finals = final_returns(g, source, bins)
-        table[(g.profile, g.train_task, g.test_task)][g.method] = Cell(g, finals, float(iqm(finals)), seed_std(finals))
+        table[(g.profile, g.train_task, g.test_task)][g.method] = Cell(g, finals, float(iqm(finals)), seed_std(finals, ddof))
     for cells in table.values():
-        valid = [c for c in cells.values() if not math.isnan(c.iqm)]
-        if not valid:
-            continue
-        best = max(valid, key=lambda c: c.iqm)
-        for c in valid:
-            c.bold = c.iqm >= best.iqm - best.std
+        marked = bold_set({m: (c.iqm, c.std) for m, c in cells.items()})
+        for m, c in cells.items():
+            c.bold = m in marked
     return dict(table)
 
 
@@ -399,38 +437,58 @@ def markdown_table(
     return "\n".join(lines)
 
 
-def read_paper_table(path: str | Path) -> dict[tuple[str, str], dict[str, tuple[float, float]]]:
-    """A published table (CSV: train_task, test_task, method, iqm, std; `#` comments), e.g.
-    docs/results/paper-table1.csv."""
+@dataclass(frozen=True)
+class PaperCell:
+    """One cell of a published table."""
+
+    iqm: float
+    std: float
+    bold: bool
+    """Printed in bold in the publication (transcribed, not re-derived)."""
+
+
+def read_paper_table(path: str | Path) -> dict[tuple[str, str], dict[str, PaperCell]]:
+    """A published table (CSV: train_task, test_task, method, iqm, std, bold; `#` comments), e.g.
+    docs/results/paper-table1.csv. `bold` is 1 for the cells the publication prints in bold."""
     path = Path(path)
     if not path.exists():
         raise ReportError(f"comparison table {path} does not exist")
-    with open(path, newline="") as f:
-        rows = [r for r in csv.DictReader(line for line in f if not line.startswith("#"))]
-    out: dict[tuple[str, str], dict[str, tuple[float, float]]] = defaultdict(dict)
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        raise ReportError(f"cannot read comparison table {path}: {err}") from None
+    out: dict[tuple[str, str], dict[str, PaperCell]] = defaultdict(dict)
+    columns = "train_task,test_task,method,iqm,std,bold"
     for i, r in enumerate(rows):
         try:
-            out[(r["train_task"], r["test_task"])][r["method"]] = (float(r["iqm"]), float(r["std"]))
-        except (KeyError, TypeError, ValueError) as err:
-            raise ReportError(f"{path} row {i + 1}: expected columns train_task,test_task,method,iqm,std ({err})") from None
+            bold = r["bold"].strip()
+            if bold not in ("0", "1"):
+                raise ValueError(f"bold must be 0 or 1, not {bold!r}")
+            cell = PaperCell(float(r["iqm"]), float(r["std"]), bold == "1")
+            if not (math.isfinite(cell.iqm) and math.isfinite(cell.std) and cell.std >= 0):
+                raise ValueError("iqm and std must be finite numbers, std >= 0")
+            key = (r["train_task"], r["test_task"])
+        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            raise ReportError(
+                f"{path} row {i + 1}: expected columns {columns} ({type(err).__name__}: {err}); "
+                "the bold column marks the cells the publication prints in bold"
+            ) from None
+        if r["method"] in out[key]:
+            raise ReportError(f"{path} row {i + 1}: a second row for {r['method']} on {key[0]} -> {key[1]}")
+        out[key][r["method"]] = cell
     return dict(out)
-
-
-def _bold_set(values: dict[str, tuple[float, float]]) -> set[str]:
-    if not values:
-        return set()
-    best = max(values, key=lambda m: values[m][0])
-    return {m for m, (v, _) in values.items() if v >= values[best][0] - values[best][1]}
 
 
 def comparison_table(
     table: dict[tuple[str, str | None, str], dict[str, Cell]],
-    paper: dict[tuple[str, str], dict[str, tuple[float, float]]],
+    paper: dict[tuple[str, str], dict[str, PaperCell]],
     profile: str,
     methods: Sequence[str],
 ) -> str:
-    """Ours beside the published IQMs, the best method of each, and whether they agree (our best
-    method is among the paper's bold ones)."""
+    """Ours beside the published IQMs, our best method(s) and the paper's bold ones, and whether
+    they agree: every method with our best printed IQM is bold in the paper. Rows where all our
+    methods tie (all bold at the printed precision) have no winner and are not counted."""
     lines = [
         "| testing task | "
         + " | ".join(f"{METHOD_LABELS.get(m, m)} ours / paper" for m in methods)
@@ -444,22 +502,28 @@ def comparison_table(
         row = [key[2]]
         for m in methods:
             c, ref = cells.get(m), pub.get(m)
-            row.append(f"{c.iqm:.2f} / {ref[0]:.2f}" if c and ref else (f"{c.iqm:.2f} / –" if c else "–"))
+            ours_text = f"{c.iqm:.{PRECISION}f}" if c else "–"
+            row.append(f"{ours_text} / {ref.iqm:.{PRECISION}f}" if ref else (f"{ours_text} / –" if c else "–"))
         ours = {m: (c.iqm, c.std) for m, c in cells.items() if not math.isnan(c.iqm)}
-        best = max(ours, key=lambda m: ours[m][0]) if ours else None
-        bold = _bold_set({m: v for m, v in pub.items() if m in cells})
-        tied = len(ours) > 1 and _bold_set(ours) == set(ours)  # every method within one std: no winner
-        ok = None if tied else (best in bold if best and bold else None)
+        best = best_set({m: v for m, (v, _) in ours.items()})
+        bold = {m for m, ref in pub.items() if ref.bold}
+        tied = len(ours) > 1 and bold_set(ours) == set(ours)  # every method within one std: no winner
+        ok = None if tied or not best or not bold else best <= bold
         if ok is not None:
             rows += 1
             agree_count += bool(ok)
+        best_text = ", ".join(METHOD_LABELS.get(m, m) for m in methods if m in best) or "–"
         row += [
-            "all tied" if tied else METHOD_LABELS.get(best, "–") if best else "–",
+            "all tied" if tied else best_text,
             ", ".join(METHOD_LABELS.get(m, m) for m in methods if m in bold) or "–",
             {True: "yes", False: "no", None: "–"}[ok],
         ]
         lines.append("| " + " | ".join(row) + " |")
-    lines += ["", f"Our best method is bold in the paper in {agree_count} of {rows} rows (rows where all our methods tie are not counted)."]
+    lines += [
+        "",
+        f"Our best method is bold in the paper in {agree_count} of {rows} rows (judged at the printed precision; "
+        "rows where all our methods tie are not counted; the paper's bold marks as published).",
+    ]
     return "\n".join(lines)
 
 
@@ -495,7 +559,9 @@ def plot_curves(panels: list[tuple[str, dict[str, Curve]]], path: Path, ylabel: 
     path.parent.mkdir(parents=True, exist_ok=True)
     out = [path.with_suffix(".png"), path.with_suffix(".pdf")]
     for p in out:
-        fig.savefig(p, dpi=130)
+        data = io.BytesIO()
+        fig.savefig(data, format=p.suffix[1:], dpi=130)
+        atomic_write_bytes(p, data.getbuffer())
     plt.close(fig)
     return out
 
@@ -510,12 +576,17 @@ def write_report(
     strict: bool = False,
     title: str = "MATE report",
     compare: str | Path | None = None,
+    ddof: int = DEFAULT_DDOF,
 ) -> Path:
-    """Read runs, write `report.md`, `results.json`, `curves.csv` and the figures into `out_dir`."""
+    """Read runs, write `report.md`, `results.json`, `curves.csv` and the figures into `out_dir`
+    (each file atomically: a reader never sees a half-written one). `ddof` of the std across
+    seeds (0: the population std, as the paper)."""
     if source not in SOURCES:
         raise ReportError(f"unknown source {source!r}; valid sources: {', '.join(SOURCES)}")
     if bins < 1:
         raise ReportError("--bins must be at least 1")
+    if isinstance(ddof, bool) or not isinstance(ddof, int) or ddof < 0:
+        raise ReportError(f"--ddof must be a non-negative integer, got {ddof!r}")
     if not paths:
         raise ReportError("no run folders given; pass run folders or a grid output folder")
     paper = read_paper_table(compare) if compare is not None else None
@@ -526,7 +597,7 @@ def write_report(
         raise ReportError(f"none of the {len(runs)} runs has finished (no summary.json); nothing to report")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    table = table_cells(reportable, source, bins)
+    table = table_cells(reportable, source, bins, ddof)
     profiles = sorted({g.profile for g in reportable})
     methods = [m for m in METHODS if any(g.method == m for g in reportable)]
     ylabel = "return (sum over agents)"
@@ -534,10 +605,11 @@ def write_report(
     lines.append(
         f"{len(runs)} runs ({sum(r.finished for r in runs)} finished). Returns are {'training episodes (stochastic behaviour policy)' if source == 'train' else source.replace('-', ' ') + ' evaluations'}; "
         f"the final return of a seed is {'its last of ' + str(bins) + ' windows' if source == 'train' else 'its last evaluation'}. "
-        "Cells: IQM ± standard deviation across seeds; bold: the highest IQM and every IQM within one standard deviation of it. "
+        f"Cells: IQM ± standard deviation across seeds (ddof {ddof}); bold: the highest IQM and every IQM within one standard deviation "
+        "of it, judged at the printed precision. "
         f"Curves: IQM across seeds with stratified-bootstrap 95 % CIs ({n_resamples:,} resamples)."
     )
-    results: dict[str, Any] = {"source": source, "bins": bins, "groups": []}
+    results: dict[str, Any] = {"source": source, "bins": bins, "ddof": ddof, "groups": []}
     curve_rows: list[list[Any]] = []
     for profile in profiles:
         lines += ["", f"## Fine-tuning (profile `{profile}`)", ""]
@@ -592,10 +664,11 @@ def write_report(
                 plot_curves(panels, out / name, ylabel)
                 what = "Fine-tuning" if phase == "test" else "Training"
                 lines += ["", f"### {what} curves", "", f"![{what} curves, profile {profile}]({name}.png) ([PDF]({name}.pdf))"]
-    (out / "report.md").write_text("\n".join(lines) + "\n")
-    (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
-    with open(out / "curves.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["profile", "phase", "train_task", "test_task", "method", "step", "iqm", "ci_low", "ci_high"])
-        w.writerows(curve_rows)
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow(["profile", "phase", "train_task", "test_task", "method", "step", "iqm", "ci_low", "ci_high"])
+    w.writerows(curve_rows)
+    atomic_write_text(out / "curves.csv", buf.getvalue())
+    atomic_write_text(out / "results.json", json.dumps(results, indent=1) + "\n")
+    atomic_write_text(out / "report.md", "\n".join(lines) + "\n")  # last: its presence means the rest is there
     return out / "report.md"

@@ -1,10 +1,17 @@
-"""`mate report`: Table 1 and learning curves (IQM, bootstrap CIs) from run folders."""
+"""`mate report`: Table 1 and learning curves (IQM, bootstrap CIs) from run folders.
+
+Building the parser imports neither scipy nor matplotlib (`mate.report` imports them when it
+computes and plots); the command needs the `analysis` extra.
+"""
 
 from __future__ import annotations
 
 import argparse
 
-from mate.report import SOURCES
+from mate import cli_types as ct
+
+SOURCES = ("train", "eval-greedy", "eval-stochastic")
+"""`mate.report.SOURCES` (tests/python/test_report.py checks that the two agree)."""
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -19,6 +26,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         strict=args.strict,
         title=args.title,
         compare=args.compare,
+        ddof=args.ddof,
     )
     print(path.read_text())
     print(f"wrote {path} and its figures, results.json and curves.csv in {path.parent}")
@@ -39,11 +47,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="train",
         help="returns to report: training episodes as the paper (default), or the greedy / stochastic evaluations",
     )
-    r.add_argument("--bins", type=int, default=100, help="windows per learning curve; the final return is the last (default 100)")
-    r.add_argument("--bootstrap-samples", type=int, default=20_000, help="bootstrap resamples per CI (default 20000; the paper 100000)")
+    r.add_argument(
+        "--bins", type=ct.count(1, 100_000), default=100, help="windows per learning curve; the final return is the last (default 100)"
+    )
+    r.add_argument(
+        "--bootstrap-samples",
+        type=ct.count(1, 10_000_000),
+        default=20_000,
+        help="bootstrap resamples per CI (default 20000; the paper 100000)",
+    )
     r.add_argument("--strict", action="store_true", help="fail on unfinished runs instead of a report marked partial")
     r.add_argument(
         "--compare", metavar="CSV", default=None, help="a published table to set beside ours (e.g. docs/results/paper-table1.csv)"
+    )
+    r.add_argument(
+        "--ddof",
+        type=ct.count(0, 10),
+        default=0,
+        help="delta degrees of freedom of the std across seeds (default 0, the population std, as the paper's Table 1; 1: the sample std)",
     )
     r.add_argument("--title", default="MATE report", help="title of report.md")
     r.set_defaults(func=cmd_report)

@@ -5,14 +5,27 @@ The estimators come from scipy: `scipy.stats.trim_mean` (the IQM is the 25 %-tri
 rliable) and `scipy.stats.bootstrap` (percentile intervals). A *stratified* bootstrap resamples
 runs within each stratum (a task) independently and evaluates the statistic on the union, which is
 what `scipy.stats.bootstrap` does when it is given one sample per stratum.
+
+scipy is imported when a function needs it, so that importing this module (and `mate.report`)
+costs no more than numpy: `mate report --help` must answer without scipy.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
-from scipy import stats as _st
+
+
+def _scipy_stats() -> Any:
+    try:
+        from scipy import stats
+    except ModuleNotFoundError as err:
+        from mate.cli import missing_extra
+
+        raise missing_extra(str(err.name), "analysis") from None
+    return stats
 
 
 def iqm(x: np.ndarray | Sequence[float], axis: int | None = None) -> np.ndarray | float:
@@ -24,18 +37,28 @@ def iqm(x: np.ndarray | Sequence[float], axis: int | None = None) -> np.ndarray 
     arr = np.asarray(x, dtype=np.float64)
     if arr.size == 0:
         raise ValueError("the IQM of no values is undefined")
-    out = _st.trim_mean(arr, 0.25, axis=axis)
+    out = _scipy_stats().trim_mean(arr, 0.25, axis=axis)
     return float(out) if np.ndim(out) == 0 else np.asarray(out)
 
 
-def seed_std(x: np.ndarray | Sequence[float]) -> float:
-    """Sample standard deviation across seeds (ddof = 1; 0 for a single seed)."""
+DEFAULT_DDOF = 0
+"""The paper's Table 1 reports the population standard deviation across seeds (ddof = 0): its
+BPUSH large Mix-MATE cell, 0.40, is the ddof-0 value of its five seeds (ddof 1 would print 0.45)."""
+
+
+def seed_std(x: np.ndarray | Sequence[float], ddof: int = DEFAULT_DDOF) -> float:
+    """Standard deviation across seeds with `ddof` delta degrees of freedom (default 0, the
+    population std, as in the paper); 0 when there are no more than `ddof` seeds."""
+    if isinstance(ddof, bool) or not isinstance(ddof, int) or ddof < 0:
+        raise ValueError(f"ddof must be a non-negative integer, got {ddof!r}")
     arr = np.asarray(x, dtype=np.float64)
-    return float(arr.std(ddof=1)) if arr.size > 1 else 0.0
+    if arr.size == 0:
+        raise ValueError("the standard deviation of no values is undefined")
+    return float(arr.std(ddof=ddof)) if arr.size > ddof else 0.0
 
 
 def _iqm_of_union(*samples: np.ndarray, axis: int = -1) -> np.ndarray:
-    return np.asarray(_st.trim_mean(np.concatenate(samples, axis=axis), 0.25, axis=axis))
+    return np.asarray(_scipy_stats().trim_mean(np.concatenate(samples, axis=axis), 0.25, axis=axis))
 
 
 def stratified_bootstrap_ci(
@@ -70,7 +93,7 @@ def stratified_bootstrap_ci(
         extra = tuple(np.broadcast_to(f if f.ndim == samples[0].ndim else f[..., None, :], shape) for f in fixed)
         return _iqm_of_union(*samples, *extra, axis=axis)
 
-    res = _st.bootstrap(
+    res = _scipy_stats().bootstrap(
         tuple(free),
         statistic,
         n_resamples=n_resamples,
@@ -86,7 +109,7 @@ def stratified_bootstrap_ci(
 
 def bin_curve(steps: np.ndarray, values: np.ndarray, total_steps: int, bins: int) -> tuple[np.ndarray, np.ndarray]:
     """Mean of `values` in `bins` equal windows of [0, total_steps] (by the step each value was
-    logged at); x is the window's mean logging step (as the paper's curves, spec §4.6). Empty
+    logged at); x is the window's mean logging step (as the paper's curves; docs/results/README.md). Empty
     windows carry the previous window's value forward (NaN before the first value)."""
     steps = np.asarray(steps, dtype=np.float64)
     values = np.asarray(values, dtype=np.float64)

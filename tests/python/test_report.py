@@ -10,7 +10,19 @@ import pytest
 
 from mate.cli import main
 from mate.config import METHODS, make_config
-from mate.report import ReportError, find_runs, write_report
+from mate.report import (
+    PaperCell,
+    ReportError,
+    best_set,
+    bold_set,
+    comparison_table,
+    find_runs,
+    group_runs,
+    printed,
+    read_paper_table,
+    table_cells,
+    write_report,
+)
 
 ROWS = [("lbf-8x8-2p-2f", "lbf-10x10-2p-2f-coop"), ("lbf-8x8-2p-2f", "lbf-15x15-2p-4f")]
 # the final return of each method (+ 0.01 × seed): fine-tune and mix-mate tie within one std
@@ -85,9 +97,9 @@ def test_eval_source_and_comparison(tmp_path):
     root = make_grid(tmp_path / "grid", seeds=(0, 1))
     paper = tmp_path / "paper.csv"
     paper.write_text(
-        "# test\ntrain_task,test_task,method,iqm,std\n"
-        + "".join(f"lbf-8x8-2p-2f,lbf-10x10-2p-2f-coop,{m},{v},0.01\n" for m, v in LEVEL.items())
-        + "".join(f"lbf-8x8-2p-2f,lbf-15x15-2p-4f,{m},{1 - v},0.01\n" for m, v in LEVEL.items())
+        "# test\ntrain_task,test_task,method,iqm,std,bold\n"
+        + "".join(f"lbf-8x8-2p-2f,lbf-10x10-2p-2f-coop,{m},{v},0.01,{int(m == 'fine-tune')}\n" for m, v in LEVEL.items())
+        + "".join(f"lbf-8x8-2p-2f,lbf-15x15-2p-4f,{m},{1 - v},0.01,{int(m == 'scratch')}\n" for m, v in LEVEL.items())
     )
     md = write_report([root], tmp_path / "rep", source="eval-greedy", n_resamples=200, compare=paper).read_text()
     assert "0.21 / 0.20" in md and "Our best method is bold in the paper in 1 of 2 rows" in md
@@ -157,3 +169,113 @@ def test_cli_report_exit_codes(tmp_path, capsys):
     assert "lbf-10x10-2p-2f-coop" in capsys.readouterr().out
     assert main(["report", str(tmp_path / "missing"), "--out", str(tmp_path / "rep")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------
+# the paper's conventions: transcribed bold marks, ties at the printed precision, ddof 0
+
+PAPER_CSV = Path(__file__).resolve().parents[2] / "docs" / "results" / "paper-table1.csv"
+
+
+def test_paper_table_bold_marks_are_transcribed_not_rederived():
+    table = read_paper_table(PAPER_CSV)
+    assert len(table) == 18 and all(len(row) == 5 for row in table.values())
+    assert all(any(c.bold for c in row.values()) for row in table.values())
+    # cells checked against the paper's LaTeX table
+    lbf = table[("lbf-8x8-2p-2f", "lbf-10x10-2p-2f-coop")]
+    assert {m for m, c in lbf.items() if c.bold} == {"scratch", "ind-mate", "mix-mate"}
+    assert table[("bpush-small-2ag", "bpush-large-2ag")]["mix-mate"] == PaperCell(0.97, 0.40, True)
+    assert {m for m, c in table[("mpe-navigation-pen1", "mpe-navigation-pen5")].items() if c.bold} == {"scratch", "ind-mate"}
+    # the caption's rule ("within one std of the best") reproduces the marks in only 11 of 18 rows
+    differ = [
+        k for k, row in table.items() if bold_set({m: (c.iqm, c.std) for m, c in row.items()}) != {m for m, c in row.items() if c.bold}
+    ]
+    assert len(differ) == 7
+    assert sum(k[0].startswith("lbf") for k in differ) == 5
+
+
+def test_a_published_table_without_bold_marks_is_refused(tmp_path):
+    bad = tmp_path / "t.csv"
+    bad.write_text("train_task,test_task,method,iqm,std\na,b,scratch,0.1,0\n")
+    with pytest.raises(ReportError, match="bold"):
+        read_paper_table(bad)
+    bad.write_text("train_task,test_task,method,iqm,std,bold\na,b,scratch,0.1,0,yes\n")
+    with pytest.raises(ReportError, match="bold must be 0 or 1"):
+        read_paper_table(bad)
+    bad.write_text("train_task,test_task,method,iqm,std,bold\na,b,scratch,nan,0,1\n")
+    with pytest.raises(ReportError, match="finite"):
+        read_paper_table(bad)
+    bad.write_text("train_task,test_task,method,iqm,std,bold\na,b,scratch,0.1,0,1\na,b,scratch,0.2,0,1\n")
+    with pytest.raises(ReportError, match="second row"):
+        read_paper_table(bad)
+
+
+def test_ties_are_judged_at_the_printed_precision():
+    assert printed(0.004) == 0.0 and printed(-0.004) == 0.0 and printed(0.005000001) == 0.01
+    # all print 0.00 +- 0.00: one tie, not a win for the largest unrounded value
+    tiny = {"scratch": (0.001, 0.0), "fine-tune": (0.004, 0.0), "mix-mate": (-0.002, 0.001)}
+    assert best_set({m: v for m, (v, _) in tiny.items()}) == set(tiny)
+    assert bold_set(tiny) == set(tiny)
+    # 0.806 and 0.814 print 0.81: both best; 0.796 prints 0.80, within the printed std 0.01
+    close = {"a": (0.806, 0.001), "b": (0.814, 0.006), "c": (0.796, 0.0), "d": (0.78, 0.0)}
+    assert best_set({m: v for m, (v, _) in close.items()}) == {"a", "b"}
+    assert bold_set(close) == {"a", "b", "c"}
+    assert bold_set({}) == set() and bold_set({"a": (float("nan"), 0.0)}) == set()
+
+
+def test_a_row_that_ties_at_printed_precision_is_not_counted(tmp_path):
+    root = make_grid(tmp_path / "grid", seeds=(0, 1, 2))
+    for run in (root / "test").rglob("episodes.csv"):  # every method ends at a return below 0.005
+        method = run.parent.parent.name
+        run.write_text(f"step,env,variant,length,return\n1000,0,0,50,{0.0008 * (1 + list(LEVEL).index(method))}\n")
+    groups = [g for g in group_runs(find_runs([root])) if g.runs]
+    table = table_cells(groups, "train", 100)
+    paper = {
+        ("lbf-8x8-2p-2f", "lbf-10x10-2p-2f-coop"): {m: PaperCell(0.5, 0.0, m == "mix-mate") for m in LEVEL},
+        ("lbf-8x8-2p-2f", "lbf-15x15-2p-4f"): {m: PaperCell(0.5, 0.0, m == "scratch") for m in LEVEL},
+    }
+    text = comparison_table(table, paper, "paper", list(LEVEL))
+    # unrounded, Mix-MATE (0.004) would win both rows (and "agree" in one); printed, all are 0.00: tied
+    assert text.count("| all tied |") == 2 and "in 0 of 0 rows" in text, text
+
+
+def test_std_is_ddof_0_by_default_and_ddof_1_on_request(tmp_path):
+    root = make_grid(tmp_path / "grid", seeds=(0, 1, 2))
+    groups = [g for g in group_runs(find_runs([root])) if g.runs]
+    cells = table_cells(groups, "eval-greedy", 100)
+    cell = cells[("paper", "lbf-8x8-2p-2f", "lbf-10x10-2p-2f-coop")]["scratch"]
+    assert np.allclose(cell.finals, [0.2, 0.21, 0.22])
+    assert cell.std == pytest.approx(np.std([0.2, 0.21, 0.22], ddof=0))
+    cells1 = table_cells(groups, "eval-greedy", 100, ddof=1)
+    assert cells1[("paper", "lbf-8x8-2p-2f", "lbf-10x10-2p-2f-coop")]["scratch"].std == pytest.approx(0.01)
+    out = tmp_path / "rep"
+    write_report([root], out, source="eval-greedy", n_resamples=100, ddof=1)
+    assert json.loads((out / "results.json").read_text())["ddof"] == 1
+    assert "(ddof 1)" in (out / "report.md").read_text()
+    with pytest.raises(ReportError, match="ddof"):
+        write_report([root], out, ddof=-1)
+
+
+def test_report_files_are_written_atomically(tmp_path, monkeypatch):
+    from mate import report as rep
+
+    root = make_grid(tmp_path / "grid", seeds=(0,))
+    out = tmp_path / "rep"
+    write_report([root], out, n_resamples=100)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert not list(out.glob("*.tmp"))
+
+    def full(path, data, **kw):
+        raise rep.MateError("No space left on device (injected)")
+
+    monkeypatch.setattr(rep, "atomic_write_text", full)
+    monkeypatch.setattr(rep, "atomic_write_bytes", full)
+    with pytest.raises(rep.MateError, match="injected"):
+        write_report([root], out, n_resamples=100, title="other")
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # the old report is intact
+
+
+def test_cli_report_ddof_option(tmp_path, capsys):
+    root = make_grid(tmp_path / "grid", seeds=(0, 1))
+    assert main(["report", str(root), "--out", str(tmp_path / "rep"), "--bootstrap-samples", "100", "--ddof", "1"]) == 0
+    assert "(ddof 1)" in capsys.readouterr().out

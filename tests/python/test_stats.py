@@ -19,9 +19,27 @@ def test_iqm_of_fixed_arrays():
         iqm([])
 
 
-def test_seed_std_is_the_sample_std():
-    assert seed_std([1.0, 2.0, 3.0]) == pytest.approx(1.0)
-    assert seed_std([4.0]) == 0.0
+def test_seed_std_is_the_population_std_by_default():
+    # the paper's Table 1 uses ddof = 0: sqrt(((1-2)^2 + 0 + (3-2)^2) / 3)
+    assert seed_std([1.0, 2.0, 3.0]) == pytest.approx((2 / 3) ** 0.5)
+    assert seed_std([1.0, 2.0, 3.0], ddof=1) == pytest.approx(1.0)
+    assert seed_std([4.0]) == 0.0 and seed_std([4.0], ddof=1) == 0.0
+    assert seed_std([1.0, 5.0], ddof=2) == 0.0  # no more seeds than ddof: no spread to report
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="ddof"):
+            seed_std([1.0, 2.0], ddof=bad)
+    with pytest.raises(ValueError):
+        seed_std([])
+
+
+def test_importing_stats_does_not_import_scipy():
+    import subprocess
+    import sys
+
+    code = "import sys, mate.stats, mate.report; print('scipy' in sys.modules)"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "False"
 
 
 def test_bootstrap_ci_covers_the_true_iqm_about_95_percent():
