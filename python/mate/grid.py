@@ -10,22 +10,28 @@ graph runs on one of two backends, both feeding one shared output folder:
   `ray_address` (`auto` joins a running one; `local` starts a private instance).
 
 Resumable: a phase whose folder holds `summary.json` is skipped (after checking that it was run
-with the settings asked for now), one interrupted after a checkpoint resumes from it. The grid's
-settings are written to `grid.json` in the output folder; a second grid into the same folder must
-use the same budgets and profile (rows, methods and seeds may differ).
+with the settings asked for now), one interrupted after a checkpoint resumes from it, and one killed
+before its first checkpoint starts again (`mate.train.train(resume=True)`), so running the same
+command again always makes progress. The grid's settings are written to `grid.json` in the output
+folder; a later grid into the same folder must use the same budgets and profile (rows, methods and
+seeds may differ). While a grid runs it holds the folder's lock (`<out>/.lock`, a
+`mate.rundir.RunLock`): a second grid into the same folder is refused with a clear error instead of
+running every phase twice. The grid's own files (`grid.json`, and `grid-status.json`: each phase's
+last outcome, rewritten after every phase) are written atomically.
 
 A phase that fails is reported with its error and its dependants are skipped; the others go on.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
 import socket
 import time
 import traceback
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from multiprocessing import get_context
@@ -34,11 +40,13 @@ from typing import Any
 
 from mate.config import METHODS, TABLE1_ROWS, TrainingError, find_row
 from mate.experiments import Phase, plan_phases
+from mate.rundir import RunLock, atomic_write_text, clean_stale_temps
 
 BLOCKS = ("rware", "mpe", "bpush", "lbf")
 """Row blocks of Table 1, selectable by name (`all` selects every row)."""
 
 GRID_FILE = "grid.json"
+STATUS_FILE = "grid-status.json"
 _SHARED_SETTINGS = ("train_steps", "test_steps", "profile", "profile_overrides", "overrides")
 
 
@@ -138,9 +146,44 @@ def record_spec(spec: GridSpec) -> None:
     else:
         rows, methods, seeds = list(spec.rows), list(spec.methods), sorted(spec.seeds)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({**mine, "rows": rows, "methods": methods, "seeds": seeds}, indent=2) + "\n")
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps({**mine, "rows": rows, "methods": methods, "seeds": seeds}, indent=2) + "\n")
+
+
+@contextlib.contextmanager
+def lock_grid(out: str | Path) -> Iterator[RunLock]:
+    """``with lock_grid(out): ...`` holds the grid folder's lock (a second grid into `out` gets a
+    `TrainingError` naming the holder's pid) and first removes the temporary files that killed
+    writes of an earlier grid left in the folder. The kernel drops the lock if the process dies."""
+    with RunLock(out, what="grid folder") as lock:
+        clean_stale_temps(out)
+        yield lock
+
+
+class StatusFile:
+    """`<out>/grid-status.json`: each phase's state (`to run`, then its outcome),
+    rewritten atomically whenever one changes, so `cat` shows the grid's progress at any time."""
+
+    def __init__(self, out: str | Path, phases: Sequence[Phase]):
+        self.path = Path(out) / STATUS_FILE
+        self.started = time.time()
+        self.phases: dict[str, dict[str, Any]] = {p.label: {"status": "to run", "run_dir": str(p.run_dir)} for p in phases}
+        self.write()
+
+    def update(self, outcome: Outcome) -> None:
+        entry = self.phases.setdefault(outcome.label, {})
+        entry.update({"status": outcome.status, "wall_s": round(outcome.wall_s, 3)})
+        if outcome.error:
+            entry["error"] = outcome.error
+        else:
+            entry.pop("error", None)
+        self.write()
+
+    def write(self) -> None:
+        counts: dict[str, int] = {}
+        for entry in self.phases.values():
+            counts[entry["status"]] = counts.get(entry["status"], 0) + 1
+        data = {"started": self.started, "updated": time.time(), "pid": os.getpid(), "counts": counts, "phases": self.phases}
+        atomic_write_text(self.path, json.dumps(data, indent=1) + "\n")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -162,6 +205,9 @@ def execute(phase: Phase) -> Outcome:
     """Run one phase to the end (resuming it if it was interrupted). Never raises."""
     start = time.perf_counter()
     try:
+        # phases always run with resume=True (continue, or start afresh when there is no
+        # checkpoint yet); mate.train.train refuses to resume a folder that does not exist
+        phase.run_dir.mkdir(parents=True, exist_ok=True)
         result = phase.run()
         return Outcome(phase.label, "skipped" if result.reused else "done", time.perf_counter() - start)
     except Exception as err:  # reported to the driver, which keeps the other phases going
@@ -315,8 +361,10 @@ def run_ray(
     """Run each phase as a Ray task reserving `cpus_per_run` CPUs, on the cluster at `address`."""
     try:
         import ray
-    except ImportError as err:
-        raise TrainingError("the Ray backend needs `ray` (pip install -r requirements/analysis.txt)") from err
+    except ModuleNotFoundError as err:
+        from mate.cli import missing_extra
+
+        raise missing_extra(str(err.name or "ray"), "analysis", "grid --ray") from None
     if cpus_per_run < 1:
         raise TrainingError(f"--cpus-per-run must be at least 1, got {cpus_per_run}")
     check_ray_address(address)

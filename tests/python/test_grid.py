@@ -165,3 +165,67 @@ def test_ray_backend_on_a_tiny_grid(tmp_path):
     ref = _spec(tmp_path / "local", methods=("scratch", "fine-tune"))
     assert grid.run_local(ref.phases(), workers=1).ok
     assert _logs(tmp_path / "ray") == _logs(tmp_path / "local")
+
+
+# ---------------------------------------------------------------------------------------------
+# the grid folder: one grid at a time, atomic files, progress after a kill
+
+CLI_TINY = ["--eval-episodes", "2", "--log-interval", "1e9", "--no-tensorboard", "--no-progress"]
+
+
+def _cli_grid(out: Path, *extra: str) -> list[str]:
+    return ["grid", "--rows", ROW, "--seed-list", "0", "--train-steps", "600", "--test-steps", "600", "--out", str(out), *CLI_TINY, *extra]
+
+
+def test_a_second_grid_into_the_same_folder_is_refused(tmp_path, capsys):
+    out = tmp_path / "g"
+    with grid.lock_grid(out):  # as a first `mate grid --out g` would hold it
+        assert main(_cli_grid(out, "--methods", "scratch", "--workers", "1")) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"mate: error: grid folder {out} is in use by another process (pid ") and err.count("\n") == 1
+        assert sorted(p.name for p in out.iterdir()) == [".lock"]  # nothing was run or written
+    assert main(_cli_grid(out, "--methods", "scratch", "--workers", "1")) == 0  # released: runs
+
+
+def test_grid_files_are_atomic_and_report_progress(tmp_path, capsys):
+    out = tmp_path / "g"
+    out.mkdir()
+    (out / "grid.json.x1y2.tmp").write_text("{")  # left by a killed write
+    assert main(_cli_grid(out, "--methods", "scratch", "fine-tune", "--workers", "1")) == 0
+    assert "3 phases: 3 done" in capsys.readouterr().out
+    assert not list(out.glob("*.tmp"))
+    status = json.loads((out / grid.STATUS_FILE).read_text())
+    assert status["counts"] == {"done": 3} and len(status["phases"]) == 3
+    assert all(Path(p["run_dir"]).is_dir() for p in status["phases"].values())
+    assert json.loads((out / grid.GRID_FILE).read_text())["methods"] == ["scratch", "fine-tune"]
+    assert main(_cli_grid(out, "--methods", "scratch", "fine-tune", "--workers", "1")) == 0
+    assert "3 phases: 0 done, 3 skipped" in capsys.readouterr().out
+    assert json.loads((out / grid.STATUS_FILE).read_text())["counts"] == {"skipped": 3}
+
+
+def test_a_killed_grid_makes_progress_when_run_again(tmp_path):
+    """kill -9 the grid at some point of its first phase; running the same command again finishes
+    every phase (whatever the kill interrupted: a checkpoint write, a log row, the grid's files)."""
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "g"
+    argv = [sys.executable, "-m", "mate", *_cli_grid(out, "--methods", "scratch", "fine-tune", "--workers", "1", "--save-interval", "100")]
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    first = None
+    while time.monotonic() < deadline and proc.poll() is None:
+        first = next(iter(sorted(out.rglob("checkpoint.pt"))), None) if out.exists() else None
+        if first is not None:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert first is not None, proc.stderr.read().decode() if proc.stderr else ""
+    res = subprocess.run(argv, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "0 failed, 0 blocked" in res.stdout, res.stdout
+    status = json.loads((out / grid.STATUS_FILE).read_text())
+    assert set(status["counts"]) <= {"done", "skipped"} and sum(status["counts"].values()) == 3
+    assert not list(out.rglob("*.tmp"))
