@@ -63,6 +63,7 @@ __all__ = [
     "CHECKPOINT_NAME",
     "FORMAT_VERSION",
     "LOCK_NAME",
+    "MAX_CHECKPOINT_BYTES",
     "REQUIRED_KEYS",
     "RunLock",
     "atomic_write_bytes",
@@ -87,6 +88,9 @@ _MAGIC = b"MATE-CHECKPOINT "
 _HASH_PREFIX = b"sha256:"
 _TAG = "__t__"
 _MAX_JSON = 1 << 31
+MAX_CHECKPOINT_BYTES = 1 << 32
+"""Largest checkpoint file read (4 GiB; this project's checkpoints are a few MB): checked
+before reading, so a wrong path to a huge file fails at once instead of filling memory."""
 
 
 class CheckpointEncodeError(TrainingError, TypeError):
@@ -407,9 +411,14 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     path = resolve_checkpoint(path)
     try:
         with open(path, "rb") as f:
-            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+            st = os.fstat(f.fileno())
+            if not stat.S_ISREG(st.st_mode):
                 raise TrainingError(f"checkpoint {path} is not a regular file")
-            data = f.read()
+            if st.st_size > MAX_CHECKPOINT_BYTES:
+                raise TrainingError(
+                    f"checkpoint {path} is {st.st_size:,} bytes, more than any checkpoint of mate ({MAX_CHECKPOINT_BYTES:,}); is it the right file?"
+                )
+            data = f.read(MAX_CHECKPOINT_BYTES + 1)
     except OSError as err:
         raise TrainingError(f"cannot read checkpoint {path}: {err.strerror or err}") from None
     payload = decode_checkpoint(data, path)

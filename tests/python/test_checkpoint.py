@@ -454,3 +454,17 @@ def test_fuzz_edits_behind_a_valid_hash_never_raise_anything_else() -> None:
         else:
             outcomes["loaded"] += 1
     assert outcomes["error"] > 300
+
+
+def test_oversized_and_device_files_are_refused_before_reading(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / CHECKPOINT_NAME
+    save_checkpoint(path, _payload())
+    monkeypatch.setattr(ck, "MAX_CHECKPOINT_BYTES", path.stat().st_size - 1)
+    with pytest.raises(TrainingError, match="more than any checkpoint"):
+        load_checkpoint(path)
+    if Path("/dev/zero").exists():  # would be read forever
+        link = tmp_path / "zero" / CHECKPOINT_NAME
+        link.parent.mkdir()
+        link.symlink_to("/dev/zero")
+        with pytest.raises(TrainingError, match="not a regular file"):
+            load_checkpoint(link.parent)
