@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from mate import checkpoint as ckpt_io
+from mate import rundir
 from mate.algo.diagnostics import kl_diagnostics, variant_probe
 from mate.algo.maa2c import Maa2c, NonFiniteLossError
 from mate.algo.mate import TaskEmbedding, make_mate
@@ -34,7 +35,7 @@ from mate.config import ProfileConfig, TrainConfig, TrainingError
 
 LOG_FILES = ("episodes.csv", "eval.csv", "metrics.csv", "diagnostics.csv")
 # what a run folder may hold; a folder with only these and no checkpoint is restarted cleanly
-RUN_ARTEFACTS = {*LOG_FILES, "config.json", "summary.json", "tb", ckpt_io.LOCK_NAME}
+RUN_ARTEFACTS = {*LOG_FILES, "config.json", "summary.json", "tb", rundir.LOCK_NAME}
 
 
 class TrainingInterrupted(TrainingError):
@@ -65,7 +66,7 @@ def train(
     run_dir = Path(run_dir)
     if resume and not run_dir.is_dir():
         raise TrainingError(f"cannot resume {run_dir}: no such run folder")
-    with ckpt_io.RunLock(run_dir):
+    with rundir.RunLock(run_dir):
         cfg, saved = open_run_dir(cfg, run_dir, resume, total_steps)
         if saved is not None and saved["counters"].get("finished") and saved["counters"]["global_step"] >= cfg.total_steps:
             return TrainResult.finished(run_dir)
@@ -155,7 +156,7 @@ def _train(cfg: TrainConfig, run_dir: Path, saved: dict | None, env_module: Any,
         recent_return=float(np.mean(state.recent[-20:])) if state.recent else None,
         final_eval=final_eval,
     )
-    ckpt_io.atomic_write_text(run_dir / "summary.json", json.dumps(result.to_json(), indent=2) + "\n")
+    rundir.atomic_write_text(run_dir / "summary.json", json.dumps(result.to_json(), indent=2) + "\n")
     return result
 
 
@@ -325,14 +326,12 @@ class RunLog:
         self.run_dir = run_dir
         headers = {"episodes.csv": ["step", "env", "variant", "length", "return"] + [f"return_agent_{i}" for i in range(n_agents)]}
         headers.update(self.HEADERS)
-        if record is not None:
-            ckpt_io.check_logs(run_dir, record, LOG_FILES)
+        if record is not None:  # a mismatch is an error naming the file; rows after the checkpoint are cut
+            rundir.check_logs(run_dir, record, LOG_FILES)
+            rundir.truncate_logs(run_dir, record, LOG_FILES)
         self.files = {}
         for name in LOG_FILES:
             path = run_dir / name
-            if record is not None and path.exists():
-                with open(path, "r+b") as f:
-                    f.truncate(record["sizes"].get(name, 0))
             fresh = not path.exists() or path.stat().st_size == 0
             self.files[name] = open(path, "a", newline="")
             if fresh:
@@ -378,7 +377,7 @@ class RunLog:
     def record(self) -> dict[str, Any]:
         for f in self.files.values():
             f.flush()
-        return ckpt_io.log_record(self.run_dir, LOG_FILES)
+        return rundir.log_record(self.run_dir, LOG_FILES)
 
     def close(self) -> None:
         for f in self.files.values():
@@ -430,7 +429,7 @@ def open_run_dir(cfg: TrainConfig | None, run_dir: Path, resume: bool, total_ste
     resuming. Stale temporary files of killed writes are removed."""
     ckpt_path = run_dir / ckpt_io.CHECKPOINT_NAME
     if run_dir.exists():
-        ckpt_io.clean_stale_temps(run_dir)
+        rundir.clean_stale_temps(run_dir)
     budget = max(total_steps or 0, cfg.total_steps if cfg is not None else 0)
     if ckpt_path.exists():
         if not resume:
@@ -459,10 +458,10 @@ def open_run_dir(cfg: TrainConfig | None, run_dir: Path, resume: bool, total_ste
                 f"run folder {run_dir} is not empty and holds no checkpoint ({', '.join(foreign[:5])}); choose another folder"
             )
         for p in run_dir.iterdir():  # an interrupted run that never checkpointed: start again
-            if p.name != ckpt_io.LOCK_NAME:
+            if p.name != rundir.LOCK_NAME:
                 shutil.rmtree(p) if p.is_dir() else p.unlink()
     run_dir.mkdir(parents=True, exist_ok=True)
-    ckpt_io.atomic_write_text(run_dir / "config.json", cfg.to_json() + "\n")
+    rundir.atomic_write_text(run_dir / "config.json", cfg.to_json() + "\n")
     return cfg, None
 
 
