@@ -43,11 +43,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from mate.checkpoint import load_checkpoint, resolve_checkpoint
-from mate.config import TrainConfig, TrainingError
+from mate.algo.maa2c import Maa2c
 from mate.algo.mate import CenMate, MixMate, TaskEmbedding
 from mate.algo.rollout import EmbeddingRollout
-from mate.algo.maa2c import Maa2c
+from mate.checkpoint import load_checkpoint, resolve_checkpoint
+from mate.config import TrainConfig, TrainingError
 from mate.train import build_models
 
 __all__ = [

@@ -356,7 +356,9 @@ class RunLog:
         self.row("diagnostics.csv", [step, key, repr(value)])
         self.scalar(key, value, step)
 
-    def metrics(self, state: RunState, rl: dict[str, torch.Tensor], mate: dict[str, torch.Tensor], start_step: int, start_time: float) -> None:
+    def metrics(
+        self, state: RunState, rl: dict[str, torch.Tensor], mate: dict[str, torch.Tensor], start_step: int, start_time: float
+    ) -> None:
         """The losses of the last update (per agent for MAA2C), the MATE losses and the
         embedding diagnostics."""
         step = state.global_step
@@ -410,7 +412,9 @@ class TrainResult:
         try:
             data = json.loads(path.read_text())
         except (OSError, ValueError) as err:
-            raise TrainingError(f"{run_dir} holds a finished checkpoint but no readable summary.json ({err}); remove the folder to rerun") from err
+            raise TrainingError(
+                f"{run_dir} holds a finished checkpoint but no readable summary.json ({err}); remove the folder to rerun"
+            ) from err
         fields = {f.name for f in dataclasses.fields(cls)}
         data = {k: v for k, v in data.items() if k in fields}
         data["run_dir"] = run_dir
@@ -567,7 +571,9 @@ def read_source(cfg: TrainConfig, source: str, mine: dict[str, int]) -> dict[str
     saved = ckpt_io.load_checkpoint(source)
     src_cfg, spec = saved["config"], saved["env_spec"]
     if any(spec[k] != v for k, v in mine.items()):
-        raise TrainingError(f"fine-tune source {source} was trained on {src_cfg['task']} with {spec}, which does not fit {cfg.task} with {mine}")
+        raise TrainingError(
+            f"fine-tune source {source} was trained on {src_cfg['task']} with {spec}, which does not fit {cfg.task} with {mine}"
+        )
     if src_cfg["algorithm"] != cfg.algorithm:
         raise TrainingError(
             f"fine-tune source {source} used algorithm {src_cfg['algorithm']!r}, this run uses {cfg.algorithm!r}; "

@@ -20,6 +20,7 @@ onnx = pytest.importorskip("onnx")
 ort = pytest.importorskip("onnxruntime")
 torch = pytest.importorskip("torch")
 
+from mate.algo.networks import RecurrentActors  # noqa: E402
 from mate.config import make_config  # noqa: E402
 from mate.export import (  # noqa: E402
     MANIFEST_NAME,
@@ -34,7 +35,6 @@ from mate.export import (  # noqa: E402
     sha256_file,
 )
 from mate.train import train  # noqa: E402
-from mate.algo.networks import RecurrentActors  # noqa: E402
 
 torch.set_num_threads(1)
 TOL = 1e-5

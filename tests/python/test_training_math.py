@@ -104,7 +104,6 @@ def test_reward_standardisation_single_reward():
     assert flat.std().item() == pytest.approx(1.0, abs=1e-3)
 
 
-
 # ---------------------------------------------------------------------------------------------
 # A2C
 
@@ -135,7 +134,11 @@ def test_a2c_loss_parts_by_hand():
 
 def test_a2c_loss_sums_agents_and_averages_samples():
     g = torch.Generator().manual_seed(0)
-    logits, values, returns = torch.randn(3, 5, 4, generator=g, dtype=F64), torch.randn(3, 5, generator=g, dtype=F64), torch.randn(3, 5, generator=g, dtype=F64)
+    logits, values, returns = (
+        torch.randn(3, 5, 4, generator=g, dtype=F64),
+        torch.randn(3, 5, generator=g, dtype=F64),
+        torch.randn(3, 5, generator=g, dtype=F64),
+    )
     actions = torch.randint(0, 4, (3, 5), generator=g)
     total, parts = a2c_loss(logits, actions, values, returns, 0.5, 0.01)
     per_agent = [a2c_loss(logits[i : i + 1], actions[i : i + 1], values[i : i + 1], returns[i : i + 1], 0.5, 0.01)[0] for i in range(3)]

@@ -32,7 +32,9 @@ def kl_diagnostics(metrics: dict[str, torch.Tensor]) -> dict[str, float]:
     return out
 
 
-def fit_probe(x: torch.Tensor, y: torch.Tensor, n_classes: int, l2: float = 1e-3, iters: int = 100) -> tuple[torch.nn.Linear, torch.Tensor, torch.Tensor]:
+def fit_probe(
+    x: torch.Tensor, y: torch.Tensor, n_classes: int, l2: float = 1e-3, iters: int = 100
+) -> tuple[torch.nn.Linear, torch.Tensor, torch.Tensor]:
     """Multinomial logistic regression on standardised `x  # (S, F)`, labels `y  # (S,)`.
     Returns the linear layer and the standardisation's mean and scale."""
     x = x.to(torch.float64)
