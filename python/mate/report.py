@@ -73,6 +73,9 @@ class Run:
     """(E, 2): the step each training episode was logged at, and its return summed over agents."""
     evals: dict[str, np.ndarray] = field(repr=False)
     """mode -> (K, 2): evaluation step and mean return."""
+    diagnostics: dict[str, float] = field(default_factory=dict, repr=False)
+    """The last value of each embedding diagnostic in diagnostics.csv (`mate/kl_dim_j`,
+    `mate/active_units`, `probe/accuracy`, `probe/chance`, ...); empty for MAA2C runs."""
 
     @property
     def seed(self) -> int:
@@ -172,7 +175,66 @@ def read_run(path: str | Path) -> Run:
         if finished:
             raise
         episodes = np.zeros((0, 2))  # a run still starting: its logs may not be written yet
-    return Run(path, config, phase, method, train_task, test_task, finished, episodes, evals)
+    return Run(path, config, phase, method, train_task, test_task, finished, episodes, evals, read_diagnostics(path))
+
+
+def read_diagnostics(path: Path) -> dict[str, float]:
+    """The last logged value of every key of a run's diagnostics.csv (none: {})."""
+    diag = path / "diagnostics.csv"
+    if not diag.exists():
+        return {}
+    last: dict[str, float] = {}
+    for row in _read_csv(diag, ("step", "key", "value")):
+        try:
+            last[row["key"]] = float(row["value"])
+        except (TypeError, ValueError):
+            raise ReportError(f"{diag} holds a value that is not a number: {row}") from None
+    return last
+
+
+DIAGNOSTIC_COLUMNS = (
+    ("mate/active_units", "active units"),
+    ("mate/kl_dims", "KL per dim (nats)"),
+    ("probe/accuracy", "variant probe acc."),
+    ("probe/chance", "probe chance"),
+)
+
+
+def diagnostics_rows(groups: Sequence[Group]) -> list[dict[str, Any]]:
+    """Per group of MATE runs: each diagnostic's mean over seeds (`mate/kl_dims`: the per-dimension
+    KLs, each averaged over seeds, joined by slashes)."""
+    rows = []
+    for g in groups:
+        diags = [r.diagnostics for r in g.runs if r.diagnostics]
+        if not diags:
+            continue
+        row: dict[str, Any] = {"profile": g.profile, "phase": g.phase, "train_task": g.train_task, "test_task": g.test_task}
+        row.update({"method": g.method, "seeds": len(diags)})
+        for key in ("mate/active_units", "probe/accuracy", "probe/chance"):
+            vals = [d[key] for d in diags if key in d]
+            row[key] = float(np.mean(vals)) if vals else None
+        dims = sorted({k for d in diags for k in d if k.startswith("mate/kl_dim_")}, key=lambda k: int(k.rsplit("_", 1)[1]))
+        row["mate/kl_dims"] = [float(np.mean([d[k] for d in diags if k in d])) for k in dims]
+        rows.append(row)
+    return rows
+
+
+def diagnostics_table(rows: Sequence[dict[str, Any]]) -> str:
+    head = "| profile | phase | task | method | seeds | " + " | ".join(name for _, name in DIAGNOSTIC_COLUMNS) + " |"
+    lines = [head, "|" + "---|" * (5 + len(DIAGNOSTIC_COLUMNS))]
+    for r in rows:
+        task = (
+            f"{r['train_task']} → {r['test_task']}" if r["phase"] == "test" and r["train_task"] else str(r["test_task"] or r["train_task"])
+        )
+        cells = []
+        for key, _ in DIAGNOSTIC_COLUMNS:
+            v = r.get(key)
+            if key == "mate/kl_dims":
+                cells.append(" / ".join(f"{x:.3f}" for x in v) if v else "–")
+            else:
+                cells.append("–" if v is None else f"{v:.2f}")
+        lines.append(f"| {r['profile']} | {r['phase']} | {task} | {r['method']} | {r['seeds']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def find_runs(paths: Iterable[str | Path]) -> list[Run]:
@@ -664,6 +726,20 @@ def write_report(
                 plot_curves(panels, out / name, ylabel)
                 what = "Fine-tuning" if phase == "test" else "Training"
                 lines += ["", f"### {what} curves", "", f"![{what} curves, profile {profile}]({name}.png) ([PDF]({name}.pdf))"]
+    diag_rows = diagnostics_rows(reportable)
+    if diag_rows:
+        lines += [
+            "",
+            "## Embedding diagnostics",
+            "",
+            'Last logged values, mean over seeds (docs/training.md, "Embedding diagnostics"): active units (latent '
+            "dimensions whose posterior mean varies across the batch), KL of each latent dimension to the prior, and the "
+            "held-out accuracy of a linear probe predicting the task variant from the embedding, beside the majority-class "
+            "chance (tasks with several variants only).",
+            "",
+            diagnostics_table(diag_rows),
+        ]
+        results["diagnostics"] = diag_rows
     buf = io.StringIO(newline="")
     w = csv.writer(buf)
     w.writerow(["profile", "phase", "train_task", "test_task", "method", "step", "iqm", "ci_low", "ci_high"])

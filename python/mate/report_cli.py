@@ -33,7 +33,27 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_curves(args: argparse.Namespace) -> int:
+    from mate.curves import find_runs, write_curves
+
+    runs = find_runs(args.runs)
+    n = write_curves(runs, args.out, points=args.points)
+    print(f"wrote {args.out}: {n} rows from {len(runs)} runs")
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
+    c = subparsers.add_parser(
+        "curves",
+        help="per-run learning curves (one row per hundredth of each run) into one CSV, e.g. docs/results/curves/<domain>.csv",
+        description="Columns phase,train_task,test_task,method,profile,seed,step,return (see mate.curves). Needs only the base install.",
+    )
+    c.add_argument(
+        "runs", nargs="+", metavar="RUN_DIR", help="run folders, or folders to search for runs (e.g. a `mate grid` --out folder)"
+    )
+    c.add_argument("--out", required=True, help="the CSV file to write (atomically)")
+    c.add_argument("--points", type=ct.count(1, 100_000), default=100, help="rows per run (default 100: one per hundredth)")
+    c.set_defaults(func=cmd_curves)
     r = subparsers.add_parser(
         "report",
         help="Table 1 (IQM ± std across seeds, best in bold) and learning curves with bootstrap CIs from run folders",

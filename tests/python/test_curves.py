@@ -76,3 +76,15 @@ def test_bad_folders_are_clear_errors(tmp_path):
     (bad / "episodes.csv").write_text("step,return\n")
     with pytest.raises(TrainingError, match="not a run config"):
         run_curve(bad)
+
+
+def test_cli_curves(tmp_path, capsys):
+    from mate.cli import main
+
+    _run(tmp_path / "runs" / "a", 200, [(2, 1.0), (200, 2.0)])
+    out = tmp_path / "curves.csv"
+    assert main(["curves", str(tmp_path / "runs"), "--out", str(out)]) == 0
+    assert "100 rows from 1 runs" in capsys.readouterr().out
+    assert out.read_text().splitlines()[1] == "training,lbf-8x8-2p-2f,,ind-mate,paper,2,2,1"
+    assert main(["curves", str(tmp_path / "nope"), "--out", str(out)]) == 2
+    assert "no such folder" in capsys.readouterr().err

@@ -279,3 +279,27 @@ def test_cli_report_ddof_option(tmp_path, capsys):
     root = make_grid(tmp_path / "grid", seeds=(0, 1))
     assert main(["report", str(root), "--out", str(tmp_path / "rep"), "--bootstrap-samples", "100", "--ddof", "1"]) == 0
     assert "(ddof 1)" in capsys.readouterr().out
+
+
+def test_embedding_diagnostics_are_reported_per_group(tmp_path):
+    root = tmp_path / "grid"
+    for seed, (acc, units) in enumerate(((0.5, 2.0), (0.7, 3.0))):
+        run = root / "train" / "rware-tiny-2ag" / "mix-mate" / f"seed{seed}"
+        _write_run(run, "rware-tiny-2ag", "mix-mate", seed, level=0.5)
+        rows = ["step,key,value"]
+        rows += [f"500,mate/kl_dim_0,9.0", f"1000,mate/kl_dim_0,{0.1 * (seed + 1)}", "1000,mate/kl_dim_1,0.0"]
+        rows += [f"1000,mate/active_units,{units}", f"1000,probe/accuracy,{acc}", "1000,probe/chance,0.125"]
+        (run / "diagnostics.csv").write_text("\n".join(rows) + "\n")
+    _write_run(root / "train" / "rware-tiny-2ag" / "fine-tune" / "seed0", "rware-tiny-2ag", "fine-tune", 0, level=0.5)
+    path = write_report([root], tmp_path / "out", n_resamples=200)
+    text = path.read_text()
+    assert "## Embedding diagnostics" in text
+    line = next(ln for ln in text.splitlines() if ln.startswith("| paper | train | rware-tiny-2ag | mix-mate | 2 |"))
+    # the last value of each key, averaged over the two seeds
+    assert "| 2.50 | 0.150 / 0.000 | 0.60 | 0.12 |" in line
+    diag = json.loads((tmp_path / "out" / "results.json").read_text())["diagnostics"]
+    assert [d["method"] for d in diag] == ["mix-mate"]  # MAA2C runs have none
+    # a damaged diagnostics.csv is a clear error
+    (root / "train" / "rware-tiny-2ag" / "mix-mate" / "seed0" / "diagnostics.csv").write_text("step,key,value\n1,probe/accuracy,abc\n")
+    with pytest.raises(ReportError, match="diagnostics.csv holds a value that is not a number"):
+        write_report([root], tmp_path / "out2", n_resamples=200)
