@@ -287,7 +287,7 @@ def test_embedding_diagnostics_are_reported_per_group(tmp_path):
         run = root / "train" / "rware-tiny-2ag" / "mix-mate" / f"seed{seed}"
         _write_run(run, "rware-tiny-2ag", "mix-mate", seed, level=0.5)
         rows = ["step,key,value"]
-        rows += [f"500,mate/kl_dim_0,9.0", f"1000,mate/kl_dim_0,{0.1 * (seed + 1)}", "1000,mate/kl_dim_1,0.0"]
+        rows += ["500,mate/kl_dim_0,9.0", f"1000,mate/kl_dim_0,{0.1 * (seed + 1)}", "1000,mate/kl_dim_1,0.0"]
         rows += [f"1000,mate/active_units,{units}", f"1000,probe/accuracy,{acc}", "1000,probe/chance,0.125"]
         (run / "diagnostics.csv").write_text("\n".join(rows) + "\n")
     _write_run(root / "train" / "rware-tiny-2ag" / "fine-tune" / "seed0", "rware-tiny-2ag", "fine-tune", 0, level=0.5)
