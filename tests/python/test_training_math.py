@@ -359,3 +359,21 @@ def test_gumbel_max_sampling_frequencies_match_the_policy():
     freq = torch.bincount(actions, minlength=3).float() / actions.numel()
     assert torch.allclose(freq, torch.tensor([0.1, 0.6, 0.3]), atol=0.01)
     assert torch.isfinite(gumbel_noise((1000,), torch.Generator().manual_seed(3))).all()
+
+
+def test_variant_probe_finds_variant_information_and_only_that():
+    import numpy as np
+
+    from mate.algo.diagnostics import kl_diagnostics, variant_probe
+
+    rng = np.random.default_rng(0)
+    episodes = np.repeat(np.arange(40), 25)  # 40 episodes of 25 steps
+    variants = np.repeat(np.arange(40) // 2 % 4, 25)  # each variant in both halves
+    informative = np.eye(4)[variants] @ rng.normal(size=(4, 6)) + 0.3 * rng.normal(size=(1000, 6))
+    res = variant_probe(informative, variants, episodes, 4)
+    assert res["accuracy"] > 0.95 and res["chance"] == pytest.approx(0.25)
+    noise = rng.normal(size=(1000, 6))
+    assert variant_probe(noise, variants, episodes, 4)["accuracy"] < 0.45
+    assert variant_probe(noise[:25], variants[:25], episodes[:25], 4) == {}  # one episode: no held-out half
+    m = {"mate/kl_per_dim": torch.tensor([0.5, 0.0, 2.0]), "mate/mu_variance": torch.tensor([[0.2, 0.001, 0.05], [0.0, 0.0, 0.5]])}
+    assert kl_diagnostics(m) == {"mate/kl_dim_0": 0.5, "mate/kl_dim_1": 0.0, "mate/kl_dim_2": 2.0, "mate/active_units": 1.5}
