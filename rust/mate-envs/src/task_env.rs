@@ -120,6 +120,11 @@ impl TaskEnv {
             }
         }
         self.fixed_variant = variant;
+        // Before the first reset the pinned variant is already the current one, so `variant()`
+        // and the layout agree with what the first episode will use.
+        if let (Some(v), Phase::New) = (variant, self.phase) {
+            self.current = v;
+        }
         Ok(())
     }
 
@@ -290,9 +295,26 @@ impl TaskEnv {
     }
 
     /// Restore a state produced by [`TaskEnv::state`] (of the same task). On error nothing
-    /// changes.
+    /// changes. A closed instance, or a state whose phase is `closed`, is refused.
     pub fn set_state(&mut self, state: &Value) -> Result<()> {
         self.check_open()?;
+        self.restore(state, false)
+    }
+
+    /// Rebuild an instance of `task` from [`TaskEnv::state`] output (copies, pickles).
+    pub fn from_snapshot(task: Arc<TaskSpec>, state: &Value) -> Result<Self> {
+        let mut env = TaskEnv::new(task, Rng::new(0))?;
+        env.restore_snapshot(state)?;
+        Ok(env)
+    }
+
+    /// Restore any state produced by [`TaskEnv::state`], including that of a closed instance
+    /// (copies and pickles carry the lifecycle phase too). On error nothing changes.
+    pub fn restore_snapshot(&mut self, state: &Value) -> Result<()> {
+        self.restore(state, true)
+    }
+
+    fn restore(&mut self, state: &Value, allow_closed: bool) -> Result<()> {
         let bad = |m: String| EnvError::state("task env", m);
         let task = state.get("task").and_then(Value::as_str).ok_or_else(|| bad("missing string field \"task\"".into()))?;
         if task != self.task.id {
@@ -320,7 +342,7 @@ impl TaskEnv {
             .get("phase")
             .and_then(Value::as_str)
             .and_then(Phase::parse)
-            .filter(|p| *p != Phase::Closed)
+            .filter(|p| allow_closed || *p != Phase::Closed)
             .ok_or_else(|| bad("\"phase\" must be one of new, running, done".into()))?;
         let n = self.task.dims.n_agents;
         let returns: Vec<f64> = state
@@ -330,8 +352,12 @@ impl TaskEnv {
             .filter(|v: &Vec<f64>| v.len() == n)
             .ok_or_else(|| bad(format!("\"episode_returns\" must be {n} numbers")))?;
         let length = state.get("episode_length").and_then(Value::as_u64).ok_or_else(|| bad("missing \"episode_length\"".into()))? as u32;
-        if phase != Phase::New {
-            let env_state = state.get("env").ok_or_else(|| bad("missing \"env\"".into()))?;
+        let env_state = state.get("env").unwrap_or(&Value::Null);
+        if matches!(phase, Phase::Running | Phase::Done) && env_state.is_null() {
+            return Err(bad("missing \"env\" (the domain state of a running or finished episode)".into()));
+        }
+        // A never-reset instance has no domain state (`null`); a closed one may have either.
+        if !env_state.is_null() && phase != Phase::New {
             // Validate on a copy so a failure leaves this instance untouched.
             let mut env = self.envs[variant].clone();
             env.set_state(env_state)?;

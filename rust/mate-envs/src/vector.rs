@@ -17,7 +17,7 @@ use crate::error::{EnvError, Result};
 use crate::registry::TaskSpec;
 use crate::rng::Rng;
 use crate::task_env::{Phase, TaskEnv};
-use serde_json::Value;
+use serde_json::{json, Value};
 use std::sync::Arc;
 
 /// What happens to an env whose episode ended.
@@ -68,6 +68,15 @@ pub struct VecEnv {
     finished: Vec<EpisodeRecord>,
 }
 
+/// The most instances one vector env may hold. Beyond this the per-instance state (one prebuilt
+/// domain env per variant) and the caller's buffers run into gigabytes; asking for more is almost
+/// always a typo (`10**7`), so it is refused with a clear error before anything is allocated.
+pub const MAX_NUM_ENVS: usize = 1 << 16;
+
+/// The most observation values (E·N·D) one vector env may write per step: 2^28 f32 = 1 GiB per
+/// buffer (`obs` and `final_obs` each).
+pub const MAX_OBS_VALUES: usize = 1 << 28;
+
 fn check_len(name: &'static str, expected: usize, got: usize) -> Result<()> {
     if expected != got {
         return Err(EnvError::BufferShape { name, expected, got });
@@ -82,6 +91,22 @@ impl VecEnv {
             return Err(EnvError::config(task.family, "num_envs must be at least 1"));
         }
         let dims = task.dims;
+        if num_envs > MAX_NUM_ENVS {
+            return Err(EnvError::config(
+                task.family,
+                format!("num_envs {num_envs} exceeds the limit of {MAX_NUM_ENVS} instances per vector env; use fewer envs (or several vector envs)"),
+            ));
+        }
+        let values = num_envs.saturating_mul(dims.n_agents).saturating_mul(dims.obs_dim);
+        if values > MAX_OBS_VALUES {
+            return Err(EnvError::config(
+                task.family,
+                format!(
+                    "num_envs {num_envs} x {} agents x {} observation values = {values} exceeds the limit of {MAX_OBS_VALUES} values per buffer; use fewer envs",
+                    dims.n_agents, dims.obs_dim
+                ),
+            ));
+        }
         let envs = (0..num_envs).map(|i| TaskEnv::new(task.clone(), Rng::for_stream(seed, i as u64))).collect::<Result<Vec<_>>>()?;
         Ok(VecEnv { envs, dims, autoreset, finished: Vec::new() })
     }
@@ -234,5 +259,62 @@ impl VecEnv {
         }
         self.envs = next;
         Ok(())
+    }
+
+    /// Everything needed to continue this vector env exactly, closed instances included: the
+    /// autoreset mode, every instance's state ([`TaskEnv::state`]) and the finished episodes not
+    /// yet popped. [`VecEnv::from_snapshot`] rebuilds it (copies, pickles).
+    pub fn snapshot(&self) -> Value {
+        let finished: Vec<Value> = self
+            .finished
+            .iter()
+            .map(|r| {
+                json!({"env": r.env, "agent_returns": r.agent_returns, "length": r.length, "variant": r.variant, "terminated": r.terminated})
+            })
+            .collect();
+        json!({
+            "autoreset": self.autoreset == AutoReset::SameStep,
+            "envs": self.state(),
+            "finished": finished,
+        })
+    }
+
+    /// Rebuild a vector env of `task` from [`VecEnv::snapshot`] output.
+    pub fn from_snapshot(task: Arc<TaskSpec>, snapshot: &Value) -> Result<Self> {
+        let bad = |m: String| EnvError::state("vector env", m);
+        let autoreset = match snapshot.get("autoreset").and_then(Value::as_bool) {
+            Some(true) => AutoReset::SameStep,
+            Some(false) => AutoReset::Disabled,
+            None => return Err(bad("missing boolean field \"autoreset\"".into())),
+        };
+        let states = snapshot.get("envs").and_then(Value::as_array).ok_or_else(|| bad("missing list field \"envs\"".into()))?;
+        // Same limits as `new`, checked before anything is built.
+        let mut out = VecEnv::new(task.clone(), states.len().max(1), 0, autoreset)?;
+        if states.is_empty() {
+            return Err(bad("\"envs\" must hold at least one state".into()));
+        }
+        for (env, state) in out.envs.iter_mut().zip(states) {
+            env.restore_snapshot(state)?;
+        }
+        let records = snapshot.get("finished").and_then(Value::as_array).ok_or_else(|| bad("missing list field \"finished\"".into()))?;
+        let n = task.dims.n_agents;
+        for r in records {
+            let field = |k: &str| r.get(k).ok_or_else(|| bad(format!("finished episode without \"{k}\"")));
+            let env = field("env")?.as_u64().map(|e| e as usize).filter(|&e| e < states.len()).ok_or_else(|| bad("bad finished \"env\"".into()))?;
+            let agent_returns: Vec<f64> = field("agent_returns")?
+                .as_array()
+                .map(|a| a.iter().filter_map(Value::as_f64).collect())
+                .filter(|v: &Vec<f64>| v.len() == n)
+                .ok_or_else(|| bad(format!("finished \"agent_returns\" must be {n} numbers")))?;
+            let length = field("length")?.as_u64().and_then(|l| u32::try_from(l).ok()).ok_or_else(|| bad("bad finished \"length\"".into()))?;
+            let variant = field("variant")?
+                .as_u64()
+                .map(|v| v as usize)
+                .filter(|&v| v < task.variants.len())
+                .ok_or_else(|| bad("bad finished \"variant\"".into()))?;
+            let terminated = field("terminated")?.as_bool().ok_or_else(|| bad("bad finished \"terminated\"".into()))?;
+            out.finished.push(EpisodeRecord { env, agent_returns, length, variant, terminated });
+        }
+        Ok(out)
     }
 }
