@@ -6,7 +6,9 @@ compiled extension is missing.
 
 from __future__ import annotations
 
+import gzip
 import itertools
+import json
 import os
 import uuid
 from pathlib import Path
@@ -52,10 +54,33 @@ def unique_task_id(prefix: str) -> str:
     return f"{prefix}-{os.getpid()}-{next(_counter)}-{uuid.uuid4().hex[:8]}"
 
 
+GOLDEN_IN_REPO = REPO_ROOT / "tests" / "golden"
+
+
 def golden_dir() -> Path:
-    """``$MATE_GOLDEN_DIR`` or ``<repo>/../shared/golden``."""
+    """``$MATE_GOLDEN_DIR`` if set, else the fixtures kept in the repository (``tests/golden``,
+    schema in its README)."""
     env = os.environ.get("MATE_GOLDEN_DIR")
-    return Path(env) if env else REPO_ROOT.parent / "shared" / "golden"
+    return Path(env) if env else GOLDEN_IN_REPO
+
+
+def golden_files(folder: Path) -> list[str]:
+    """The fixture names in ``folder`` as ``*.json`` names, whether stored gzip-compressed
+    (``*.json.gz``, as in the repository) or plain; sorted, without duplicates."""
+    if not folder.is_dir():
+        return []
+    names = {p.name.removesuffix(".gz") for p in folder.iterdir() if p.name.endswith((".json", ".json.gz"))}
+    return sorted(names)
+
+
+def load_golden(folder: Path, name: str) -> dict:
+    """Parse fixture ``name`` (e.g. ``"lbf-8x8-2p-2f.json"``) from ``folder``: ``name.gz`` if
+    present, else the plain file."""
+    gz = folder / f"{name}.gz"
+    if gz.is_file():
+        with gzip.open(gz, "rt", encoding="utf-8") as f:
+            return json.load(f)
+    return json.loads((folder / name).read_text(encoding="utf-8"))
 
 
 def random_actions(rng: np.random.Generator, n_agents: int, n_actions: int) -> np.ndarray:

@@ -18,12 +18,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import golden_dir, unique_task_id
+from conftest import golden_dir, golden_files, load_golden, unique_task_id
 
 from mate import _core, envs
 
 GOLDEN = golden_dir()
-FILES = sorted(p.name for p in GOLDEN.glob("*.json")) if GOLDEN.is_dir() else []
+FILES = golden_files(GOLDEN)
 PER_STEP_EVERY = 5  # also replay every 5th step on its own, from the recorded pre-step state
 
 
@@ -36,7 +36,7 @@ def test_golden_folder_is_present_and_covers_every_domain():
 
 @cache
 def load(name: str) -> dict:
-    return json.loads((GOLDEN / name).read_text())
+    return load_golden(GOLDEN, name)
 
 
 def register_from_file(g: dict) -> str:
@@ -317,4 +317,31 @@ def test_golden_dir_env_var(monkeypatch, tmp_path):
     monkeypatch.setenv("MATE_GOLDEN_DIR", str(tmp_path))
     assert conftest.golden_dir() == Path(tmp_path)
     monkeypatch.delenv("MATE_GOLDEN_DIR")
-    assert conftest.golden_dir() == conftest.REPO_ROOT.parent / "shared" / "golden"
+    assert conftest.golden_dir() == conftest.REPO_ROOT / "tests" / "golden"
+
+
+def test_golden_fixtures_are_in_the_repository():
+    """The repository is self-contained: every fixture is vendored (gzip) under tests/golden,
+    one per recorded task, whatever MATE_GOLDEN_DIR says."""
+    import conftest
+
+    names = conftest.golden_files(conftest.GOLDEN_IN_REPO)
+    assert len(names) == 16, names
+    assert all((conftest.GOLDEN_IN_REPO / f"{n}.gz").is_file() for n in names)
+    assert (conftest.GOLDEN_IN_REPO / "README.md").is_file()
+    g = conftest.load_golden(conftest.GOLDEN_IN_REPO, "lbf-8x8-2p-2f.json")
+    assert g["format"] == "mate-golden-v1" and g["env"] == "lbf"
+
+
+def test_golden_loader_reads_plain_and_compressed(tmp_path):
+    import gzip
+
+    import conftest
+
+    (tmp_path / "a.json").write_text('{"x": 1}')
+    with gzip.open(tmp_path / "b.json.gz", "wt") as f:
+        f.write('{"x": 2}')
+    (tmp_path / "notes.txt").write_text("")
+    assert conftest.golden_files(tmp_path) == ["a.json", "b.json"]
+    assert conftest.load_golden(tmp_path, "a.json") == {"x": 1}
+    assert conftest.load_golden(tmp_path, "b.json") == {"x": 2}

@@ -1,37 +1,56 @@
-//! Shared helpers for the golden-trajectory replay tests (`shared/golden/`, schema in its README).
+//! Shared helpers for the golden-trajectory replay tests. The fixtures live in `tests/golden/`
+//! (gzip-compressed JSON; schema in `tests/golden/README.md`).
 #![allow(dead_code)]
 
+use flate2::read::GzDecoder;
 use serde_json::Value;
-use std::path::PathBuf;
+use std::io::Read;
+use std::path::{Path, PathBuf};
 
-/// The golden folder: `$MATE_GOLDEN_DIR` or `<workspace>/../shared/golden`. Missing fixtures are
-/// a test failure, never a silent pass.
+/// The golden folder: `$MATE_GOLDEN_DIR` if set, else the repository's `tests/golden`. Missing
+/// fixtures are a test failure, never a silent pass.
 pub fn golden_dir() -> PathBuf {
     if let Ok(d) = std::env::var("MATE_GOLDEN_DIR") {
         return PathBuf::from(d);
     }
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/golden")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden")
+}
+
+/// The text of fixture `name` (e.g. `"lbf-8x8-2p-2f.json"`) in `dir`: `name.gz` (the form kept in
+/// the repository) or, for an override folder of plain files, `name` itself.
+pub fn read_fixture(dir: &Path, name: &str) -> Result<String, String> {
+    let gz = dir.join(format!("{name}.gz"));
+    if gz.is_file() {
+        let file = std::fs::File::open(&gz).map_err(|e| format!("{}: {e}", gz.display()))?;
+        let mut text = String::new();
+        GzDecoder::new(file).read_to_string(&mut text).map_err(|e| format!("{} is not valid gzip-compressed text: {e}", gz.display()))?;
+        return Ok(text);
+    }
+    let plain = dir.join(name);
+    std::fs::read_to_string(&plain).map_err(|e| format!("golden fixture {} (or {}) is missing or unreadable ({e})", gz.display(), plain.display()))
 }
 
 /// Load one golden file by name (e.g. `"lbf-8x8-2p-2f.json"`), panicking with a clear message if
 /// it is missing.
 pub fn load(name: &str) -> Value {
-    let path = golden_dir().join(name);
-    let text = std::fs::read_to_string(&path)
-        .unwrap_or_else(|e| panic!("golden fixture {} is missing or unreadable ({e}); set MATE_GOLDEN_DIR", path.display()));
-    serde_json::from_str(&text).unwrap_or_else(|e| panic!("golden fixture {} is not valid JSON: {e}", path.display()))
+    let dir = golden_dir();
+    let text = read_fixture(&dir, name).unwrap_or_else(|e| panic!("{e}; set MATE_GOLDEN_DIR to override the folder"));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("golden fixture {name} in {} is not valid JSON: {e}", dir.display()))
 }
 
-/// Every golden file whose name starts with `prefix` (e.g. `"rware-"`), sorted. Panics if none.
+/// Every golden file whose name starts with `prefix` (e.g. `"rware-"`), as `*.json` names
+/// (whether stored compressed or not), sorted and without duplicates. Panics if none.
 pub fn files_with_prefix(prefix: &str) -> Vec<String> {
     let dir = golden_dir();
     let mut names: Vec<String> = std::fs::read_dir(&dir)
         .unwrap_or_else(|e| panic!("golden folder {} is missing ({e}); set MATE_GOLDEN_DIR", dir.display()))
         .filter_map(|e| e.ok())
         .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter_map(|n| n.strip_suffix(".gz").map(str::to_string).or(Some(n)))
         .filter(|n| n.starts_with(prefix) && n.ends_with(".json"))
         .collect();
     names.sort();
+    names.dedup();
     assert!(!names.is_empty(), "no golden files starting with {prefix:?} in {}", dir.display());
     names
 }
