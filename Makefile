@@ -51,7 +51,7 @@ test-rust: ## Rust tests (golden replays, rules, properties)
 
 test-python: setup ## Python tests and the stub check
 	$(PY) -m pytest tests/python tests/e2e
-	$(PY) -m mypy.stubtest mate._core --ignore-missing-stub
+	$(PY) -m mypy.stubtest mate._core
 
 lint: setup ## rustfmt, clippy -D warnings, ruff
 	cargo fmt --all --check

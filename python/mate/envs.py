@@ -7,6 +7,7 @@ and preallocated numpy buffers for the batched :class:`VecEnv`.
 
 from __future__ import annotations
 
+import copy
 import json
 from dataclasses import dataclass
 from os import PathLike
@@ -17,7 +18,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from mate import _core
-from mate.errors import ConfigError, InvalidActionError
+from mate.errors import ConfigError, InvalidActionError, StateError
 
 __all__ = [
     "TaskInfo",
@@ -28,8 +29,12 @@ __all__ = [
     "make",
     "MateParallelEnv",
     "VecEnv",
+    "MAX_NUM_ENVS",
     "save_gif",
 ]
+
+MAX_NUM_ENVS: int = _core.MAX_NUM_ENVS
+"""The most instances one :class:`VecEnv` may hold (the limit lives in the Rust crate)."""
 
 
 @dataclass(frozen=True)
@@ -134,9 +139,19 @@ class MateParallelEnv(ParallelEnv):  # type: ignore[misc]
 
     Agents are named ``agent_0 .. agent_{N-1}``. Rewards are the reference's (float). When an
     episode ends (terminated or truncated), ``agents`` becomes empty until ``reset``.
+
+    **Global state.** :meth:`state` is the joint observation that the centralised critics use:
+    the N agents' observations concatenated in agent order (``agent_0`` first), float32 of length
+    ``N * obs_dim``; ``state_space`` is the matching Box. It carries no information beyond the
+    observations (the environments have no separate global view).
+
+    **Copies.** The env pickles and deep-copies with its full state, the native generator
+    included, so a copy continues exactly as the original would (SuperSuit and multiprocessing
+    vector envs rely on this). ``copy.copy`` makes the same independent copy: a shallow copy would
+    share the native env, and stepping one would step the other.
     """
 
-    metadata = {"render_modes": ["rgb_array", "ansi"], "name": "mate_v0", "is_parallelizable": True}
+    metadata = {"render_modes": ["rgb_array", "ansi"], "name": "mate_v0", "is_parallelizable": True, "render_fps": 10}
 
     def __init__(self, task_id: str, seed: int | None = None, render_mode: str | None = None, variant: int | None = None):
         if render_mode not in (None, "rgb_array", "ansi"):
@@ -153,6 +168,8 @@ class MateParallelEnv(ParallelEnv):  # type: ignore[misc]
         box = spaces.Box(self.info.obs_low, self.info.obs_high, shape=(self.info.obs_dim,), dtype=np.float32)
         self.observation_spaces = {a: box for a in self.possible_agents}
         self.action_spaces = {a: spaces.Discrete(self.info.n_actions) for a in self.possible_agents}
+        n_state = self.info.n_agents * self.info.obs_dim
+        self.state_space = spaces.Box(self.info.obs_low, self.info.obs_high, shape=(n_state,), dtype=np.float32)
 
     def observation_space(self, agent: str) -> spaces.Box:
         return self.observation_spaces[agent]
@@ -207,8 +224,14 @@ class MateParallelEnv(ParallelEnv):  # type: ignore[misc]
         return None
 
     def state(self) -> np.ndarray:
-        """The global state for centralised critics: all agents' observations concatenated."""
+        """The global state for centralised critics: every agent's current observation,
+        concatenated in agent order, float32 ``(N * obs_dim,)`` (see ``state_space``). Raises
+        LifecycleError before the first ``reset``."""
         return np.asarray(self._env.obs()).reshape(-1)
+
+    def __copy__(self) -> MateParallelEnv:
+        # A shallow copy would share the native env; make the same independent copy as deepcopy.
+        return copy.deepcopy(self)
 
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue exactly (task, variant, generator, env state)."""
@@ -237,12 +260,24 @@ class VecEnv:
     is then the first observation of the next episode and its ``final_obs`` row the last
     observation of the episode that ended (bootstrap truncated episodes from it). With
     ``autoreset=False`` ended envs must be reset with :meth:`reset_env` before stepping again.
-    Instance ``i`` draws from stream ``i`` of ``seed``: the same seed gives the same rollouts.
+    Instance ``i`` draws from stream ``i`` of ``seed``: the same seed gives the same rollouts
+    (``seed=None`` draws a fresh seed, as :func:`make` does). At most :data:`MAX_NUM_ENVS`
+    instances.
+
+    Spaces, in Gymnasium's vector-env naming: ``single_observation_space`` is the Box of one
+    instance's joint observation (N, D), ``observation_space`` the batch (E, N, D);
+    ``single_action_space`` is ``MultiDiscrete([n_actions] * N)``, ``action_space`` its batch (E, N).
+
+    The vector env pickles and deep-copies with its full state (every instance's generator, the
+    finished episodes not yet popped, the buffers); ``copy.copy`` makes the same independent copy.
     """
 
-    def __init__(self, task_id: str, num_envs: int, seed: int = 0, autoreset: bool = True):
-        if num_envs < 1:
-            raise ConfigError(f"num_envs must be at least 1, got {num_envs}")
+    def __init__(self, task_id: str, num_envs: int, seed: int | None = None, autoreset: bool = True):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer):
+            raise ConfigError(f"num_envs must be an integer, got {num_envs!r}")
+        if not 1 <= int(num_envs) <= MAX_NUM_ENVS:
+            raise ConfigError(f"num_envs must be in 1..{MAX_NUM_ENVS}, got {num_envs}")
+        num_envs = int(num_envs)
         _check_index("seed", seed, 2**64)
         self._core = _core.VecEnv(task_id, num_envs, seed, autoreset)
         self.task_id = task_id
@@ -259,6 +294,11 @@ class VecEnv:
         self.rewards = np.zeros((e, n), dtype=np.float32)
         self.terminated = np.zeros(e, dtype=bool)
         self.truncated = np.zeros(e, dtype=bool)
+        info = self.info
+        self.single_observation_space = spaces.Box(info.obs_low, info.obs_high, shape=(n, d), dtype=np.float32)
+        self.observation_space = spaces.Box(info.obs_low, info.obs_high, shape=(e, n, d), dtype=np.float32)
+        self.single_action_space = spaces.MultiDiscrete(np.full(n, info.n_actions, dtype=np.int64))
+        self.action_space = spaces.MultiDiscrete(np.full((e, n), info.n_actions, dtype=np.int64))
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         """Reset every env (re-seeding stream ``i`` of ``seed`` if given); returns ``obs``."""
@@ -305,11 +345,18 @@ class VecEnv:
         return json.dumps([s["rng"] for s in self.get_state()]).encode()
 
     def set_rng_state(self, blob: bytes) -> None:
-        """Restore generators saved with :meth:`rng_state`, keeping everything else."""
-        words = json.loads(blob)
+        """Restore generators saved with :meth:`rng_state`, keeping everything else. Anything
+        else raises StateError and changes nothing."""
+        if not isinstance(blob, bytes | bytearray | memoryview):
+            raise StateError(f"rng state must be the bytes returned by rng_state(), got {type(blob).__name__}")
+        try:
+            words = json.loads(bytes(blob))
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise StateError(f"rng state is not the output of VecEnv.rng_state() ({e})") from None
         states = self.get_state()
-        if len(words) != len(states):
-            raise ConfigError(f"rng state holds {len(words)} envs, this VecEnv has {len(states)}")
+        if not isinstance(words, list) or len(words) != len(states):
+            n = len(words) if isinstance(words, list) else "no"
+            raise StateError(f"rng state must hold one generator per env: it holds {n} list entries, this VecEnv has {len(states)} envs")
         for s, w in zip(states, words, strict=True):
             s["rng"] = w
         self.set_state(states)
@@ -326,6 +373,10 @@ class VecEnv:
 
     def close(self) -> None:
         self._core.close()
+
+    def __copy__(self) -> VecEnv:
+        # A shallow copy would share the native envs and the buffers; copy everything instead.
+        return copy.deepcopy(self)
 
     def __repr__(self) -> str:
         return f"VecEnv({self.task_id!r}, num_envs={self.num_envs}, n_agents={self.n_agents}, obs_dim={self.obs_dim})"
