@@ -6,6 +6,20 @@ from typing import Any, final
 import numpy as np
 import numpy.typing as npt
 
+__all__ = [
+    "Env",
+    "VecEnv",
+    "list_tasks",
+    "task_info",
+    "register_task_file",
+    "register_tasks",
+    "save_gif",
+    "_restore_env",
+    "_restore_vec_env",
+    "MAX_NUM_ENVS",
+    "__version__",
+]
+
 __version__: str
 MAX_NUM_ENVS: int
 

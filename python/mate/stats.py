@@ -86,7 +86,7 @@ def stratified_bootstrap_ci(
 
 def bin_curve(steps: np.ndarray, values: np.ndarray, total_steps: int, bins: int) -> tuple[np.ndarray, np.ndarray]:
     """Mean of `values` in `bins` equal windows of [0, total_steps] (by the step each value was
-    logged at); x is the window's mean logging step (as the paper's curves, spec §4.6). Empty
+    logged at); x is the window's mean logging step (as the paper's curves; docs/evaluation.md, "Which returns"). Empty
     windows carry the previous window's value forward (NaN before the first value)."""
     steps = np.asarray(steps, dtype=np.float64)
     values = np.asarray(values, dtype=np.float64)

@@ -1,7 +1,7 @@
 """Differential tests against the PyPI reference environments, by state injection.
 
 rware 2.0.0 and lbforaging 1.1.1 differ from the paper's versions only in their random streams
-and API wrapping (spec ``environments.md`` §8): their movement, loading, delivery, reward and
+and API wrapping (``docs/environments.md``, "Differential tests"): their movement, loading, delivery, reward and
 observation code is the paper's. So each test resets *our* env, writes its exact state into the
 reference, steps both with the same random actions and compares observations, rewards, dones and
 the post-step state. The one random choice made inside an RWARE step (the new request after a

@@ -5,18 +5,18 @@
 //! The boulder only moves when all N agents stand in the N cells directly behind it and all
 //! choose its push direction; then the boulder and every agent shift one cell. Otherwise agents
 //! move one at a time in a random order and an agent walking into the boulder is penalised.
-//! Specification: `shared/spec/environments.md` §4 (state §4.2, reset §4.3, actions §4.4, step
-//! §4.5, rewards §4.6, observation §4.7, rendering §4.8), the task table §6 and the BPUSH quirks
-//! in §7; state schema: `shared/golden/README.md` §4.6.
+//! The rules are written up in `docs/environments.md#bpush` (state, reset, actions, step, rewards,
+//! observation, rendering and quirks each have a section there); the JSON state schema is in
+//! `tests/golden/README.md`, "BPUSH".
 //!
-//! Reproduced quirks (§7): there is no no-op; a push needs the whole team; any walk into the
+//! Reproduced quirks ("BPUSH quirks"): there is no no-op; a push needs the whole team; any walk into the
 //! boulder is penalised, also a correct-side push that failed because a teammate did something
 //! else; free movement is sequential in a random order (drawn from [`StepChance::order`] on
 //! every non-push step), so an agent can follow a teammate only if the teammate moved first;
 //! rewards are computed in float32 (the goal step gives `float32(0.1) + 1.0`) and only widened to
 //! f64 when returned; the episode limit (MATE's `TimeLimit`) is reported as `truncated`.
 //!
-//! Only square grids exist (the reference mixes width and height, §7 item 6), so one `size` is
+//! Only square grids exist (the reference mixes width and height), so one `size` is
 //! configured. The env keeps MATE's elapsed-step counter as its own step counter.
 
 use crate::chance::StepChance;
@@ -199,7 +199,7 @@ impl Bpush {
         (self.boulder.0 + ax * k as i32, self.boulder.1 + ay * k as i32)
     }
 
-    /// The goal cell aligned with the boulder's k-th cell on the edge it faces (§4.3 step 4).
+    /// The goal cell aligned with the boulder's k-th cell on the edge it faces ("BPUSH reset").
     fn goal_cell(&self, k: usize) -> (i32, i32) {
         let (x, y) = self.boulder_cell(k);
         let last = self.size as i32 - 1;
@@ -233,7 +233,7 @@ impl Bpush {
         self.set_boulder_plane(1.0);
     }
 
-    /// §4.5 step 2: every cell directly behind the boulder holds an agent, every agent chose the
+    /// "BPUSH step", push: every cell directly behind the boulder holds an agent, every agent chose the
     /// push direction, and (a guard for loaded states only) the boulder stays on the grid.
     fn is_push(&self, actions: &[u32]) -> bool {
         let d = self.dir as u32;
@@ -293,7 +293,7 @@ impl Env for Bpush {
         Dims { n_agents: self.cfg.n_agents, obs_dim: 4 + 2 * side * side, n_actions: 4, episode_limit: self.cfg.max_steps }
     }
 
-    /// §4.3: orientation, boulder position (never on its goal edge), then agents on cells with
+    /// "BPUSH reset": orientation, boulder position (never on its goal edge), then agents on cells with
     /// neither agent nor boulder (goal cells allowed), in index order.
     fn reset(&mut self, rng: &mut Rng) {
         let s = self.size as i64;
@@ -323,7 +323,7 @@ impl Env for Bpush {
         self.step = 0;
     }
 
-    /// §4.5: the push test, else free movement in the chance's order; float32 rewards.
+    /// "BPUSH step": the push test, else free movement in the chance's order; float32 rewards.
     fn step(&mut self, actions: &[u32], chance: &mut dyn StepChance, rewards: &mut [f64]) -> StepStatus {
         let n = self.agents.len();
         debug_assert_eq!(actions.len(), n);
@@ -378,7 +378,7 @@ impl Env for Bpush {
         StepStatus { terminated: done, truncated: !done && self.step >= self.cfg.max_steps }
     }
 
-    /// §4.7: push-direction one-hot, then the agents window, then the boulder window (rows
+    /// "BPUSH observation": push-direction one-hot, then the agents window, then the boulder window (rows
     /// y−r..y+r, columns x−r..x+r); zero outside the grid.
     fn write_obs(&self, out: &mut [f32]) {
         let side = 2 * self.cfg.sensor_range + 1;
@@ -424,7 +424,7 @@ impl Env for Bpush {
         })
     }
 
-    /// Accepts the golden schema (§4.6). `width`/`height` are optional but must match the
+    /// Accepts the golden schema (`tests/golden/README.md`, "BPUSH"). `width`/`height` are optional but must match the
     /// configuration; `push_direction` is optional (absent: keep the current one) and must match
     /// a fixed configured direction; `goal` and `boulder.cells` are optional and must agree with
     /// the boulder position and direction; `step`, `agents` and `boulder.pos` are required.
@@ -532,7 +532,7 @@ impl Env for Bpush {
 
     /// 40-px cells, black grid lines on white; goal edge light green, boulder dark grey with
     /// arrows in front of it showing the push direction, agents as coloured discs with their
-    /// index (§4.8).
+    /// index ("BPUSH rendering").
     fn render_rgb(&self) -> Frame {
         const CELL: i64 = 40;
         let s = self.size as i64;

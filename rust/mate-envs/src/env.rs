@@ -58,7 +58,7 @@ pub trait Env {
     fn write_obs(&self, out: &mut [f32]);
     /// Steps taken in the current episode.
     fn step_count(&self) -> u32;
-    /// The full state as JSON, in the schema of `shared/golden/README.md` §4.
+    /// The full state as JSON, in the schema of `tests/golden/README.md` ("Schema").
     fn state(&self) -> serde_json::Value;
     /// Put the env into an explicit state (same schema; static fields may be omitted, and are
     /// checked against the configuration if present). On error the env is unchanged.

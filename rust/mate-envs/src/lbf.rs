@@ -5,11 +5,11 @@
 //! collected when the players standing next to it (4-neighbourhood) and choosing LOAD in the same
 //! step have a summed level at least the food's level; each member then gets a share of the
 //! reward proportional to its level, normalised so that collecting all food of an episode sums
-//! to 1 over agents and steps. Specification: `shared/spec/environments.md` §3 (state §3.2,
-//! reset §3.3, actions §3.4, step §3.5, rewards §3.6, observation §3.7, rendering §3.8), the task
-//! table §6 and the LBF quirks in §7; state schema: `shared/golden/README.md` §4.5.
+//! to 1 over agents and steps. The rules are written up in `docs/environments.md#lbf` (state, reset,
+//! actions, step, rewards, observation, rendering and quirks each have a section there); the JSON
+//! state schema is in `tests/golden/README.md`, "LBF".
 //!
-//! Reproduced quirks (§7): player levels are only {1, 2}; non-cooperative food levels lie in
+//! Reproduced quirks ("LBF quirks"): player levels are only {1, 2}; non-cooperative food levels lie in
 //! `[1, max_level − 1]`, cooperative ones equal the sum of the three lowest player levels;
 //! respawning avoids the players' stale positions from the previous episode; movement ignores
 //! other players except for same-target conflicts (swaps pass through each other, players can
@@ -18,10 +18,10 @@
 //! (reported here as `truncated`).
 //!
 //! Knowingly fixed: the reference locates a loader's food with `row > 1` / `col > 1` for north
-//! and west (§7 item 7), which would crash on food in row or column 0. Reset never puts food on
+//! and west, which would crash on food in row or column 0. Reset never puts food on
 //! the border, so this only matters for states loaded with [`Env::set_state`]; there the food is
 //! found with a plain bounds check. The reference's loading order depends on memory addresses
-//! (§7 item 6); with the spawn spacing rule the outcome is order-independent, and we process
+//! ("LBF step"); with the spawn spacing rule the outcome is order-independent, and we process
 //! loaders in index order.
 
 use crate::chance::StepChance;
@@ -62,7 +62,7 @@ fn default_max_steps() -> u32 {
     50
 }
 
-/// Action indices (§3.4).
+/// Action indices ("LBF actions").
 const NONE: u32 = 0;
 const LOAD: u32 = 5;
 
@@ -93,7 +93,7 @@ pub struct Lbf {
     size: usize,
     players: Vec<Player>,
     /// Whether `players` hold positions from an earlier episode (or `set_state`) that a respawn
-    /// must avoid (§3.3 step 2). False right after construction, like the reference's `None`.
+    /// must avoid ("LBF reset", step 1). False right after construction, like the reference's `None`.
     has_positions: bool,
     /// Food level per cell, `[y * S + x]`, 0 = no food.
     food: Vec<u32>,
@@ -198,7 +198,7 @@ impl Lbf {
     }
 
     /// Write every player's level into the planes in index order, so that the later
-    /// (higher-index) player wins where players overlap (§3.7, §7 item 9).
+    /// (higher-index) player wins where players overlap ("LBF observation").
     #[inline]
     fn write_players(&mut self) {
         let pp = self.pw * self.pw;
@@ -210,7 +210,7 @@ impl Lbf {
         }
     }
 
-    /// Whether a food may be placed at (x, y) under the spawn spacing rule (§3.3 step 4): no food
+    /// Whether a food may be placed at (x, y) under the spawn spacing rule ("LBF reset", step 3): no food
     /// in the surrounding 3×3 block, none within distance 2 in the same row or column, and no
     /// player on the cell.
     fn food_spot_ok(&self, x: i32, y: i32) -> bool {
@@ -230,7 +230,7 @@ impl Lbf {
     }
 
     /// Effective action and claimed cell of player `i` for requested action `a`, with validity
-    /// judged on the pre-step state (§3.4): moves off the grid or into food and LOAD without
+    /// judged on the pre-step state ("LBF actions"): moves off the grid or into food and LOAD without
     /// adjacent food become NONE.
     #[inline]
     fn effective(&self, i: usize, a: u32) -> (u32, i32, i32) {
@@ -300,7 +300,7 @@ impl Env for Lbf {
         Dims { n_agents: self.cfg.players, obs_dim: 3 * side * side, n_actions: 6, episode_limit: self.cfg.max_episode_steps }
     }
 
-    /// §3.3: players in index order (avoiding food — none yet — and every player's *current*
+    /// "LBF reset": players in index order (avoiding food — none yet — and every player's *current*
     /// position, stale ones included), then foods with the spacing rule.
     fn reset(&mut self, rng: &mut Rng) {
         let s = self.size;
@@ -315,7 +315,7 @@ impl Env for Lbf {
                 let stale = self.has_positions;
                 let taken = self.players.iter().enumerate().any(|(j, p)| (j < i || stale) && p.x == x && p.y == y);
                 if !taken {
-                    // randint(1, max_player_level = 3): exclusive upper bound, so {1, 2} (§7 item 1).
+                    // randint(1, max_player_level = 3): exclusive upper bound, so {1, 2} ("LBF quirks").
                     let level = rng.range_inclusive(1, 2) as u32;
                     self.players[i] = Player { x, y, level };
                     placed = true;
@@ -336,7 +336,7 @@ impl Env for Lbf {
         }
         self.has_positions = true;
 
-        // max_level = sum of the three lowest player levels (§3.3 step 3, §7 item 2).
+        // max_level = sum of the three lowest player levels ("LBF reset", step 2).
         let mut low = [u64::MAX; 3];
         for p in &self.players {
             let mut v = p.level as u64;
@@ -368,7 +368,7 @@ impl Env for Lbf {
         self.rebuild_planes();
     }
 
-    /// §3.5: validity on the pre-step state, claims-based movement, grouped loading, penalty,
+    /// "LBF step": validity on the pre-step state, claims-based movement, grouped loading, penalty,
     /// normalised rewards, then the episode end test.
     fn step(&mut self, actions: &[u32], _chance: &mut dyn StepChance, rewards: &mut [f64]) -> StepStatus {
         let n = self.players.len();
@@ -378,7 +378,7 @@ impl Env for Lbf {
         rewards.fill(0.0);
 
         // Movement: every player claims a cell (its own for NONE and LOAD); a player ends on its
-        // claim iff it is the only claimant. No other player blocks a move otherwise (§7 item 4).
+        // claim iff it is the only claimant. No other player blocks a move otherwise ("LBF quirks").
         for (i, &a) in actions.iter().enumerate().take(n) {
             let (eff, tx, ty) = self.effective(i, a);
             let c = self.idx(tx, ty) as u32;
@@ -449,7 +449,7 @@ impl Env for Lbf {
         StepStatus { terminated, truncated }
     }
 
-    /// §3.7: per agent, channels (player level, food level, access) × window rows (north to
+    /// "LBF observation": per agent, channels (player level, food level, access) × window rows (north to
     /// south) × window columns (west to east); zero outside the field.
     fn write_obs(&self, out: &mut [f32]) {
         let side = 2 * self.cfg.sight + 1;
@@ -488,7 +488,7 @@ impl Env for Lbf {
         })
     }
 
-    /// Accepts the golden schema (§4.5). `width`/`height` are optional but must match the
+    /// Accepts the golden schema (`tests/golden/README.md`, "LBF"). `width`/`height` are optional but must match the
     /// configuration; `food_spawned` is optional (absent: keep the current value, or the sum of
     /// the given foods if the env has none yet); `step`, `players` and `foods` are required.
     fn set_state(&mut self, state: &Value) -> Result<()> {
@@ -551,7 +551,7 @@ impl Env for Lbf {
         Ok(())
     }
 
-    /// 40-px cells on black with white grid lines (the v1.1.1 look, §3.8); foods are red
+    /// 40-px cells on black with white grid lines (the v1.1.1 look, "LBF rendering"); foods are red
     /// circles with their level, players coloured circles with a round level badge.
     fn render_rgb(&self) -> Frame {
         const CELL: i64 = 40;

@@ -7,28 +7,27 @@
 //! closest agent, mixed with a local penalty for every agent it overlaps. The paper uses N = 3,
 //! landmarks in U[−2, 2]² and a collision penalty of 1 (`pz-mpe-zone-spread-v4`), 5
 //! (`pz-mpe-penalty-spread-v1`) or 50 (`pz-mpe-penalty-spread-v2`); episodes are cut at 25 steps
-//! by MATE's `TimeLimit` (spec `environments.md` §5, §6).
+//! by MATE's `TimeLimit` (`docs/environments.md#mpe`, "Task table").
 //!
 //! # Why it looks the way it does
 //!
 //! The goal is bit-for-bit agreement with the reference (PettingZoo fork @ `cf105400`), checked
-//! against the golden trajectories in `shared/golden/mpe-*.json` (README §4.7). So every quantity
-//! is float64 and every expression below is evaluated in the reference's order (spec §5.5):
+//! against the golden trajectories in `tests/golden/mpe-*.json.gz` (schema: `tests/golden/README.md`, "MPE"). So every quantity
+//! is float64 and every expression below is evaluated in the reference's order ("MPE step"):
 //!
-//! 1. action force `f_i = 5·u_i (+ 0.0)`, with the reference's action index order (§5.4, §7 item
-//!    2): 0 no-op, 1 −x, 2 +x, 3 −y, 4 +y;
+//! 1. action force `f_i = 5·u_i (+ 0.0)`, with the reference's action index order ("MPE actions"): 0 no-op, 1 −x, 2 +x, 3 −y, 4 +y;
 //! 2. contact forces for agent pairs `a < b` (landmarks never collide): `δ = p_a − p_b`,
 //!    `dist = sqrt(δx·δx + δy·δy)`, `pen = logaddexp(0, −(dist − 0.3)/k)·k` with numpy's
 //!    `logaddexp` branch structure, `F = ((100·δ)/dist)·pen`, `f_a := F + f_a`,
 //!    `f_b := (−F) + f_b`. The softplus never vanishes mathematically, so far-apart agents feel
 //!    forces like 1e−158; the golden files record the resulting velocities and so do we;
 //! 3. velocity-first semi-implicit Euler: `v := v·0.75; v := v + f·0.1; p := p + v·0.1`
-//!    (§7 item 5: modern PettingZoo / mpe2 update the position first);
+//!    ("MPE quirks": modern PettingZoo / mpe2 update the position first);
 //! 4. rewards: `g = −Σ_l min_a ‖p_a − l‖` accumulated landmark by landmark from 0; the local term
 //!    subtracts the penalty once per agent within distance < 0.3, **the agent itself included**
-//!    (§5.6, §7 item 1), so every agent pays at least `local_ratio · pen` each step;
+//!    ("MPE rewards"), so every agent pays at least `local_ratio · pen` each step;
 //!    `r_i = g·(1 − local_ratio) + local_i·local_ratio`;
-//! 5. the 4N + 2 observation (14 for N = 3; §5.7) is computed in float64 and cast to float32.
+//! 5. the 4N + 2 observation (14 for N = 3; "MPE observation") is computed in float64 and cast to float32.
 //!
 //! `exp` and `log1p` come from the platform's libm through `f64::exp` / `f64::ln_1p`, which is
 //! what numpy's scalar `logaddexp` loop calls as well; the golden replay confirms agreement.
@@ -45,12 +44,12 @@
 //! * Two agents at *exactly* the same position: the reference divides 0/0 and fills the world with
 //!   NaN; here the pair exerts no force (the direction is undefined). This cannot happen from a
 //!   random reset in practice and never occurs in the golden data.
-//! * The reference's own frame limit (`max_frames + 2` = 52 steps, §7 item 6) is not modelled: the
+//! * The reference's own frame limit (`max_frames + 2` = 52 steps) is not modelled: the
 //!   episode length is `max_steps` (the MATE `TimeLimit`), signalled as truncation. `env_steps` is
 //!   kept as state only.
 //! * The render camera never shrinks within an episode (the reference viewer keeps its zoom for
 //!   its whole life, across episodes).
-//! * The reference is seeded from OS entropy (§7 item 7); here resets draw from the instance's
+//! * The reference is seeded from OS entropy; here resets draw from the instance's
 //!   [`Rng`] in the reference's order (agents x then y, then landmarks x then y).
 
 use crate::chance::StepChance;
@@ -87,7 +86,7 @@ pub const MAX_AGENTS: usize = 1024;
 /// Side of the square frame drawn by [`Env::render_rgb`] (the reference viewer is 700×700).
 pub const RENDER_SIZE: usize = 700;
 
-/// Unit force direction of each action, in the reference's index order (spec §5.4).
+/// Unit force direction of each action, in the reference's index order ("MPE actions").
 const ACTION_U: [[f64; 2]; N_ACTIONS] = [[0.0, 0.0], [-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]];
 
 /// Below this softplus argument `exp(z)` is exactly 0.0 (the smallest subnormal is e^−744.4), so
@@ -389,7 +388,7 @@ impl Env for Mpe {
         self.refresh_cam_range();
     }
 
-    /// One step, in the reference's exact float64 evaluation order (module docs, spec §5.5).
+    /// One step, in the reference's exact float64 evaluation order (module docs, "MPE step").
     /// Actions `>= 5` (which the task layer rejects before they get here) act as no-ops.
     fn step(&mut self, actions: &[u32], _chance: &mut dyn StepChance, rewards: &mut [f64]) -> StepStatus {
         debug_assert_eq!(actions.len(), self.agents.len());
@@ -498,12 +497,16 @@ impl Env for Mpe {
     fn state(&self) -> Value {
         let agents: Vec<Value> = self.agents.iter().map(|a| json!({ "pos": a.pos, "vel": a.vel })).collect();
         let landmarks: Vec<Value> = self.landmarks.iter().map(|l| json!({ "pos": l })).collect();
-        json!({ "step": self.step, "env_steps": self.env_steps, "agents": agents, "landmarks": landmarks })
+        // `camera` is render-only (the zoom never shrinks within an episode, so it depends on the
+        // episode's history); it is saved so that a restored copy draws the same pictures.
+        json!({ "step": self.step, "env_steps": self.env_steps, "agents": agents, "landmarks": landmarks, "camera": self.cam_range })
     }
 
-    /// Load `{step, env_steps?, agents: [{pos, vel}], landmarks: [{pos}]}` (README §4.7). `step`
-    /// must be at most `max_steps`; `env_steps` defaults to `step`; other keys are ignored.
-    /// Numbers are read as float64 exactly (signed zeros kept). On error nothing changes.
+    /// Load `{step, env_steps?, agents: [{pos, vel}], landmarks: [{pos}], camera?}`
+    /// (`tests/golden/README.md`, "MPE"). `step` must be at most `max_steps`; `env_steps`
+    /// defaults to `step`; `camera` (render zoom, from [`Env::state`]) defaults to what the
+    /// positions need; other keys are ignored. Numbers are read as float64 exactly (signed zeros
+    /// kept). On error nothing changes.
     fn set_state(&mut self, state: &Value) -> Result<()> {
         let n = self.cfg.n_agents;
         let obj = as_object(state, "the state")?;
@@ -526,11 +529,24 @@ impl Env for Mpe {
             let at = format!("landmarks[{k}]");
             landmarks.push(parse_vec2(as_object(v, &at)?, "pos", &at)?);
         }
+        let camera = match obj.get("camera") {
+            None => None,
+            Some(v) => Some(v.as_f64().filter(|c| c.is_finite() && *c >= 1.0).ok_or_else(|| {
+                EnvError::state("mpe", format!("`camera` must be a finite number of at least 1 (the render zoom), got {v}"))
+            })?),
+        };
         self.agents = agents;
         self.landmarks = landmarks;
         self.step = step as u32;
         self.env_steps = env_steps;
         self.refresh_cam_range();
+        if let Some(c) = camera {
+            self.cam_range = self.cam_range.max(c);
+        }
+        // Collision counts are derived from the positions (0 before the first step, as after reset).
+        if self.step > 0 {
+            self.count_collisions();
+        }
         Ok(())
     }
 

@@ -5,7 +5,7 @@
 //! size, action count and episode limit, so one policy fits all of them; an episode draws one
 //! variant uniformly from the instance's own generator.
 //!
-//! Built-in tasks are every task of the paper (spec `environments.md` §6). Users add their own
+//! Built-in tasks are every task of the paper (docs/environments.md, "Task table"). Users add their own
 //! from TOML or JSON task files ([`Registry::load_task_file`]), without recompiling.
 
 use crate::bpush::BpushConfig;
@@ -376,7 +376,7 @@ fn entry_to_spec(entry: TaskEntry, source: &str) -> Result<TaskSpec> {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Built-in tasks (spec environments.md §6).
+// Built-in tasks (docs/environments.md, "Task table").
 
 /// The corridor layout with `k` inner rows (k = 1..8): W = 5, H = k + 5, one goal.
 pub fn corridor_layout(k: usize) -> String {

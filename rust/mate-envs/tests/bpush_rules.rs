@@ -1,4 +1,4 @@
-//! BPUSH rule tests (spec `shared/spec/environments.md` §4, quirks §7): pushes, penalties,
+//! BPUSH rule tests (`docs/environments.md#bpush`, with its quirks): pushes, penalties,
 //! order-dependent movement, float32 rewards, episode end, reset distributions, property tests
 //! over random play, `set_state` validation, rendering smoke tests and an ignored benchmark.
 

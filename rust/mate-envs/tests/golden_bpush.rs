@@ -1,4 +1,4 @@
-//! Golden replay of every `bpush-*.json` fixture (schema: `shared/golden/README.md` §4.6): chained
+//! Golden replay of every `bpush-*.json` fixture (schema: `tests/golden/README.md`, "BPUSH"): chained
 //! replay from each episode's initial state and per-step replay from each recorded pre-step state,
 //! with the recorded `move_order` forced through a [`ScriptedChance`]. Observations, float32
 //! rewards (compared as f64 bits), dones, `truncated` and the full state must match exactly.

@@ -1,4 +1,4 @@
-//! Golden replay of every `lbf-*.json` fixture (schema: `shared/golden/README.md` §4.5): chained
+//! Golden replay of every `lbf-*.json` fixture (schema: `tests/golden/README.md`, "LBF"): chained
 //! replay from each episode's initial state, and per-step replay from each recorded pre-step
 //! state. Observations, rewards (as f64 bits), dones, effective actions and the full state must
 //! match exactly.

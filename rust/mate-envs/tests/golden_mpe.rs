@@ -1,5 +1,5 @@
 //! Golden replay of MPE cooperative navigation against the paper-era reference
-//! (`shared/golden/mpe-*.json`, schema in its README §4.7).
+//! (`tests/golden/mpe-*.json.gz`, schema in its README, "MPE").
 //!
 //! For every file and episode: load `initial.state`, compare the observations bit for bit, then
 //! step through the recorded actions comparing observations (f32 bits), rewards (f64 bits),

@@ -1,4 +1,4 @@
-//! Golden-trajectory replay for RWARE (`shared/golden/rware-*.json`, schema in its README §4.4).
+//! Golden-trajectory replay for RWARE (`tests/golden/rware-*.json.gz`, schema in its README, "RWARE").
 //!
 //! Every file matching `rware-*` is replayed twice: chained (load the initial state, then step
 //! through all recorded actions, forcing the recorded new requests) and per step (load

@@ -1,4 +1,4 @@
-//! LBF rule tests (spec `shared/spec/environments.md` §3, quirks §7): hand-built states for the
+//! LBF rule tests (`docs/environments.md#lbf`, with its quirks): hand-built states for the
 //! loading, penalty, validity and movement rules, reset distributions, property tests over random
 //! play, `set_state` validation, rendering smoke tests.
 

@@ -1,4 +1,4 @@
-//! Rule-level tests of MPE cooperative navigation (spec `environments.md` §5, §7): collision
+//! Rule-level tests of MPE cooperative navigation (`docs/environments.md#mpe`): collision
 //! penalty with self-collision, action directions, resting agents, truncation, state
 //! validation, robustness under random play and rendering.
 

@@ -1,4 +1,4 @@
-//! Scenario tests for the subtle RWARE rules (spec §2.6, §7), built from small layout strings and
+//! Scenario tests for the subtle RWARE rules (`docs/environments.md#rware-step` and "RWARE quirks"), built from small layout strings and
 //! explicit states, plus a property test over random play and tests of the error paths.
 
 use mate_envs::rware::{action, Rware, RwareConfig, RwareLayout};
@@ -462,7 +462,7 @@ fn rendering_smoke() {
     assert_eq!(rows[4], "...gg....");
 }
 
-/// Spec §2.8, written as directly as possible from the JSON state (no shared code with the env).
+/// "RWARE observation" in docs/environments.md, written as directly as possible from the JSON state (no shared code with the env).
 fn naive_obs(s: &Value, range: usize) -> Vec<f32> {
     let rows: Vec<Vec<char>> = s["layout"].as_array().unwrap().iter().map(|r| r.as_str().unwrap().chars().collect()).collect();
     let (w, h) = (rows[0].len() as i64, rows.len() as i64);

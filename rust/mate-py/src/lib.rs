@@ -276,7 +276,7 @@ impl PyEnv {
     }
 
     /// Put the env into an explicit domain state (the golden-fixture schema of
-    /// `shared/golden/README.md`) and mark the episode running.
+    /// `tests/golden/README.md`) and mark the episode running.
     fn set_env_state(&mut self, py: Python<'_>, state: &Bound<'_, PyAny>) -> PyResult<()> {
         let v = py_to_json(py, state)?;
         self.inner.set_env_state(&v).py()

@@ -1,5 +1,5 @@
 //! Warehouse floor plans: parsing layout strings and generating the reference's parametric
-//! layouts (spec §2.2).
+//! layouts (`docs/environments.md#rware-layouts`).
 //!
 //! A [`Layout`] is purely static: which cells are shelf locations, corridors ("highways") or
 //! goals, and the goal order. Shelves are created later, one per shelf location, in row-major
@@ -74,7 +74,7 @@ impl Layout {
     }
 }
 
-/// Parse a layout string (spec §2.2, reference `_make_layout_from_str`).
+/// Parse a layout string ("RWARE layouts", reference `_make_layout_from_str`).
 ///
 /// Leading and trailing blank lines are ignored and spaces/tabs are deleted (the reference strips
 /// the string and deletes spaces; accepting tabs and `\r\n` line ends as well is harmless). Every
@@ -154,7 +154,7 @@ pub fn parse_layout(text: &str) -> Result<Layout> {
 /// Largest number of grid cells we accept (keeps indices comfortably inside `u32`).
 pub(crate) const MAX_CELLS: usize = 1 << 20;
 
-/// Generate the reference's parametric layout (spec §2.2, `_make_layout_from_params`):
+/// Generate the reference's parametric layout ("RWARE layouts", `_make_layout_from_params`):
 /// H = (ch+1)·R + 2, W = 3·C + 1; highways on x mod 3 = 0, y mod (ch+1) = 0, the bottom row,
 /// and the two-wide "queue" above the goals; goals (W/2−1, H−1) and (W/2, H−1).
 pub fn generate_layout(shelf_rows: usize, shelf_columns: usize, column_height: usize) -> Result<Layout> {

@@ -1,10 +1,10 @@
-//! RWARE: the multi-robot warehouse (spec §2), as the MATE paper ran it
+//! RWARE: the multi-robot warehouse (`docs/environments.md#rware`), as the MATE paper ran it
 //! (`rware-imgdict-*-v1`, 5×5 egocentric image observations).
 //!
 //! Robots drive around a grid of shelf locations and corridors, pick up shelves, bring the
 //! *requested* ones to a goal cell (+1 to the delivering robot) and may put shelves down on any
 //! free shelf location. Everything the paper-era reference does is reproduced exactly, including
-//! its quirks (spec §7): the movement-conflict resolution with networkx's tie-breaking
+//! its quirks ("RWARE quirks"): the movement-conflict resolution with networkx's tie-breaking
 //! (`movement`), chained deliveries, the "carry-cancel" rule and the cell-type based
 //! `on_highway` feature. The only intentional difference is the observation length: the
 //! reference's 132nd value is a constant 0 (a gym 0.21 flattening artefact) and is dropped, so an
@@ -92,7 +92,7 @@ fn default_max_steps() -> u32 {
     500
 }
 
-/// Action indices (spec §2.5).
+/// Action indices ("RWARE actions").
 pub mod action {
     /// Do nothing.
     pub const NOOP: u32 = 0;
@@ -125,7 +125,7 @@ const NONE: u32 = u32::MAX;
 const ROT_LEFT: [u8; 4] = [2, 3, 1, 0];
 /// Clockwise rotation UP→RIGHT→DOWN→LEFT→UP, indexed by direction.
 const ROT_RIGHT: [u8; 4] = [3, 2, 0, 1];
-/// Facing vectors (dx, dy) and right-hand vectors per direction (spec §2.8).
+/// Facing vectors (dx, dy) and right-hand vectors per direction ("RWARE observation").
 const FACING: [(isize, isize); 4] = [(0, -1), (0, 1), (-1, 0), (1, 0)];
 const RIGHT_HAND: [(isize, isize); 4] = [(1, 0), (-1, 0), (0, -1), (0, 1)];
 
@@ -440,7 +440,7 @@ impl Env for Rware {
         Dims { n_agents: self.st.n_agents, obs_dim: self.st.obs_dim(), n_actions: 5, episode_limit: self.st.max_steps }
     }
 
-    /// Spec §2.4 with our own RNG: distinct agent cells (any cell, shelf cells and goals
+    /// "RWARE reset" with our own RNG: distinct agent cells (any cell, shelf cells and goals
     /// included), uniform directions, unloaded agents, shelves at home, `queue_size` distinct
     /// requested shelves.
     fn reset(&mut self, rng: &mut Rng) {
@@ -464,7 +464,7 @@ impl Env for Rware {
         self.rebuild_grids();
     }
 
-    /// One step in the reference's order (spec §2.6): targets with the carry-cancel rule,
+    /// One step in the reference's order ("RWARE step"): targets with the carry-cancel rule,
     /// Algorithm R, execution, deliveries in goal order (chained), step counter.
     fn step(&mut self, actions: &[u32], chance: &mut dyn StepChance, rewards: &mut [f64]) -> StepStatus {
         let n = self.st.n_agents;

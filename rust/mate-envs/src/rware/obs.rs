@@ -1,4 +1,4 @@
-//! Observation writing (spec §2.8): five egocentric `(2s+1)×(2s+1)` channels
+//! Observation writing (`docs/environments.md#rware-observation`): five egocentric `(2s+1)×(2s+1)` channels
 //! (SHELVES, REQUESTS, AGENTS, GOALS, ACCESSIBLE), then the direction one-hot, `on_highway`
 //! (static cell type) and `carrying`.
 //!

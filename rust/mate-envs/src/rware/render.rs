@@ -1,4 +1,4 @@
-//! Pictures of the warehouse: an RGB frame in the reference viewer's style (spec §2.9) and a
+//! Pictures of the warehouse: an RGB frame in the reference viewer's style (`docs/environments.md#rware-rendering`) and a
 //! compact text grid for terminals, logs and tests.
 
 use super::{Cell, Rware, FACING, NONE};

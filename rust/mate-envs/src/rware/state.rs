@@ -1,4 +1,4 @@
-//! The state as JSON, in the golden schema (`shared/golden/README.md` §4.4):
+//! The state as JSON, in the golden schema (`tests/golden/README.md`, "RWARE"):
 //! `width, height, layout, goals` (static) and `step, agents [{pos, dir, carrying}], shelves,
 //! requests` (dynamic). Positions are `[x, y]`; shelves and requests are 0-based shelf indices.
 //!
