@@ -927,7 +927,7 @@ def test_vec_get_set_state_round_trip_is_bit_exact(task):
     blob = vec.rng_state()
     nxt = _vec_rollout(vec, 20, 4)
     vec.set_rng_state(blob)
-    with pytest.raises(ConfigError):
+    with pytest.raises(StateError, match="one generator per env"):
         vec.set_rng_state(json.dumps(json.loads(blob)[:1]).encode())
     assert nxt[0].shape == (20, 3, vec.n_agents, vec.obs_dim)
 
