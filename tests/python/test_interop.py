@@ -1,0 +1,73 @@
+"""The PettingZoo env inside the tools MARL users already run: SuperSuit's vector-env
+constructors (serial and with worker processes, which copy the env by pickling it) and TorchRL's
+``PettingZooWrapper`` with its own spec checker. One task per family."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mate import envs
+
+ss = pytest.importorskip("supersuit", reason="supersuit is a dev dependency (requirements/dev.txt)")
+
+ONE_PER_FAMILY = ["rware-tiny-2ag", "lbf-8x8-2p-2f", "bpush-small-2ag", "mpe-navigation-pen1"]
+
+
+def _concat(task: str, copies: int, num_cpus: int):
+    markov = ss.pettingzoo_env_to_vec_env_v1(envs.make(task, seed=0))
+    return ss.concat_vec_envs_v1(markov, copies, num_cpus=num_cpus, base_class="gymnasium")
+
+
+def _play(vec, steps: int, seed: int) -> list[tuple[bytes, bytes]]:
+    rng = np.random.default_rng(seed)
+    n_actions = vec.action_space.n
+    obs, _ = vec.reset(seed=seed)
+    out = [(obs.tobytes(), b"")]
+    for _ in range(steps):
+        obs, rew, term, trunc, _ = vec.step(rng.integers(0, n_actions, size=vec.num_envs))
+        out.append((obs.tobytes(), np.asarray(rew, dtype=np.float64).tobytes()))
+    return out
+
+
+@pytest.mark.parametrize("task", ONE_PER_FAMILY)
+def test_supersuit_serial_and_two_processes_agree(task):
+    info = envs.task_info(task)
+    serial = _concat(task, 2, num_cpus=0)
+    procs = _concat(task, 2, num_cpus=2)
+    try:
+        for vec in (serial, procs):
+            assert vec.num_envs == 2 * info.n_agents
+            assert vec.observation_space.shape == (info.obs_dim,)
+            assert vec.action_space.n == info.n_actions
+        # 60 steps cross the episode ends of LBF, BPUSH (<= 50) and MPE (25): autoreset included
+        a, b = _play(serial, 60, seed=3), _play(procs, 60, seed=3)
+        assert a == b, "the process-based vector env diverged from the serial one"
+        obs = np.frombuffer(a[-1][0], dtype=np.float32).reshape(2 * info.n_agents, info.obs_dim)
+        assert np.isfinite(obs).all()
+        # the two copies are independent instances, re-seeded by reset(seed): they differ
+        assert not np.array_equal(obs[: info.n_agents], obs[info.n_agents :]) or task.startswith("rware")
+    finally:
+        serial.close()
+        procs.close()
+
+
+torchrl_pz = pytest.importorskip("torchrl.envs.libs.pettingzoo", reason="torchrl is a dev dependency (requirements/dev.txt)")
+torchrl_utils = pytest.importorskip("torchrl.envs.utils")
+
+
+@pytest.mark.parametrize("task", ONE_PER_FAMILY)
+def test_torchrl_wrapper_passes_check_env_specs(task):
+    info = envs.task_info(task)
+    env = torchrl_pz.PettingZooWrapper(env=envs.make(task, seed=0), use_mask=False, categorical_actions=True, return_state=True, seed=0)
+    try:
+        torchrl_utils.check_env_specs(env, seed=0)
+        state_spec = env.observation_spec["state"]
+        assert tuple(state_spec.shape) == (info.n_agents * info.obs_dim,), "state_space was not picked up"
+        rollout = env.rollout(40, break_when_any_done=False)  # crosses MPE's 25-step limit: resets too
+        obs = rollout["agent", "observation"]
+        assert tuple(obs.shape) == (40, info.n_agents, info.obs_dim)
+        # the global state is the concatenated joint observation
+        np.testing.assert_array_equal(rollout["state"].numpy(), obs.reshape(40, -1).numpy())
+    finally:
+        env.close()
