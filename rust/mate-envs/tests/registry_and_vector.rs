@@ -352,3 +352,121 @@ fn variants_are_drawn_uniformly_per_instance() {
     assert_eq!(env.variant(), 5);
     assert!(env.set_fixed_variant(Some(8)).is_err());
 }
+
+/// Step `vec` `steps` times with actions from `seed` (no reset), collecting every output.
+fn continue_run(vec: &mut VecEnv, steps: usize, seed: u64) -> Vec<f32> {
+    let d = vec.dims();
+    let e = vec.num_envs();
+    let mut obs = vec![0.0; e * d.n_agents * d.obs_dim];
+    let mut fin = obs.clone();
+    let mut rew = vec![0.0; e * d.n_agents];
+    let (mut term, mut trunc) = (vec![false; e], vec![false; e]);
+    let mut rng = Rng::new(seed);
+    let mut out = Vec::new();
+    for _ in 0..steps {
+        let acts: Vec<i64> = (0..e * d.n_agents).map(|_| rng.below(d.n_actions) as i64).collect();
+        vec.step(
+            &acts,
+            StepBuffers { obs: &mut obs, rewards: &mut rew, terminated: &mut term, truncated: &mut trunc, final_obs: &mut fin },
+        )
+        .unwrap();
+        out.extend_from_slice(&obs);
+        out.extend_from_slice(&rew);
+        out.extend(term.iter().chain(&trunc).map(|&b| b as u8 as f32));
+    }
+    out
+}
+
+#[test]
+fn vector_snapshot_round_trips_through_json_and_continues_exactly() {
+    for id in ["rware-wide-onesided", "lbf-8x8-4p-4f", "bpush-small-pen-2ag", "mpe-navigation-pen50"] {
+        let task = Registry::builtin().get(id).unwrap();
+        let mut a = VecEnv::new(task.clone(), 3, 8, AutoReset::SameStep).unwrap();
+        let mut obs = vec![0.0; 3 * task.dims.n_agents * task.dims.obs_dim];
+        a.reset(None, &mut obs).unwrap();
+        continue_run(&mut a, 60, 1); // MPE (25) and most LBF/BPUSH episodes end: records queued
+        let text = serde_json::to_string(&a.snapshot()).unwrap();
+        let mut b = VecEnv::from_snapshot(task.clone(), &serde_json::from_str(&text).unwrap()).unwrap();
+        assert_eq!(b.snapshot(), a.snapshot(), "{id}");
+        assert_eq!(continue_run(&mut a, 120, 2), continue_run(&mut b, 120, 2), "{id}");
+        let (ra, rb) = (a.pop_episodes(), b.pop_episodes());
+        assert_eq!(ra, rb, "{id}");
+        if !id.starts_with("rware") {
+            assert!(!ra.is_empty(), "{id}: no finished episode was compared");
+        }
+    }
+}
+
+#[test]
+fn vector_snapshot_errors_are_typed() {
+    let task = Registry::builtin().get("lbf-8x8-2p-2f").unwrap();
+    let good = VecEnv::new(task.clone(), 2, 0, AutoReset::Disabled).unwrap().snapshot();
+    let edit = |f: &dyn Fn(&mut serde_json::Value)| {
+        let mut s = good.clone();
+        f(&mut s);
+        VecEnv::from_snapshot(task.clone(), &s)
+    };
+    assert!(VecEnv::from_snapshot(task.clone(), &good).is_ok());
+    for bad in [
+        edit(&|s| s["autoreset"] = serde_json::json!("yes")),
+        edit(&|s| s["envs"] = serde_json::json!([])),
+        edit(&|s| s["envs"][0]["rng"] = serde_json::json!(["x"])),
+        edit(&|s| s["finished"] = serde_json::json!([{"env": 9, "agent_returns": [0, 0], "length": 1, "variant": 0, "terminated": true}])),
+        edit(&|s| s["finished"] = serde_json::json!(null)),
+    ] {
+        assert!(matches!(bad, Err(EnvError::State { .. })), "{bad:?}");
+    }
+    let too_many = edit(&|s| {
+        let one = s["envs"][0].clone();
+        s["envs"] = serde_json::Value::Array(vec![one; mate_envs::vector::MAX_NUM_ENVS + 1]);
+    });
+    assert!(matches!(too_many, Err(EnvError::Config { .. })));
+}
+
+#[test]
+fn task_env_snapshot_keeps_every_phase_and_the_pin() {
+    let task = Registry::builtin().get("rware-corridor-2ag").unwrap();
+    let mut env = TaskEnv::new(task.clone(), Rng::new(4)).unwrap();
+    env.set_fixed_variant(Some(6)).unwrap();
+    // Pinned before the first reset: already laid out.
+    assert_eq!(env.variant(), 6);
+    let copy = TaskEnv::from_snapshot(task.clone(), &env.state()).unwrap();
+    assert_eq!(copy.variant(), 6);
+    assert_eq!(copy.state(), env.state());
+    env.reset().unwrap();
+    env.close();
+    let mut closed = TaskEnv::from_snapshot(task.clone(), &env.state()).unwrap();
+    assert!(matches!(closed.reset(), Err(EnvError::Lifecycle(_))));
+    // set_state (the public restore) still refuses a closed state.
+    let mut fresh = TaskEnv::new(task, Rng::new(0)).unwrap();
+    assert!(matches!(fresh.set_state(&env.state()), Err(EnvError::State { .. })));
+}
+
+#[test]
+fn vector_env_size_limits_are_typed_errors() {
+    use mate_envs::vector::MAX_NUM_ENVS;
+    let task = Registry::builtin().get("mpe-navigation-pen1").unwrap();
+    assert!(matches!(VecEnv::new(task.clone(), MAX_NUM_ENVS + 1, 0, AutoReset::SameStep), Err(EnvError::Config { .. })));
+    assert!(matches!(VecEnv::new(task.clone(), usize::MAX, 0, AutoReset::SameStep), Err(EnvError::Config { .. })));
+    assert!(matches!(VecEnv::new(task, 0, 0, AutoReset::SameStep), Err(EnvError::Config { .. })));
+}
+
+#[test]
+fn restored_instances_draw_the_same_pictures() {
+    // Render-only state (MPE's zoom, which never shrinks within an episode, and its collision
+    // counts) must travel with the state, or a copy's pictures differ from the original's.
+    for id in ["rware-tiny-2ag", "lbf-8x8-2p-2f", "bpush-small-2ag", "mpe-navigation-pen1"] {
+        let task = Registry::builtin().get(id).unwrap();
+        let mut env = TaskEnv::new(task.clone(), Rng::new(12)).unwrap();
+        env.reset().unwrap();
+        let mut rng = Rng::new(3);
+        let mut rewards = vec![0.0; task.dims.n_agents];
+        for _ in 0..20 {
+            let acts: Vec<i64> = (0..task.dims.n_agents).map(|_| rng.below(task.dims.n_actions) as i64).collect();
+            env.step(&acts, &mut rewards).unwrap();
+            let copy = TaskEnv::from_snapshot(task.clone(), &serde_json::from_str(&env.state().to_string()).unwrap()).unwrap();
+            assert_eq!(copy.render_text().unwrap(), env.render_text().unwrap(), "{id}");
+            assert_eq!(copy.render_rgb().unwrap().data, env.render_rgb().unwrap().data, "{id}");
+        }
+    }
+}
