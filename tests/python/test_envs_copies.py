@@ -299,7 +299,9 @@ def test_core_vec_env_copy_and_pickle():
     core.reset(obs)
     for twin in (pickle.loads(pickle.dumps(core)), copy.copy(core), copy.deepcopy(core)):
         assert twin.get_state() == core.get_state()
-        twin.step(np.ones((2, 2), dtype=np.int64), obs, np.zeros((2, 2), np.float32), np.zeros(2, bool), np.zeros(2, bool), np.zeros_like(obs))
+        twin.step(
+            np.ones((2, 2), dtype=np.int64), obs, np.zeros((2, 2), np.float32), np.zeros(2, bool), np.zeros(2, bool), np.zeros_like(obs)
+        )
         assert twin.get_state() != core.get_state()
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mate import _core, envs, errors
-from mate.errors import BufferError, ConfigError, InvalidActionError, LifecycleError, MateError, StateError
+from mate.errors import ConfigError, InvalidActionError, LifecycleError, MateError, StateError
 
 TASK = "lbf-8x8-2p-2f"  # N = 2, D = 75
 E, N, D = 3, 2, 75
@@ -45,17 +45,17 @@ def test_fortran_ordered_obs_is_rejected_before_anything_moves():
     before = vec.get_state()
     vec.obs = np.asfortranarray(vec.obs)
     assert not vec.obs.flags.c_contiguous
-    with pytest.raises(BufferError, match="C-contiguous") as exc:
+    with pytest.raises(errors.BufferError, match="C-contiguous") as exc:
         vec.step(np.ones((E, N), dtype=np.int64))
     assert isinstance(exc.value, ValueError) and isinstance(exc.value, MateError)
     assert vec.get_state() == before, "the envs moved although the call failed"
-    with pytest.raises(BufferError, match="C-contiguous"):
+    with pytest.raises(errors.BufferError, match="C-contiguous"):
         vec.reset()
-    with pytest.raises(BufferError, match="C-contiguous"):
+    with pytest.raises(errors.BufferError, match="C-contiguous"):
         vec._core.write_obs(vec.obs)
     # a strided view (every other env) is refused as well
     big = np.zeros((2 * E, N, D), dtype=np.float32)
-    with pytest.raises(BufferError, match="C-contiguous"):
+    with pytest.raises(errors.BufferError, match="C-contiguous"):
         vec._core.write_obs(big[::2])
 
 
@@ -65,27 +65,27 @@ def test_read_only_buffers_are_rejected():
     for name in ("obs", "rewards", "terminated", "truncated", "final_obs"):
         buf = getattr(vec, name).copy()
         buf.flags.writeable = False
-        with pytest.raises(BufferError, match=f"{name} is read-only"):
+        with pytest.raises(errors.BufferError, match=f"{name} is read-only"):
             _core_step(vec, **{name: buf})
     assert vec.get_state() == before
     ro = vec.obs.copy()
     ro.flags.writeable = False
-    with pytest.raises(BufferError, match="read-only"):
+    with pytest.raises(errors.BufferError, match="read-only"):
         vec._core.reset(ro)
-    with pytest.raises(BufferError, match="read-only"):
+    with pytest.raises(errors.BufferError, match="read-only"):
         vec._core.reset_env(0, ro[0])
 
 
 def test_aliased_buffers_are_rejected():
     vec = _vec()
     before = vec.get_state()
-    with pytest.raises(BufferError, match="shares memory"):
+    with pytest.raises(errors.BufferError, match="shares memory"):
         _core_step(vec, final_obs=vec.obs)
     vec.final_obs = vec.obs  # the Python wrapper: the same mistake one level up
-    with pytest.raises(BufferError, match="shares memory"):
+    with pytest.raises(errors.BufferError, match="shares memory"):
         vec.step(np.ones((E, N), dtype=np.int64))
     both = np.zeros(2 * E, dtype=bool)
-    with pytest.raises(BufferError, match="shares memory"):
+    with pytest.raises(errors.BufferError, match="shares memory"):
         _core_step(vec, terminated=both[:E], truncated=both[:E])
     assert vec.get_state() == before
 
@@ -107,7 +107,7 @@ def test_aliased_buffers_are_rejected():
 def test_wrong_dtype_shape_or_type_is_a_buffer_error(name, bad, what):
     vec = _vec()
     before = vec.get_state()
-    with pytest.raises(BufferError, match=what) as exc:
+    with pytest.raises(errors.BufferError, match=what) as exc:
         _core_step(vec, **{name: bad})
     assert name in str(exc.value)
     assert vec.get_state() == before
@@ -121,7 +121,7 @@ def test_rejected_calls_write_no_buffer_and_move_no_env():
         vec.step(np.full((E, N), 9))
     ro = vec.rewards.copy()
     ro.flags.writeable = False
-    with pytest.raises(BufferError):
+    with pytest.raises(errors.BufferError):
         _core_step(vec, rewards=ro)
     assert vec.get_state() == before
     np.testing.assert_array_equal(vec.obs, obs0)
@@ -132,9 +132,9 @@ def test_rejected_calls_write_no_buffer_and_move_no_env():
 
 def test_reset_env_row_checks():
     vec = _vec()
-    with pytest.raises(BufferError, match="shape"):
+    with pytest.raises(errors.BufferError, match="shape"):
         vec._core.reset_env(0, np.zeros((N, D + 1), dtype=np.float32))
-    with pytest.raises(BufferError, match="C-contiguous"):
+    with pytest.raises(errors.BufferError, match="C-contiguous"):
         vec._core.reset_env(0, np.asfortranarray(np.zeros((N, D), dtype=np.float32)))
 
 
@@ -196,7 +196,17 @@ def test_vec_env_seed_none_works_like_make_seed_none():
 
 @pytest.mark.parametrize(
     "blob",
-    [b"x", b"", b"\xff\xfe", b"{}", b"[]", b"[1, 2, 3]", b'[["zz", "0", "0", "0"], ["0", "0", "0", "0"], ["0", "0", "0", "0"]]', "text", None],
+    [
+        b"x",
+        b"",
+        b"\xff\xfe",
+        b"{}",
+        b"[]",
+        b"[1, 2, 3]",
+        b'[["zz", "0", "0", "0"], ["0", "0", "0", "0"], ["0", "0", "0", "0"]]',
+        "text",
+        None,
+    ],
 )
 def test_malformed_rng_state_is_a_state_error_and_changes_nothing(blob):
     vec = envs.VecEnv(TASK, 3, seed=1)

@@ -300,13 +300,18 @@ impl VecEnv {
         let n = task.dims.n_agents;
         for r in records {
             let field = |k: &str| r.get(k).ok_or_else(|| bad(format!("finished episode without \"{k}\"")));
-            let env = field("env")?.as_u64().map(|e| e as usize).filter(|&e| e < states.len()).ok_or_else(|| bad("bad finished \"env\"".into()))?;
+            let env = field("env")?
+                .as_u64()
+                .map(|e| e as usize)
+                .filter(|&e| e < states.len())
+                .ok_or_else(|| bad("bad finished \"env\"".into()))?;
             let agent_returns: Vec<f64> = field("agent_returns")?
                 .as_array()
                 .map(|a| a.iter().filter_map(Value::as_f64).collect())
                 .filter(|v: &Vec<f64>| v.len() == n)
                 .ok_or_else(|| bad(format!("finished \"agent_returns\" must be {n} numbers")))?;
-            let length = field("length")?.as_u64().and_then(|l| u32::try_from(l).ok()).ok_or_else(|| bad("bad finished \"length\"".into()))?;
+            let length =
+                field("length")?.as_u64().and_then(|l| u32::try_from(l).ok()).ok_or_else(|| bad("bad finished \"length\"".into()))?;
             let variant = field("variant")?
                 .as_u64()
                 .map(|v| v as usize)

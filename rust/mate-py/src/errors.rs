@@ -42,7 +42,9 @@ pub fn check_classes(py: Python<'_>) -> PyResult<()> {
     let module = py.import("mate.errors")?;
     for name in CLASSES {
         let obj = module.getattr(name).map_err(|_| {
-            pyo3::exceptions::PyImportError::new_err(format!("mate.errors has no class {name}; the package and its compiled module disagree"))
+            pyo3::exceptions::PyImportError::new_err(format!(
+                "mate.errors has no class {name}; the package and its compiled module disagree"
+            ))
         })?;
         let is_exception = obj.downcast::<PyType>().map(|t| t.is_subclass_of::<pyo3::exceptions::PyException>()).unwrap_or(Ok(false))?;
         if !is_exception {

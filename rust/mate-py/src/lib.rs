@@ -7,14 +7,16 @@
 
 mod errors;
 
-use errors::{BufferError, ConfigError, InvalidActionError, IntoPy, StateError, TaskFileError};
+use errors::{BufferError, ConfigError, IntoPy, InvalidActionError, StateError, TaskFileError};
 use mate_envs::registry::TaskFileFormat;
+use mate_envs::registry::Variant;
 use mate_envs::vector::StepBuffers;
 use mate_envs::{AutoReset, Frame, Registry, Rng, TaskEnv, TaskSpec, VecEnv};
-use mate_envs::registry::Variant;
 use numpy::ndarray::{Array1, Array2, Array3, Dimension};
 use numpy::prelude::*;
-use numpy::{BorrowError, Element, Ix1, Ix2, Ix3, PyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArrayDyn, PyReadwriteArray, PyUntypedArray};
+use numpy::{
+    BorrowError, Element, Ix1, Ix2, Ix3, PyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArrayDyn, PyReadwriteArray, PyUntypedArray,
+};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList};
 use serde_json::json;
@@ -355,9 +357,9 @@ fn out_buffer<'py, T: Element, D: Dimension>(
             "{name} must be C-contiguous (row-major); got a Fortran-ordered or strided array; pass np.ascontiguousarray(...) or a fresh np.zeros({shape:?}, dtype={dtype})"
         )));
     }
-    let typed = obj.downcast::<PyArray<T, D>>().map_err(|_| {
-        BufferError::new_err(format!("{name} must have dtype {dtype} and shape {shape:?}, got dtype {got_dtype}"))
-    })?;
+    let typed = obj
+        .downcast::<PyArray<T, D>>()
+        .map_err(|_| BufferError::new_err(format!("{name} must have dtype {dtype} and shape {shape:?}, got dtype {got_dtype}")))?;
     typed.try_readwrite().map_err(|e| match e {
         BorrowError::NotWriteable => {
             BufferError::new_err(format!("{name} is read-only (its WRITEABLE flag is off); pass a writable array of dtype {dtype}"))

@@ -27,7 +27,8 @@ pub fn read_fixture(dir: &Path, name: &str) -> Result<String, String> {
         return Ok(text);
     }
     let plain = dir.join(name);
-    std::fs::read_to_string(&plain).map_err(|e| format!("golden fixture {} (or {}) is missing or unreadable ({e})", gz.display(), plain.display()))
+    std::fs::read_to_string(&plain)
+        .map_err(|e| format!("golden fixture {} (or {}) is missing or unreadable ({e})", gz.display(), plain.display()))
 }
 
 /// Load one golden file by name (e.g. `"lbf-8x8-2p-2f.json"`), panicking with a clear message if
