@@ -4,6 +4,8 @@ constructors (serial and with worker processes, which copy the env by pickling i
 
 from __future__ import annotations
 
+import multiprocessing as mp
+
 import numpy as np
 import pytest
 
@@ -52,12 +54,23 @@ def test_supersuit_serial_and_two_processes_agree(task):
         procs.close()
 
 
-torchrl_pz = pytest.importorskip("torchrl.envs.libs.pettingzoo", reason="torchrl is a dev dependency (requirements/dev.txt)")
-torchrl_utils = pytest.importorskip("torchrl.envs.utils")
+@pytest.fixture
+def torchrl():
+    """TorchRL's PettingZoo wrapper and spec checker. Importing torchrl makes "spawn" the global
+    multiprocessing start method, so it is imported here (not at collection) and the previous
+    method is restored afterwards: the rest of the session keeps its default."""
+    before = mp.get_start_method(allow_none=True)
+    try:
+        pz = pytest.importorskip("torchrl.envs.libs.pettingzoo", reason="torchrl is a dev dependency (requirements/dev.txt)")
+        utils = pytest.importorskip("torchrl.envs.utils")
+        yield pz, utils
+    finally:
+        mp.set_start_method(before, force=True)
 
 
 @pytest.mark.parametrize("task", ONE_PER_FAMILY)
-def test_torchrl_wrapper_passes_check_env_specs(task):
+def test_torchrl_wrapper_passes_check_env_specs(task, torchrl):
+    torchrl_pz, torchrl_utils = torchrl
     info = envs.task_info(task)
     env = torchrl_pz.PettingZooWrapper(env=envs.make(task, seed=0), use_mask=False, categorical_actions=True, return_state=True, seed=0)
     try:
@@ -71,3 +84,12 @@ def test_torchrl_wrapper_passes_check_env_specs(task):
         np.testing.assert_array_equal(rollout["state"].numpy(), obs.reshape(40, -1).numpy())
     finally:
         env.close()
+
+
+def test_start_method_restored_after_torchrl():
+    """Runs after the TorchRL tests above: importing torchrl switched the start method to
+    "spawn"; the fixture must have switched it back for the rest of the session."""
+    import sys
+
+    assert "torchrl" in sys.modules or pytest.skip("torchrl is not installed")
+    assert mp.get_start_method(allow_none=True) != "spawn"
