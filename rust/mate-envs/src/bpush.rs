@@ -378,8 +378,8 @@ impl Env for Bpush {
         StepStatus { terminated: done, truncated: !done && self.step >= self.cfg.max_steps }
     }
 
-    /// "BPUSH observation": push-direction one-hot, then the agents window, then the boulder window (rows
-    /// y−r..y+r, columns x−r..x+r); zero outside the grid.
+    /// "BPUSH observation": push-direction one-hot, then the agents window, then the boulder window
+    /// (rows y−r..y+r, columns x−r..x+r); zero outside the grid.
     fn write_obs(&self, out: &mut [f32]) {
         let side = 2 * self.cfg.sensor_range + 1;
         let plane = side * side;
@@ -424,11 +424,11 @@ impl Env for Bpush {
         })
     }
 
-    /// Accepts the golden schema (`tests/golden/README.md`, "BPUSH"). `width`/`height` are optional but must match the
-    /// configuration; `push_direction` is optional (absent: keep the current one) and must match
-    /// a fixed configured direction; `goal` and `boulder.cells` are optional and must agree with
-    /// the boulder position and direction; `step`, `agents` and `boulder.pos` are required.
-    /// A boulder already on its goal edge (a finished episode) is accepted.
+    /// Accepts the golden schema (`tests/golden/README.md`, "BPUSH"). `width`/`height` are optional
+    /// but must match the configuration; `push_direction` is optional (absent: keep the current
+    /// one) and must match a fixed configured direction; `goal` and `boulder.cells` are optional
+    /// and must agree with the boulder position and direction; `step`, `agents` and `boulder.pos`
+    /// are required. A boulder already on its goal edge (a finished episode) is accepted.
     fn set_state(&mut self, state: &Value) -> Result<()> {
         let err = |m: String| EnvError::state("bpush", m);
         let obj = state.as_object().ok_or_else(|| err("state must be a JSON object".into()))?;

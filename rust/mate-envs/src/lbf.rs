@@ -210,9 +210,9 @@ impl Lbf {
         }
     }
 
-    /// Whether a food may be placed at (x, y) under the spawn spacing rule ("LBF reset", step 3): no food
-    /// in the surrounding 3×3 block, none within distance 2 in the same row or column, and no
-    /// player on the cell.
+    /// Whether a food may be placed at (x, y) under the spawn spacing rule ("LBF reset", step 3):
+    /// no food in the surrounding 3×3 block, none within distance 2 in the same row or column, and
+    /// no player on the cell.
     fn food_spot_ok(&self, x: i32, y: i32) -> bool {
         for dy in -1..=1 {
             for dx in -1..=1 {
@@ -449,8 +449,8 @@ impl Env for Lbf {
         StepStatus { terminated, truncated }
     }
 
-    /// "LBF observation": per agent, channels (player level, food level, access) × window rows (north to
-    /// south) × window columns (west to east); zero outside the field.
+    /// "LBF observation": per agent, channels (player level, food level, access) × window rows
+    /// (north to south) × window columns (west to east); zero outside the field.
     fn write_obs(&self, out: &mut [f32]) {
         let side = 2 * self.cfg.sight + 1;
         let plane = side * side;
@@ -488,9 +488,10 @@ impl Env for Lbf {
         })
     }
 
-    /// Accepts the golden schema (`tests/golden/README.md`, "LBF"). `width`/`height` are optional but must match the
-    /// configuration; `food_spawned` is optional (absent: keep the current value, or the sum of
-    /// the given foods if the env has none yet); `step`, `players` and `foods` are required.
+    /// Accepts the golden schema (`tests/golden/README.md`, "LBF"). `width`/`height` are optional
+    /// but must match the configuration; `food_spawned` is optional (absent: keep the current
+    /// value, or the sum of the given foods if the env has none yet); `step`, `players` and `foods`
+    /// are required.
     fn set_state(&mut self, state: &Value) -> Result<()> {
         let err = |m: String| EnvError::state("lbf", m);
         let obj = state.as_object().ok_or_else(|| err("state must be a JSON object".into()))?;

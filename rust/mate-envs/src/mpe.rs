@@ -12,10 +12,12 @@
 //! # Why it looks the way it does
 //!
 //! The goal is bit-for-bit agreement with the reference (PettingZoo fork @ `cf105400`), checked
-//! against the golden trajectories in `tests/golden/mpe-*.json.gz` (schema: `tests/golden/README.md`, "MPE"). So every quantity
-//! is float64 and every expression below is evaluated in the reference's order ("MPE step"):
+//! against the golden trajectories in `tests/golden/mpe-*.json.gz` (schema:
+//! `tests/golden/README.md`, "MPE"). So every quantity is float64 and every expression below is
+//! evaluated in the reference's order ("MPE step"):
 //!
-//! 1. action force `f_i = 5·u_i (+ 0.0)`, with the reference's action index order ("MPE actions"): 0 no-op, 1 −x, 2 +x, 3 −y, 4 +y;
+//! 1. action force `f_i = 5·u_i (+ 0.0)`, with the reference's action index order ("MPE actions"):
+//!    0 no-op, 1 −x, 2 +x, 3 −y, 4 +y;
 //! 2. contact forces for agent pairs `a < b` (landmarks never collide): `δ = p_a − p_b`,
 //!    `dist = sqrt(δx·δx + δy·δy)`, `pen = logaddexp(0, −(dist − 0.3)/k)·k` with numpy's
 //!    `logaddexp` branch structure, `F = ((100·δ)/dist)·pen`, `f_a := F + f_a`,
@@ -27,7 +29,8 @@
 //!    subtracts the penalty once per agent within distance < 0.3, **the agent itself included**
 //!    ("MPE rewards"), so every agent pays at least `local_ratio · pen` each step;
 //!    `r_i = g·(1 − local_ratio) + local_i·local_ratio`;
-//! 5. the 4N + 2 observation (14 for N = 3; "MPE observation") is computed in float64 and cast to float32.
+//! 5. the 4N + 2 observation (14 for N = 3; "MPE observation") is computed in float64 and cast to
+//!    float32.
 //!
 //! `exp` and `log1p` come from the platform's libm through `f64::exp` / `f64::ln_1p`, which is
 //! what numpy's scalar `logaddexp` loop calls as well; the golden replay confirms agreement.

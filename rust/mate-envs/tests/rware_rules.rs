@@ -1,5 +1,6 @@
-//! Scenario tests for the subtle RWARE rules (`docs/environments.md#rware-step` and "RWARE quirks"), built from small layout strings and
-//! explicit states, plus a property test over random play and tests of the error paths.
+//! Scenario tests for the subtle RWARE rules (`docs/environments.md#rware-step` and "RWARE
+//! quirks"), built from small layout strings and explicit states, plus a property test over random
+//! play and tests of the error paths.
 
 use mate_envs::rware::{action, Rware, RwareConfig, RwareLayout};
 use mate_envs::{Env, EnvError, Rng, ScriptedChance, StepChance};
@@ -462,7 +463,8 @@ fn rendering_smoke() {
     assert_eq!(rows[4], "...gg....");
 }
 
-/// "RWARE observation" in docs/environments.md, written as directly as possible from the JSON state (no shared code with the env).
+/// "RWARE observation" in docs/environments.md, written as directly as possible from the JSON state
+/// (no shared code with the env).
 fn naive_obs(s: &Value, range: usize) -> Vec<f32> {
     let rows: Vec<Vec<char>> = s["layout"].as_array().unwrap().iter().map(|r| r.as_str().unwrap().chars().collect()).collect();
     let (w, h) = (rows[0].len() as i64, rows.len() as i64);

@@ -1,5 +1,6 @@
-//! Movement-conflict resolution (`docs/environments.md#rware-step`, "Movement conflicts") and the CPython set-order
-//! emulation it needs for exact tie-breaking (`docs/environments.md#appendix-hash-order-emulation`).
+//! Movement-conflict resolution (`docs/environments.md#rware-step`, "Movement conflicts") and the
+//! CPython set-order emulation it needs for exact tie-breaking
+//! (`docs/environments.md#appendix-hash-order-emulation`).
 //!
 //! The reference builds a networkx `DiGraph` with one edge start → target per agent and commits
 //! agents component by component. Because every occupied cell has exactly one outgoing edge, the

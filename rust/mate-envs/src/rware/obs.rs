@@ -1,6 +1,6 @@
-//! Observation writing (`docs/environments.md#rware-observation`): five egocentric `(2s+1)×(2s+1)` channels
-//! (SHELVES, REQUESTS, AGENTS, GOALS, ACCESSIBLE), then the direction one-hot, `on_highway`
-//! (static cell type) and `carrying`.
+//! Observation writing (`docs/environments.md#rware-observation`): five egocentric `(2s+1)×(2s+1)`
+//! channels (SHELVES, REQUESTS, AGENTS, GOALS, ACCESSIBLE), then the direction one-hot,
+//! `on_highway` (static cell type) and `carrying`.
 //!
 //! Why a padded flag grid: each view cell is one byte load at a precomputed offset (per facing
 //! direction), with no bounds checks; out-of-grid cells are padding bytes that are all-zero, which

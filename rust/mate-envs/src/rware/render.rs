@@ -1,5 +1,5 @@
-//! Pictures of the warehouse: an RGB frame in the reference viewer's style (`docs/environments.md#rware-rendering`) and a
-//! compact text grid for terminals, logs and tests.
+//! Pictures of the warehouse: an RGB frame in the reference viewer's style
+//! (`docs/environments.md#rware-rendering`) and a compact text grid for terminals, logs and tests.
 
 use super::{Cell, Rware, FACING, NONE};
 use crate::render::{Color, Frame};
