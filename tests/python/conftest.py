@@ -114,6 +114,9 @@ def import_lbforaging_env():
             raise ImportError("lbforaging is not installed")
         pkg = types.ModuleType("lbforaging")
         pkg.__path__ = list(spec.submodule_search_locations)
+        # A real spec, so that importlib.util.find_spec("lbforaging") keeps working for other
+        # libraries in the same process (torchrl probes for it at import).
+        pkg.__spec__ = spec
         sys.modules["lbforaging"] = pkg
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
