@@ -7,7 +7,7 @@ fields) is written down once, in `models/README.md`; `rust/mate-runtime` impleme
 
 Why one model per agent: each agent must be deployable on its own, deciding on its own observation
 with its own recurrent state. The training networks store the agents' weights stacked along a
-leading agent axis (`networks.py`), so export goes through a small wrapper that cuts agent `i` out
+leading agent axis (`mate/algo/networks.py`), so export goes through a small wrapper that cuts agent `i` out
 of the public module (every parameter sliced to `[i:i+1]` on that axis) and calls the module's own
 `forward` with an agent axis of one. This uses no knowledge of the layers inside, only that every
 parameter of a per-agent module carries the agent axis first (checked, with a clear error).
