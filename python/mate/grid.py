@@ -82,8 +82,13 @@ class GridSpec:
     profile: str = "paper"
     profile_overrides: tuple[tuple[str, Any], ...] = ()
     overrides: tuple[tuple[str, Any], ...] = ()
+    only: str = "all"
+    """`all` phases, or `train`: only the training phases (the training-phase learning curves;
+    `scratch` has none)."""
 
     def __post_init__(self) -> None:
+        if self.only not in ("all", "train"):
+            raise TrainingError(f"unknown phase selection {self.only!r}; valid: all, train")
         if not self.rows:
             raise TrainingError("the grid selects no rows")
         if not self.methods:
@@ -113,8 +118,11 @@ class GridSpec:
                         profile_overrides=dict(self.profile_overrides),
                         **dict(self.overrides),
                     ):
-                        seen.setdefault(phase.run_dir, phase)
+                        if self.only == "all" or phase.kind == "train":
+                            seen.setdefault(phase.run_dir, phase)
         phases = list(seen.values())
+        if not phases:
+            raise TrainingError("the grid selects no phases (scratch has no training phase); pick other methods")
         return sorted(phases, key=lambda p: (p.seed, p.kind != "train"))
 
     def shared_settings(self) -> dict[str, Any]:

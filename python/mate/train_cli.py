@@ -297,6 +297,7 @@ def cmd_grid(args: argparse.Namespace) -> int:
         profile=args.profile or "paper",
         profile_overrides=tuple(sorted(_profile_overrides(args).items())),
         overrides=tuple(sorted(_overrides(args).items())),
+        only=args.phases,
     )
     phases = spec.phases()
     states = grid.status_table(phases)
@@ -440,6 +441,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--ray", metavar="ADDRESS", default=None, help="run on Ray: HOST:PORT, ray://HOST:PORT, auto (a running cluster) or local"
     )
     g.add_argument("--cpus-per-run", type=ct.count(1, 1024), default=1, help="CPUs reserved by each Ray task (default 1)")
+    g.add_argument(
+        "--phases",
+        choices=("all", "train"),
+        default="all",
+        help="all phases (default), or only the training phases: the training-phase curves of fine-tune and the MATE variants",
+    )
     g.add_argument("--dry-run", action="store_true", help="list the phases and their state, run nothing")
     _add_common(g, seed=False)
     g.set_defaults(func=cmd_grid)

@@ -229,3 +229,19 @@ def test_a_killed_grid_makes_progress_when_run_again(tmp_path):
     status = json.loads((out / grid.STATUS_FILE).read_text())
     assert set(status["counts"]) <= {"done", "skipped"} and sum(status["counts"].values()) == 3
     assert not list(out.rglob("*.tmp"))
+
+
+def test_training_phases_only():
+    from mate.config import TrainingError
+    from mate.grid import GridSpec
+
+    rows = ("bpush-small-2ag/bpush-medium-2ag", "bpush-small-2ag/bpush-large-2ag")
+    spec = GridSpec(rows=rows, methods=("scratch", "fine-tune", "mix-mate"), seeds=(0, 1), only="train")
+    phases = spec.phases()
+    # one shared training run per (method with a training phase, seed): the rows share them
+    assert sorted((p.kind, p.method, p.seed) for p in phases) == [("train", m, s) for m in ("fine-tune", "mix-mate") for s in (0, 1)]
+    assert len(GridSpec(rows=rows, methods=("scratch", "fine-tune", "mix-mate"), seeds=(0, 1)).phases()) == 4 + 2 * 3 * 2
+    with pytest.raises(TrainingError, match="no phases"):
+        GridSpec(rows=rows, methods=("scratch",), only="train").phases()
+    with pytest.raises(TrainingError, match="phase selection"):
+        GridSpec(rows=rows, only="test")

@@ -10,7 +10,9 @@ MATE=${MATE:-.venv/bin/mate}
 for eps in 1e-8 1e-3; do
   for seed in 0 1 2; do
     dir="$OUT/eps$eps/seed$seed"
-    if [ -d "$dir" ]; then
+    if [ -f "$dir/summary.json" ]; then
+      echo "$dir: finished"
+    elif [ -d "$dir" ]; then
       "$MATE" train --resume "$dir" --no-progress
     else
       "$MATE" train --task bpush-small-2ag --algorithm maa2c --steps 400k --seed "$seed" --adam-eps "$eps" \
