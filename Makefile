@@ -13,7 +13,7 @@ BUILD_STAMP := $(VENV)/.core-built
 RUST_SOURCES := $(shell find rust -name '*.rs' -o -name Cargo.toml) Cargo.toml Cargo.lock pyproject.toml
 
 .DEFAULT_GOAL := help
-.PHONY: help setup build demo test test-rust test-python lint fmt bench bench-training clean
+.PHONY: help setup build demo test test-rust test-python lint fmt bench bench-training clean reproduce-curves reproduce-reference reproduce-bpush reproduce-rware
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk -F':.*?## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -71,6 +71,10 @@ bench: setup ## env benchmarks (native, and vs the PyPI reference envs) and the 
 
 bench-training: setup ## training throughput: 100k steps on RWARE tiny, MAA2C vs each MATE variant (minutes)
 	$(PY) benchmarks/bench_training.py
+
+reproduce-curves reproduce-reference reproduce-bpush reproduce-rware: reproduce-%: setup ## the paper-budget reproduction blocks (resumable mate grid; days of CPU: docs/results/README.md)
+	docs/results/paper-budget.sh $*
+	docs/results/paper-budget.sh export
 
 clean: ## remove build outputs and the venv
 	cargo clean

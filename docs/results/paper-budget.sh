@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# The reproduction at the paper's budgets (issue: "Reproduction at the paper's budgets").
+# Every block is a resumable `mate grid`: run the same command again to continue after an
+# interruption; finished runs are skipped. Then `mate curves` rebuilds docs/results/curves/*.csv
+# from whatever has run so far (unfinished runs contribute their rows so far).
+#   docs/results/paper-budget.sh curves        training-phase curves, 5M steps, 3 seeds, default profile:
+#                                              MAA2C (the fine-tune method's training phase) and the three
+#                                              MATE variants on lbf-8x8-2p-2f, lbf-8x8-4p-4f, bpush-small-2ag,
+#                                              mpe-navigation-pen1, rware-tiny-2ag
+#   docs/results/paper-budget.sh reference     MAA2C under --profile reference on the same tasks, 5M, 3 seeds
+#   docs/results/paper-budget.sh bpush         Table 1 BPUSH small -> medium, five methods, N_train 5M, N_test 10M
+#   docs/results/paper-budget.sh rware         Table 1 RWARE tiny-2ag -> small-2ag, five methods, 5M / 5M
+#   docs/results/paper-budget.sh export        write docs/results/curves/<domain>.csv from the runs so far
+# WORKERS (default: CPU count) sets the parallel runs; OUT (default runs/paper) the output root.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+MATE="${MATE:-.venv/bin/mate}"
+OUT="${OUT:-runs/paper}"
+WORKERS="${WORKERS:-$(nproc)}"
+COMMON=(--seeds 3 --workers "$WORKERS" --no-tensorboard --no-progress --eval-interval 500k --log-interval 50k)
+ROWS=(lbf-8x8-2p-2f/lbf-10x10-2p-2f-coop lbf-8x8-4p-4f/lbf-10x10-4p-2f-coop bpush-small-2ag/bpush-medium-2ag
+  mpe-navigation-pen1/mpe-navigation-pen5 rware-tiny-2ag/rware-small-2ag)
+case "${1:-}" in
+  curves)
+    "$MATE" grid --rows "${ROWS[@]}" --methods fine-tune ind-mate cen-mate mix-mate --phases train --train-steps 5M \
+      --out "$OUT/curves" "${COMMON[@]}" ;;
+  reference)
+    "$MATE" grid --rows "${ROWS[@]}" --methods fine-tune --phases train --train-steps 5M --profile reference \
+      --out "$OUT/curves-reference" "${COMMON[@]}" ;;
+  bpush)
+    "$MATE" grid --rows bpush-small-2ag/bpush-medium-2ag --train-steps 5M --test-steps 10M --out "$OUT/bpush" "${COMMON[@]}" ;;
+  rware)
+    "$MATE" grid --rows rware-tiny-2ag/rware-small-2ag --train-steps 5M --test-steps 5M --out "$OUT/rware" "${COMMON[@]}" ;;
+  export)
+    for domain in lbf bpush mpe rware; do
+      runs=()
+      for d in "$OUT"/curves/train/"$domain"-* "$OUT"/curves-reference/train/"$domain"-* "$OUT/$domain"; do
+        [ -d "$d" ] && runs+=("$d")
+      done
+      [ ${#runs[@]} -gt 0 ] && "$MATE" curves "${runs[@]}" --out "docs/results/curves/$domain.csv"
+    done ;;
+  *)
+    sed -n '2,16p' "$0"; exit 2 ;;
+esac
