@@ -2,10 +2,11 @@
 //! CSV's columns in the CSV's order: `episode, step, agent, variant, action` (INT64),
 //! `mu_0..mu_{d-1}, logvar_0..logvar_{d-1}` and, for Mix-MATE, `mixing_weight` (FLOAT), all
 //! required. Rows are collected in memory (an embedding run is episodes × steps × agents rows)
-//! and written as one row group, uncompressed (the `parquet` crate without its codecs or Arrow).
+//! and written as one row group, every column zstd-compressed (the `parquet` crate's column
+//! writer with its zstd codec only; no Arrow). pandas, pyarrow and polars read it as is.
 
 use anyhow::{bail, Result};
-use parquet::basic::{Repetition, Type as PhysicalType};
+use parquet::basic::{Compression, Repetition, Type as PhysicalType, ZstdLevel};
 use parquet::column::writer::ColumnWriter;
 use parquet::file::properties::WriterProperties;
 use parquet::file::writer::SerializedFileWriter;
@@ -69,7 +70,7 @@ impl Columns {
         if self.ids.iter().any(|c| c.len() != rows) || self.values.iter().any(|c| c.len() != rows) {
             bail!("embedding table columns have different lengths");
         }
-        let props = Arc::new(WriterProperties::builder().build());
+        let props = Arc::new(WriterProperties::builder().set_compression(Compression::ZSTD(ZstdLevel::default())).build());
         let mut writer = SerializedFileWriter::new(out, Arc::new(self.schema()?), props)?;
         let mut group = writer.next_row_group()?;
         let mut index = 0;

@@ -5,6 +5,7 @@
 //! `inspect` and `bench` run a trained team bundle (`mate export`) through `mate-runtime`.
 
 mod embed_parquet;
+mod output;
 mod play;
 mod stats;
 
@@ -74,7 +75,7 @@ impl From<BackendArg> for Backend {
 enum EmbedFormat {
     Csv,
     Jsonl,
-    /// Apache Parquet: the CSV's columns, typed (INT64 ids, FLOAT values), uncompressed.
+    /// Apache Parquet: the CSV's columns, typed (INT64 ids, FLOAT values), zstd-compressed.
     Parquet,
 }
 
@@ -191,18 +192,22 @@ fn selection(greedy: bool, seed: u64) -> ActionSelection {
     }
 }
 
-fn create_parent(path: &Path) -> Result<()> {
-    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+/// The most episodes (envs in one batch) `eval` and `embed` run, and the most envs of `bench --batch`.
+const MAX_EPISODES: usize = mate_runtime::MAX_BATCH;
+/// The most steps of `render` (every frame is kept in memory until the GIF is written).
+const MAX_RENDER_STEPS: u32 = 10_000;
+/// The most timed steps of `bench`.
+const MAX_BENCH_STEPS: usize = 1_000_000;
+
+fn check_count(flag: &str, n: usize, max: usize) -> Result<()> {
+    if n == 0 || n > max {
+        bail!("{flag} must be between 1 and {max}, got {n}");
     }
     Ok(())
 }
 
 fn check_episodes(n: usize) -> Result<()> {
-    if n == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    Ok(())
+    check_count("--episodes", n, MAX_EPISODES)
 }
 
 fn cmd_eval(reg: &Registry, p: PlayArgs, as_json: bool) -> Result<()> {
@@ -225,16 +230,16 @@ fn cmd_eval(reg: &Registry, p: PlayArgs, as_json: bool) -> Result<()> {
             "agent_returns": eps.iter().map(|e| e.agent_returns.clone()).collect::<Vec<_>>(),
             "variants": eps.iter().map(|e| e.variant).collect::<Vec<_>>(), "wall_s": wall,
         });
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        writeln!(std::io::stdout(), "{}", serde_json::to_string_pretty(&out)?)?;
     } else {
         let mode = if p.greedy { "greedy" } else { "sampled" };
-        println!("{} team ({}) on {}: {} episodes, seed {}, {mode} actions", m.variant, p.bundle.display(), spec.id, returns.len(), p.seed);
-        println!(
+        writeln!(std::io::stdout(), "{} team ({}) on {}: {} episodes, seed {}, {mode} actions", m.variant, p.bundle.display(), spec.id, returns.len(), p.seed)?;
+        writeln!(std::io::stdout(), 
             "  return mean {mean:.4}  IQM {iqm:.4}  95% CI [{lo:.4}, {hi:.4}]  mean length {:.1}",
             lengths.iter().map(|&l| f64::from(l)).sum::<f64>() / lengths.len() as f64
-        );
+        )?;
         let shown: Vec<String> = returns.iter().take(16).map(|r| format!("{r:.3}")).collect();
-        println!("  returns [{}{}]", shown.join(", "), if returns.len() > 16 { ", ..." } else { "" });
+        writeln!(std::io::stdout(), "  returns [{}{}]", shown.join(", "), if returns.len() > 16 { ", ..." } else { "" })?;
     }
     Ok(())
 }
@@ -251,10 +256,10 @@ fn cmd_embed(reg: &Registry, p: PlayArgs, out: PathBuf, format: Option<EmbedForm
         Some("parquet") => EmbedFormat::Parquet,
         _ => EmbedFormat::Csv,
     });
+    output::check_destination(&out)?;
     let mut team = Team::load_with(&bundle, p.episodes, selection(p.greedy, p.seed), p.backend.into())?;
-    create_parent(&out)?;
-    let file = std::fs::File::create(&out).with_context(|| format!("cannot create {}", out.display()))?;
-    let mut w = std::io::BufWriter::new(file);
+    let mut file = output::AtomicFile::create(&out)?;
+    let w = file.writer();
     let (n, l, e) = (m.n_agents, m.latent_dim, m.embedding_dim);
     let mix = team.has_mixer();
     if let EmbedFormat::Csv = format {
@@ -309,16 +314,16 @@ fn cmd_embed(reg: &Registry, p: PlayArgs, out: PathBuf, format: Option<EmbedForm
         Ok(())
     })?;
     if format == EmbedFormat::Parquet {
-        table.write(&mut w).with_context(|| format!("cannot write {}", out.display()))?;
+        table.write(&mut *w).with_context(|| format!("cannot write {}", out.display()))?;
     }
-    w.flush().with_context(|| format!("cannot write {}", out.display()))?;
-    println!(
+    file.commit()?;
+    writeln!(std::io::stdout(), 
         "wrote {}: {rows} rows ({} episodes × steps × {n} agents) of {} embeddings on {}",
         out.display(),
         p.episodes,
         m.variant,
         spec.id
-    );
+    )?;
     Ok(())
 }
 
@@ -336,9 +341,8 @@ fn cmd_render(
     delay: u16,
     text: bool,
 ) -> Result<()> {
-    if steps == 0 {
-        bail!("--steps must be at least 1");
-    }
+    check_count("--steps", steps as usize, MAX_RENDER_STEPS as usize)?;
+    output::check_destination(&out)?;
     let (mut team, spec, who) = match &bundle {
         Some(dir) => {
             let (b, spec) = open_team_task(reg, dir, task.as_deref())?;
@@ -375,20 +379,21 @@ fn cmd_render(
             break;
         }
     }
-    create_parent(&out)?;
-    mate_envs::render::write_gif(&out, &frames, delay)?;
+    let mut file = output::AtomicFile::create(&out)?;
+    output::write_gif(file.writer(), &frames, delay).with_context(|| format!("cannot write {}", out.display()))?;
+    file.commit()?;
     if text {
-        println!("{}", env.render_text()?);
+        writeln!(std::io::stdout(), "{}", env.render_text()?)?;
     }
     let returns: Vec<String> = env.episode_returns().iter().map(|r| format!("{r:.3}")).collect();
     let label = env.task().variants[env.variant()].label.clone();
-    println!(
+    writeln!(std::io::stdout(), 
         "wrote {}: {} steps of {who} on {} (variant {label}), returns [{}]",
         out.display(),
         env.episode_length(),
         spec.id,
         returns.join(", ")
-    );
+    )?;
     Ok(())
 }
 
@@ -413,18 +418,34 @@ fn cmd_inspect(dir: PathBuf, no_load: bool, backend: Option<BackendArg>, as_json
         }
     };
     let m = bundle.manifest();
+    // what each file says of itself (checked against the manifest on the way)
+    let infos = m.models.iter().map(|e| bundle.model_info(e)).collect::<mate_runtime::Result<Vec<_>>>()?;
     if as_json {
         let models = if loaded.is_some() || native.as_deref() == Some("ok") { "ok" } else { "not loaded" };
-        let out = json!({"bundle": dir, "manifest": m, "checks": {"manifest": "ok", "sha256": "ok", "models": models, "native": native}, "onnxruntime": loaded});
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        let described: Vec<_> = m
+            .models
+            .iter()
+            .zip(&infos)
+            .map(|(e, i)| {
+                let docs = |v: &[(String, String)]| v.iter().map(|(n, d)| json!({"name": n, "doc": d})).collect::<Vec<_>>();
+                json!({
+                    "file": e.file, "doc": i.doc, "graph_doc": i.graph_doc, "producer": i.producer, "ir_version": i.ir_version,
+                    "opset": i.opset, "inputs": docs(&i.inputs), "outputs": docs(&i.outputs),
+                    "metadata": i.metadata.iter().map(|(k, v)| (k.clone(), json!(v))).collect::<serde_json::Map<String, serde_json::Value>>(),
+                })
+            })
+            .collect();
+        let out = json!({"bundle": dir, "manifest": m, "manifest_sha256": bundle.manifest_sha256(), "files": described,
+            "checks": {"manifest": "ok", "sha256": "ok", "models": models, "native": native}, "onnxruntime": loaded});
+        writeln!(std::io::stdout(), "{}", serde_json::to_string_pretty(&out)?)?;
         return Ok(());
     }
-    println!("bundle {}: {} team (algorithm {}) for {}", dir.display(), m.variant, m.algorithm, m.task);
-    println!(
+    writeln!(std::io::stdout(), "bundle {}: {} team (algorithm {}) for {}", dir.display(), m.variant, m.algorithm, m.task)?;
+    writeln!(std::io::stdout(), 
         "  agents {}, obs {}, actions {}, actor hidden {}, encoder hidden {}, latent {}, embedding {}, opset {}",
         m.n_agents, m.obs_dim, m.n_actions, m.actor_hidden, m.encoder_hidden, m.latent_dim, m.embedding_dim, m.opset
-    );
-    println!(
+    )?;
+    writeln!(std::io::stdout(), 
         "  {}; encoder state {:?}, embedding after an episode ends {:?}",
         if m.decentralised {
             "decentralised: every agent runs on its own observation, action and reward"
@@ -433,30 +454,56 @@ fn cmd_inspect(dir: PathBuf, no_load: bool, backend: Option<BackendArg>, as_json
         },
         m.runtime.encoder_state,
         m.runtime.embedding_after_done
-    );
+    )?;
     let p = &m.provenance;
-    println!("  provenance: run {}, step {}, profile {}", p["run"], p["step"], p["profile"]);
-    for e in &m.models {
+    writeln!(std::io::stdout(), "  provenance: run {}, step {}, profile {}", p["run"], p["step"], p["profile"])?;
+    writeln!(std::io::stdout(), "  manifest sha256 (without the models' hashes) {}", bundle.manifest_sha256())?;
+    for (e, info) in m.models.iter().zip(&infos) {
         let who = e.agent.map(|a| format!(" agent {a}")).unwrap_or_default();
-        println!(
+        writeln!(
+            std::io::stdout(),
             "  {:<16} {:?}{who}: ({}) -> ({})  sha256 {}",
             e.file,
             e.role,
             mate_runtime::describe(&e.inputs),
             mate_runtime::describe(&e.outputs),
             &e.sha256[..16]
-        );
+        )?;
+        describe_model(info)?;
     }
     match (&loaded, &native) {
-        (Some(lib), _) => println!("checks: manifest ok, sha256 ok, every model loads and matches the manifest (ONNX Runtime {lib})"),
+        (Some(lib), _) => writeln!(std::io::stdout(), "checks: manifest ok, sha256 ok, every model loads and matches the manifest (ONNX Runtime {lib})")?,
         (None, Some(n)) if n == "ok" => {
-            println!("checks: manifest ok, sha256 ok, every model loads and matches the manifest (native backend)")
+            writeln!(std::io::stdout(), "checks: manifest ok, sha256 ok, every model loads and matches the manifest (native backend)")?
         }
-        _ => println!("checks: manifest ok, sha256 ok (models not loaded: --no-load)"),
+        _ => writeln!(std::io::stdout(), "checks: manifest ok, sha256 ok (models not loaded: --no-load)")?,
     }
     if let (Some(n), Some(_)) = (&native, &loaded) {
-        println!("native backend: {n}");
+        writeln!(std::io::stdout(), "native backend: {n}")?;
     }
+    Ok(())
+}
+
+/// The doc strings and metadata a model file carries, indented under its manifest line.
+fn describe_model(info: &mate_runtime::ModelInfo) -> Result<()> {
+    let mut out = std::io::stdout();
+    if info.metadata.is_empty() && info.graph_doc.is_empty() {
+        writeln!(out, "      (no description in the file: exported before models described themselves)")?;
+        return Ok(());
+    }
+    if !info.graph_doc.is_empty() {
+        writeln!(out, "      {}", info.graph_doc)?;
+    }
+    for (kind, tensors) in [("in", &info.inputs), ("out", &info.outputs)] {
+        for (name, doc) in tensors.iter().filter(|(_, d)| !d.is_empty()) {
+            writeln!(out, "      {kind:>3} {name}: {doc}")?;
+        }
+    }
+    if !info.metadata.is_empty() {
+        let pairs: Vec<String> = info.metadata.iter().map(|(k, v)| format!("{k}={v}")).collect();
+        writeln!(out, "      metadata: {}", pairs.join(", "))?;
+    }
+    writeln!(out, "      producer {}, IR {}, opset {}", info.producer, info.ir_version, info.opset)?;
     Ok(())
 }
 
@@ -514,9 +561,8 @@ fn cmd_bench(
     backend: Backend,
     as_json: bool,
 ) -> Result<()> {
-    if steps == 0 || batch == 0 {
-        bail!("--steps and --batch must be at least 1");
-    }
+    check_count("--steps", steps, MAX_BENCH_STEPS)?;
+    check_count("--batch", batch, MAX_EPISODES)?;
     let (bundle, spec) = open_team_task(reg, &dir, task.as_deref())?;
     let n = spec.dims.n_agents as f64;
     let single = bench_inference(&bundle, &spec, 1, steps, seed, backend)?;
@@ -535,21 +581,21 @@ fn cmd_bench(
             "batch1": {"steps": single.len(), "per_agent_step_us": {"mean": stats::mean(&per_agent_us), "p50": p50, "p90": p90, "p99": p99}, "agent_steps_per_s": single_rate},
             "batched": {"envs": batch, "steps": batched.len(), "agent_steps_per_s": batched_rate, "per_step_ms": stats::mean(&batched) * 1e3},
         });
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        writeln!(std::io::stdout(), "{}", serde_json::to_string_pretty(&out)?)?;
     } else {
-        println!(
+        writeln!(std::io::stdout(), 
             "{} team on {} ({} agents), encoder + policy inference per step with the {backend} backend{} (env stepping not timed)",
             m.variant,
             spec.id,
             m.n_agents,
             if backend == Backend::Native { format!(" ({} kernels)", mate_runtime::native_kernels()) } else { String::new() }
-        );
-        println!("  batch 1: per agent-step mean {:.2} µs, p50 {p50:.2}, p90 {p90:.2}, p99 {p99:.2} µs ({single_rate:.0} agent-steps/s, {} steps)", stats::mean(&per_agent_us), single.len());
-        println!(
+        )?;
+        writeln!(std::io::stdout(), "  batch 1: per agent-step mean {:.2} µs, p50 {p50:.2}, p90 {p90:.2}, p99 {p99:.2} µs ({single_rate:.0} agent-steps/s, {} steps)", stats::mean(&per_agent_us), single.len())?;
+        writeln!(std::io::stdout(), 
             "  batch {batch}: {batched_rate:.0} agent-steps/s ({:.3} ms per step of {batch} envs, {} steps)",
             stats::mean(&batched) * 1e3,
             batched.len()
-        );
+        )?;
     }
     Ok(())
 }
@@ -561,10 +607,10 @@ fn run(cli: Cli) -> Result<()> {
     }
     match cli.command {
         Command::Tasks => {
-            println!("{:28} {:>6} {:>5} {:>4} {:>5} {:>8}", "id", "agents", "obs", "acts", "limit", "variants");
+            writeln!(std::io::stdout(), "{:28} {:>6} {:>5} {:>4} {:>5} {:>8}", "id", "agents", "obs", "acts", "limit", "variants")?;
             for t in reg.tasks() {
                 let d = t.dims;
-                println!(
+                writeln!(std::io::stdout(), 
                     "{:28} {:>6} {:>5} {:>4} {:>5} {:>8}",
                     t.id,
                     d.n_agents,
@@ -572,7 +618,7 @@ fn run(cli: Cli) -> Result<()> {
                     d.n_actions,
                     d.episode_limit,
                     t.variants.len()
-                );
+                )?;
             }
             Ok(())
         }
@@ -589,10 +635,14 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let result = run(Cli::parse()).and_then(|()| std::io::stdout().flush().context("cannot write to standard output"));
+    match result {
         Ok(()) => ExitCode::SUCCESS,
+        // the reader went away (`mate-rt tasks | head -1`): nothing left to say to anyone
+        Err(e) if output::is_broken_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("mate-rt: error: {e:#}");
+            // one line; if even stderr is gone, the exit code is all that is left
+            let _ = writeln!(std::io::stderr(), "mate-rt: error: {e:#}");
             ExitCode::from(2)
         }
     }

@@ -5,6 +5,7 @@
 //! against the contract, and later the model against the entry.
 
 use crate::error::{Result, RuntimeError};
+use crate::onnx::{read_capped, ModelInfo, MAX_MODEL_BYTES, SUPPORTED_OPSETS};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::fmt;
@@ -231,8 +232,8 @@ impl Manifest {
         v
     }
 
-    /// Check the manifest against the contract: the model set the variant needs, sizes, and
-    /// every entry's inputs and outputs.
+    /// Check the manifest against the contract: the algorithm and opset, the model set the
+    /// variant needs, sizes, and every entry's inputs and outputs.
     pub fn validate(&self, path: &Path) -> Result<()> {
         let bad = |message: String| Err(RuntimeError::Manifest { path: path.to_path_buf(), message });
         if self.format != BUNDLE_FORMAT {
@@ -242,6 +243,28 @@ impl Manifest {
             return bad(format!(
                 "format_version {} is not supported (this runtime reads version {BUNDLE_FORMAT_VERSION})",
                 self.format_version
+            ));
+        }
+        let variant_of = |algorithm: &str| match algorithm {
+            "maa2c" => Some(Variant::None),
+            "ind-mate" => Some(Variant::IndMate),
+            "cen-mate" => Some(Variant::CenMate),
+            "mix-mate" => Some(Variant::MixMate),
+            _ => None,
+        };
+        match variant_of(&self.algorithm) {
+            None => return bad(format!("algorithm {:?} is not one of maa2c, ind-mate, cen-mate, mix-mate", self.algorithm)),
+            Some(v) if v != self.variant => {
+                return bad(format!("algorithm {} trains variant {v}, the manifest says variant {}", self.algorithm, self.variant))
+            }
+            Some(_) => {}
+        }
+        if !SUPPORTED_OPSETS.contains(&i64::from(self.opset)) {
+            return bad(format!(
+                "opset {} is outside the supported range {}..={}",
+                self.opset,
+                SUPPORTED_OPSETS.start(),
+                SUPPORTED_OPSETS.end()
             ));
         }
         if self.n_agents == 0 || self.obs_dim == 0 || self.n_actions == 0 || self.actor_hidden == 0 {
@@ -263,6 +286,10 @@ impl Manifest {
         }
         if mate == (self.runtime.encoder_state == EncoderState::None) {
             return bad(format!("runtime.encoder_state {:?} does not fit variant {}", self.runtime.encoder_state, self.variant));
+        }
+        let sizes = [self.n_agents, self.obs_dim, self.n_actions, self.actor_hidden, self.encoder_hidden, self.latent_dim];
+        if let Some(big) = sizes.iter().find(|&&x| x > MAX_SIZE) {
+            return bad(format!("size {big} is larger than the limit of {MAX_SIZE}"));
         }
         let n = self.n_agents;
         let expected: &[(Role, usize)] = match self.variant {
@@ -310,12 +337,143 @@ impl Manifest {
 pub struct Bundle {
     dir: PathBuf,
     manifest: Manifest,
+    manifest_sha256: String,
 }
 
-/// Lower-case hex SHA-256 of a file.
+/// Largest `manifest.json` read (bytes); real ones are a few KiB.
+pub const MAX_MANIFEST_BYTES: u64 = 16 << 20;
+/// Largest size (agents, observation, actions, widths) a manifest may declare.
+pub const MAX_SIZE: usize = 1 << 20;
+
+/// Lower-case hex SHA-256 of bytes.
+pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Lower-case hex SHA-256 of a file: a regular file of at most [`MAX_MODEL_BYTES`].
 pub fn sha256_file(path: &Path) -> Result<String> {
-    let bytes = std::fs::read(path).map_err(|source| RuntimeError::Io { path: path.to_path_buf(), source })?;
-    Ok(Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect())
+    Ok(sha256_hex(&read_capped(path, MAX_MODEL_BYTES, "model file")?))
+}
+
+/// The manifest hash written into every model (`mate.manifest_sha256`): SHA-256 of the
+/// manifest's canonical JSON with each model entry's `sha256` removed (the model files hold this
+/// hash, so their own hashes cannot be part of it). Canonical JSON is what Python's
+/// `json.dumps(m, sort_keys=True, separators=(",", ":"), ensure_ascii=True)` writes
+/// (`mate.export.manifest_sha256`), reproduced here by [`canonical_json`].
+pub fn manifest_sha256(manifest: &serde_json::Value) -> String {
+    let mut body = manifest.clone();
+    if let Some(models) = body.get_mut("models").and_then(|m| m.as_array_mut()) {
+        for m in models.iter_mut().filter_map(|m| m.as_object_mut()) {
+            m.remove("sha256");
+        }
+    }
+    let mut text = String::new();
+    canonical_json(&body, &mut text);
+    sha256_hex(text.as_bytes())
+}
+
+/// Python's `repr(float)`: the shortest digits that read back as `x`, in fixed notation for
+/// decimal exponents -4..16 and as `1e-05` / `1.5e+16` outside.
+fn python_float(x: f64, out: &mut String) {
+    use std::fmt::Write;
+    if x == 0.0 {
+        out.push_str(if x.is_sign_negative() { "-0.0" } else { "0.0" });
+        return;
+    }
+    // `{:e}` is Rust's shortest round-trip form: `d[.ddd]e[-]x`
+    let sci = format!("{:e}", x.abs());
+    let (mantissa, exp) = sci.split_once('e').unwrap_or((&sci, "0"));
+    let digits: String = mantissa.chars().filter(char::is_ascii_digit).collect();
+    let exp: i64 = exp.parse().unwrap_or(0);
+    let decpt = exp + 1; // x = 0.d1d2... × 10^decpt
+    if x < 0.0 {
+        out.push('-');
+    }
+    if decpt <= -4 || decpt > 16 {
+        out.push_str(&digits[..1]);
+        if digits.len() > 1 {
+            out.push('.');
+            out.push_str(&digits[1..]);
+        }
+        let _ = write!(out, "e{}{:02}", if exp < 0 { '-' } else { '+' }, exp.abs());
+    } else if decpt <= 0 {
+        out.push_str("0.");
+        out.extend(std::iter::repeat_n('0', (-decpt) as usize));
+        out.push_str(&digits);
+    } else if (decpt as usize) < digits.len() {
+        out.push_str(&digits[..decpt as usize]);
+        out.push('.');
+        out.push_str(&digits[decpt as usize..]);
+    } else {
+        out.push_str(&digits);
+        out.extend(std::iter::repeat_n('0', decpt as usize - digits.len()));
+        out.push_str(".0");
+    }
+}
+
+/// A JSON string as Python's `json.dumps(..., ensure_ascii=True)` writes it.
+fn python_string(s: &str, out: &mut String) {
+    use std::fmt::Write;
+    out.push('"');
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            '\n' => out.push_str("\\n"),
+            '\r' => out.push_str("\\r"),
+            '\t' => out.push_str("\\t"),
+            '\u{8}' => out.push_str("\\b"),
+            '\u{c}' => out.push_str("\\f"),
+            c if !(' '..='~').contains(&c) => {
+                let mut units = [0u16; 2];
+                for u in c.encode_utf16(&mut units) {
+                    let _ = write!(out, "\\u{u:04x}");
+                }
+            }
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+}
+
+/// Canonical JSON of a value: keys sorted, no spaces, ASCII only, floats as Python prints them.
+pub fn canonical_json(v: &serde_json::Value, out: &mut String) {
+    use serde_json::Value;
+    match v {
+        Value::Null => out.push_str("null"),
+        Value::Bool(b) => out.push_str(if *b { "true" } else { "false" }),
+        Value::Number(n) => match (n.as_i64(), n.as_u64(), n.as_f64()) {
+            (Some(i), ..) => out.push_str(&i.to_string()),
+            (None, Some(u), _) => out.push_str(&u.to_string()),
+            (None, None, Some(f)) => python_float(f, out),
+            _ => out.push_str(&n.to_string()),
+        },
+        Value::String(s) => python_string(s, out),
+        Value::Array(items) => {
+            out.push('[');
+            for (i, item) in items.iter().enumerate() {
+                if i > 0 {
+                    out.push(',');
+                }
+                canonical_json(item, out);
+            }
+            out.push(']');
+        }
+        Value::Object(map) => {
+            let mut keys: Vec<&String> = map.keys().collect();
+            keys.sort();
+            out.push('{');
+            for (i, k) in keys.into_iter().enumerate() {
+                if i > 0 {
+                    out.push(',');
+                }
+                python_string(k, out);
+                out.push(':');
+                canonical_json(&map[k], out);
+            }
+            out.push('}');
+        }
+    }
 }
 
 impl Bundle {
@@ -323,9 +481,10 @@ impl Bundle {
     pub fn open(dir: impl AsRef<Path>) -> Result<Bundle> {
         let dir = dir.as_ref().to_path_buf();
         let path = dir.join(MANIFEST_NAME);
-        let text = std::fs::read_to_string(&path).map_err(|source| RuntimeError::Io { path: path.clone(), source })?;
-        let manifest: Manifest =
-            serde_json::from_str(&text).map_err(|e| RuntimeError::Manifest { path: path.clone(), message: e.to_string() })?;
+        let bytes = read_capped(&path, MAX_MANIFEST_BYTES, "manifest")?;
+        let bad = |message: String| RuntimeError::Manifest { path: path.clone(), message };
+        let value: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| bad(e.to_string()))?;
+        let manifest: Manifest = serde_json::from_value(value.clone()).map_err(|e| bad(e.to_string()))?;
         manifest.validate(&path)?;
         for m in &manifest.models {
             let file = dir.join(&m.file);
@@ -334,7 +493,7 @@ impl Bundle {
                 return Err(RuntimeError::HashMismatch { path: file, expected: m.sha256.clone(), actual });
             }
         }
-        Ok(Bundle { dir, manifest })
+        Ok(Bundle { dir, manifest, manifest_sha256: manifest_sha256(&value) })
     }
 
     /// The bundle folder.
@@ -345,6 +504,19 @@ impl Bundle {
     /// The validated manifest.
     pub fn manifest(&self) -> &Manifest {
         &self.manifest
+    }
+
+    /// The manifest's hash as written into its models (see [`manifest_sha256`]).
+    pub fn manifest_sha256(&self) -> &str {
+        &self.manifest_sha256
+    }
+
+    /// The description a model file carries of itself (doc strings, `metadata_props`), read
+    /// from the file without loading it in either backend, after the checks every load makes
+    /// (hash, opset, no NaN weights, its metadata against the manifest).
+    pub fn model_info(&self, entry: &ModelEntry) -> Result<ModelInfo> {
+        let (_, _, model) = crate::model::read_checked(self, entry)?;
+        Ok(ModelInfo::of(&model))
     }
 
     /// Path of a model file.
@@ -368,5 +540,37 @@ impl Bundle {
         } else {
             Err(RuntimeError::DoesNotFit { bundle: self.dir.clone(), target: target.into(), message: problems.join("; ") })
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Expected values printed by Python (`json.dumps(..., sort_keys=True, separators=(",", ":"),
+    /// ensure_ascii=True)` and `hashlib.sha256`) for the same input.
+    #[test]
+    fn canonical_json_and_manifest_hash_match_python() {
+        let text: String = serde_json::from_str(
+            r#""{\"b\": [1e-05, 1e+16, 1000000000000000.0, 0.0001, 123456789.125, -2.5e-300, 1.5e+300, 0.1, 100.0, -0.0, 0.3, 9223372036854775808, -7, 5e-324, 1.7976931348623157e+308], \"a\": \"\\u00e9\\u007f\\u2028\\ud83d\\ude00\\\"\\\\\\n\\t\", \"c\": {\"z\": true, \"y\": null, \"x\": false}, \"models\": [{\"sha256\": \"ab\", \"file\": \"p.onnx\"}]}""#,
+        )
+        .unwrap();
+        let python: String = serde_json::from_str(
+            r#""{\"a\":\"\\u00e9\\u007f\\u2028\\ud83d\\ude00\\\"\\\\\\n\\t\",\"b\":[1e-05,1e+16,1000000000000000.0,0.0001,123456789.125,-2.5e-300,1.5e+300,0.1,100.0,-0.0,0.3,9223372036854775808,-7,5e-324,1.7976931348623157e+308],\"c\":{\"x\":false,\"y\":null,\"z\":true},\"models\":[{\"file\":\"p.onnx\"}]}""#,
+        )
+        .unwrap();
+        let value: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let mut body = value.clone();
+        body["models"][0].as_object_mut().unwrap().remove("sha256");
+        let mut canon = String::new();
+        canonical_json(&body, &mut canon);
+        assert_eq!(canon, python);
+        assert_eq!(manifest_sha256(&value), "516ef0d924e420072eee176e751687dec23c7a69b4e45ad50a02e3f0f5f93eab");
+        // the models' own hashes are not part of it; everything else is
+        let mut other = value.clone();
+        other["models"][0]["sha256"] = "cd".into();
+        assert_eq!(manifest_sha256(&other), manifest_sha256(&value));
+        other["b"][0] = 2e-5.into();
+        assert_ne!(manifest_sha256(&other), manifest_sha256(&value));
     }
 }

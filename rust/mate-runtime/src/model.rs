@@ -14,9 +14,9 @@
 //! each run: about 1.5 µs more per call, as much as running a one-node graph.)
 
 use crate::error::{Result, RuntimeError};
-use crate::manifest::{Bundle, Dim, ModelEntry, TensorSpec};
+use crate::manifest::{sha256_hex, Bundle, Dim, ModelEntry, TensorSpec};
 use crate::native::NativeModel;
-use crate::ortlib;
+use crate::{onnx, ortlib};
 use ort::session::builder::GraphOptimizationLevel;
 use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session, SessionInputValue, SessionOutputs};
 use ort::value::{Tensor, TensorElementType, ValueType};
@@ -72,10 +72,14 @@ pub(crate) enum Model {
 
 impl Model {
     /// Load `entry` of `bundle` for `batch` rows with `backend`.
+    ///
+    /// The file is read once (a regular file, size-capped), must still match the manifest's
+    /// SHA-256, and passes [`check_file`]; both backends then build from those same bytes.
     pub(crate) fn load(bundle: &Bundle, entry: &ModelEntry, batch: usize, backend: Backend) -> Result<Model> {
+        let (path, bytes, proto) = read_checked(bundle, entry)?;
         match backend {
-            Backend::OnnxRuntime => OrtModel::load(bundle, entry, batch).map(Model::Ort),
-            Backend::Native => NativeModel::load(&bundle.file(entry), entry, batch).map(Model::Native),
+            Backend::OnnxRuntime => OrtModel::load(path, &bytes, entry, batch).map(Model::Ort),
+            Backend::Native => NativeModel::load(&path, &proto, entry, batch).map(Model::Native),
         }
     }
 
@@ -89,12 +93,90 @@ impl Model {
 
     /// Run on `inputs` (in the contract's order, each `batch × row` values) and copy the outputs
     /// into `outputs` (same order). Lengths are checked; a mismatch is an error, not a panic.
+    ///
+    /// A NaN in an output is an error naming the output (a damaged model or a NaN fed in),
+    /// never a value passed on: NaN logits would make argmax and sampling meaningless.
     pub(crate) fn run(&mut self, inputs: &[&[f32]], outputs: &mut [&mut [f32]]) -> Result<()> {
         match self {
-            Model::Ort(m) => m.run(inputs, outputs),
-            Model::Native(m) => m.run(inputs, outputs),
+            Model::Ort(m) => m.run(inputs, outputs)?,
+            Model::Native(m) => m.run(inputs, outputs)?,
+        }
+        for (i, out) in outputs.iter().enumerate() {
+            if let Some(at) = out.iter().position(|v| v.is_nan()) {
+                let name = self.output_name(i);
+                return Err(RuntimeError::Inference {
+                    path: self.path().to_path_buf(),
+                    message: format!("output {name} holds NaN (element {at}); the inputs or the weights are not finite"),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn output_name(&self, i: usize) -> String {
+        match self {
+            Model::Ort(m) => m.outputs.get(i).map(|s| s.spec.name.clone()),
+            Model::Native(m) => m.output_name(i),
+        }
+        .unwrap_or_else(|| i.to_string())
+    }
+}
+
+/// Read a model file of `bundle` (a regular file, size-capped), check that it still has the
+/// manifest's SHA-256, decode it and pass [`check_file`]: the path, the bytes and the decoded model.
+pub(crate) fn read_checked(bundle: &Bundle, entry: &ModelEntry) -> Result<(PathBuf, Vec<u8>, onnx::pb::ModelProto)> {
+    let path = bundle.file(entry);
+    let bytes = onnx::read_capped(&path, onnx::MAX_MODEL_BYTES, "model file")?;
+    let actual = sha256_hex(&bytes);
+    if actual != entry.sha256.to_ascii_lowercase() {
+        return Err(RuntimeError::HashMismatch { path, expected: entry.sha256.clone(), actual });
+    }
+    let proto = onnx::decode(&bytes).map_err(|message| RuntimeError::Model { path: path.clone(), message })?;
+    check_file(bundle, entry, &path, &proto)?;
+    Ok((path, bytes, proto))
+}
+
+/// Checks made on every model file before either backend builds it: the default-domain opset
+/// it imports is the manifest's `opset`, no constant tensor holds a NaN, and, when the file
+/// describes itself (`metadata_props` of `mate export`, see `models/README.md`), that
+/// description is the manifest's: task, variant, role, agent, contract version and manifest
+/// hash. Files exported before models described themselves carry no `mate.*` keys and pass.
+fn check_file(bundle: &Bundle, entry: &ModelEntry, path: &Path, proto: &onnx::pb::ModelProto) -> Result<()> {
+    let m = bundle.manifest();
+    let model_err = |message: String| RuntimeError::Model { path: path.to_path_buf(), message };
+    let contract = |message: String| RuntimeError::Contract { path: path.to_path_buf(), message };
+    match onnx::default_opset(proto).map_err(model_err)? {
+        None => return Err(model_err("the model imports no default-domain opset".into())),
+        Some(v) if v != i64::from(m.opset) => return Err(contract(format!("the model imports opset {v}, the manifest says {}", m.opset))),
+        Some(_) => {}
+    }
+    onnx::check_no_nan(proto).map_err(model_err)?;
+    let info = onnx::ModelInfo::of(proto);
+    if !info.metadata.iter().any(|(k, _)| k.starts_with("mate.")) {
+        return Ok(());
+    }
+    let role = serde_json::to_value(entry.role).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default();
+    let want: [(&str, Option<String>); 7] = [
+        (onnx::keys::FORMAT, Some(crate::manifest::BUNDLE_FORMAT.to_string())),
+        (onnx::keys::FORMAT_VERSION, Some(m.format_version.to_string())),
+        (onnx::keys::TASK, Some(m.task.clone())),
+        (onnx::keys::VARIANT, Some(m.variant.to_string())),
+        (onnx::keys::ROLE, Some(role)),
+        (onnx::keys::AGENT, entry.agent.map(|a| a.to_string())),
+        (onnx::keys::MANIFEST_SHA256, Some(bundle.manifest_sha256().to_string())),
+    ];
+    for (key, expected) in want {
+        let got = info.get(key);
+        if got != expected.as_deref() {
+            let show = |v: Option<&str>| v.map_or("absent".to_string(), |v| format!("{v:?}"));
+            return Err(contract(format!(
+                "metadata {key} is {}, the manifest gives {} (a model of another bundle?)",
+                show(got),
+                show(expected.as_deref())
+            )));
         }
     }
+    Ok(())
 }
 
 /// An `ort` session with its tensors allocated for `batch` rows.
@@ -169,10 +251,9 @@ impl OrtModel {
     ///
     /// Session settings: one thread, no spinning, sequential execution (small models, many calls:
     /// a thread pool would only add wake-ups), every graph optimisation.
-    fn load(bundle: &Bundle, entry: &ModelEntry, batch: usize) -> Result<OrtModel> {
-        let path = bundle.file(entry);
+    fn load(path: PathBuf, bytes: &[u8], entry: &ModelEntry, batch: usize) -> Result<OrtModel> {
         let env = ortlib::environment()?;
-        let session = Self::session(env, &path)?;
+        let session = Self::session(env, &path, bytes)?;
         check_outlets(&path, "input", session.inputs(), &entry.inputs)?;
         check_outlets(&path, "output", session.outputs(), &entry.outputs)?;
 
@@ -201,7 +282,7 @@ impl OrtModel {
         Ok(OrtModel { path, batch, session, run_options, inputs, outputs })
     }
 
-    fn session(env: &ort::environment::Environment, path: &Path) -> Result<Session> {
+    fn session(env: &ort::environment::Environment, path: &Path, bytes: &[u8]) -> Result<Session> {
         let model_err = |message: String| RuntimeError::Model { path: path.to_path_buf(), message };
         let builder = Session::builder(env)
             .map_err(|e| model_err(e.to_string()))?
@@ -217,7 +298,7 @@ impl OrtModel {
             .map_err(|e| model_err(e.to_string()))?
             .with_inter_op_spinning(false)
             .map_err(|e| model_err(e.to_string()));
-        builder?.commit_from_file(path).map_err(|e| model_err(e.to_string()))
+        builder?.commit_from_memory(bytes).map_err(|e| model_err(e.to_string()))
     }
 
     fn path(&self) -> &Path {

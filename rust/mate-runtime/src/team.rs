@@ -299,6 +299,11 @@ struct JointEncoder {
     logvar: Vec<f32>,
 }
 
+/// The most environments one [`Team`] runs in a batch.
+pub const MAX_BATCH: usize = 1 << 16;
+/// The most values a team's per-environment buffers may hold in all (2^28 floats: 1 GiB).
+const MAX_TEAM_VALUES: usize = 1 << 28;
+
 /// A whole team for `batch` environments.
 #[derive(Debug)]
 pub struct Team {
@@ -321,10 +326,19 @@ impl Team {
 
     /// [`Team::load`] with the models run by `backend`.
     pub fn load_with(bundle: &Bundle, batch: usize, selection: ActionSelection, backend: Backend) -> Result<Team> {
-        if batch == 0 {
-            return Err(RuntimeError::input("batch", "at least 1", 0));
+        if batch == 0 || batch > MAX_BATCH {
+            return Err(RuntimeError::input("batch", format!("1 to {MAX_BATCH} environments"), batch));
         }
         let m = bundle.manifest();
+        // the team's own buffers: (B, N, ·) rows of observations, states, embeddings, logits
+        let row = m.n_agents * (m.obs_dim + m.actor_hidden + m.encoder_hidden + m.embedding_dim + m.n_actions);
+        if batch.checked_mul(row).is_none_or(|v| v > MAX_TEAM_VALUES) {
+            return Err(RuntimeError::input(
+                "batch",
+                format!("at most {} environments for this bundle ({row} values each)", MAX_TEAM_VALUES / row.max(1)),
+                batch,
+            ));
+        }
         let encoders = m.models_of(Role::Encoder);
         let mut agents = Vec::with_capacity(m.n_agents);
         for (i, entry) in m.models_of(Role::Policy).into_iter().enumerate() {

@@ -2,8 +2,9 @@
 //!
 //! The models of a team are small (a GRU policy is ~120k multiply-adds per agent-step), so at
 //! batch 1 ONNX Runtime's fixed costs (about 1.5 µs per run and 0.3 µs per node, plus its
-//! general-purpose kernels) are most of an agent-step. This backend decodes the ONNX file itself
-//! ([`proto`]), compiles the graph for one batch size ([`plan`]) and runs it with blocked, SIMD
+//! general-purpose kernels) are most of an agent-step. This backend takes the graph of the decoded
+//! ONNX file ([`crate::onnx`], `prost` types of the vendored schema; [`proto`] converts them and
+//! checks every tensor), compiles the graph for one batch size ([`plan`]) and runs it with blocked, SIMD
 //! kernels ([`kernels`]) on buffers allocated at load. It needs no shared library, so a deployed
 //! binary can run a team with no ONNX Runtime installed.
 //!
@@ -19,6 +20,7 @@ mod proto;
 
 use crate::error::{Result, RuntimeError};
 use crate::manifest::{Dim, ModelEntry, TensorSpec};
+use crate::onnx;
 use plan::Plan;
 use std::path::{Path, PathBuf};
 
@@ -33,11 +35,10 @@ pub(crate) struct NativeModel {
 }
 
 impl NativeModel {
-    /// Decode and compile `path` for `batch` rows and check it against the manifest `entry`.
-    pub(crate) fn load(path: &Path, entry: &ModelEntry, batch: usize) -> Result<NativeModel> {
+    /// Compile the decoded model of `path` for `batch` rows and check it against the manifest `entry`.
+    pub(crate) fn load(path: &Path, model: &onnx::pb::ModelProto, entry: &ModelEntry, batch: usize) -> Result<NativeModel> {
         let model_err = |message: String| RuntimeError::Model { path: path.to_path_buf(), message };
-        let bytes = std::fs::read(path).map_err(|source| RuntimeError::Io { path: path.to_path_buf(), source })?;
-        let proto = proto::decode_model(&bytes).map_err(|e| model_err(e.to_string()))?;
+        let proto = proto::from_onnx(model).map_err(|e| model_err(e.to_string()))?;
         let contract = |message: String| RuntimeError::Contract { path: path.to_path_buf(), message };
         check_declared(&proto, entry).map_err(contract)?;
         let plan = Plan::build(&proto, batch).map_err(|e| model_err(format!("native backend: {e}")))?;
@@ -68,6 +69,11 @@ impl NativeModel {
             output_lens.push(len);
         }
         Ok(NativeModel { path: path.to_path_buf(), batch, plan, input_specs, output_lens })
+    }
+
+    /// The name of graph output `i`.
+    pub(crate) fn output_name(&self, i: usize) -> Option<String> {
+        self.plan.outputs.get(i).map(|(_, name)| name.clone())
     }
 
     /// The model file.

@@ -276,9 +276,17 @@ impl Builder {
         if self.total > 4 * MAX_VALUES {
             return Err(format!("the graph needs more than {} values at this batch size", 4 * MAX_VALUES));
         }
+        // one definition per tensor name, as `onnx.checker` requires: a second definition
+        // would silently shadow the first for every later reader
+        if self.ids.contains_key(name) {
+            return Err(format!("tensor {name} is defined twice (each graph input, initializer and node output needs its own name)"));
+        }
         let id = self.infos.len();
         self.infos.push(info);
-        self.ids.insert(name.to_string(), id);
+        if !name.is_empty() {
+            // an empty output name is an unused optional output
+            self.ids.insert(name.to_string(), id);
+        }
         Ok(id)
     }
 
@@ -817,8 +825,9 @@ impl Plan {
     /// Compile `model` for inputs whose symbolic dimensions are `batch`.
     pub(crate) fn build(model: &ModelProto, batch: usize) -> Result<Plan> {
         let opset = model.opset.ok_or("the model imports no default-domain opset")?;
-        if !(7..=21).contains(&opset) {
-            return Err(format!("opset {opset} is outside the supported range 7..=21"));
+        if !crate::onnx::SUPPORTED_OPSETS.contains(&opset) {
+            let r = crate::onnx::SUPPORTED_OPSETS;
+            return Err(format!("opset {opset} is outside the supported range {}..={}", r.start(), r.end()));
         }
         let g = &model.graph;
         let mut b = Builder { opset, total: 0, ids: HashMap::new(), infos: Vec::new(), steps: Vec::new() };
@@ -827,8 +836,9 @@ impl Plan {
             b.add(&t.name, Info { shape, konst: Some(t.values.clone()) })?;
         }
         let mut inputs = Vec::new();
+        let initializers: std::collections::HashSet<&str> = g.initializers.iter().map(|t| t.name.as_str()).collect();
         for vi in &g.inputs {
-            if b.ids.contains_key(&vi.name) {
+            if initializers.contains(vi.name.as_str()) {
                 continue; // an initializer listed as an input (IR < 4)
             }
             if vi.elem_type != super::proto::FLOAT {
