@@ -2,7 +2,8 @@
 
 Input is what ``mate-rt embed BUNDLE --out FILE`` writes: one row per (episode, step, agent) with
 the columns ``episode, step, agent, variant, action, mu_0.., logvar_0..`` and, for Mix-MATE
-teams, ``mixing_weight`` (CSV, or JSONL with ``mu`` / ``logvar`` lists). Row ``(e, t, i)`` holds
+teams, ``mixing_weight`` (CSV; JSONL with ``mu`` / ``logvar`` lists; or Parquet with the CSV's
+columns, read with pyarrow). Row ``(e, t, i)`` holds
 the embedding agent ``i`` acted on at step ``t`` of the first episode of env ``e``.
 
 * :func:`load_embeddings` reads and validates such a file (:class:`EmbeddingData`).
@@ -251,20 +252,89 @@ def _load_jsonl(path: Path) -> dict[str, Any]:
     return {"ints": ints, "floats": floats, "weights": weights if has_w else None, "latent": latent}
 
 
+def _load_parquet(path: Path) -> dict[str, Any]:
+    try:
+        import pyarrow.parquet as pq
+    except ImportError:
+        raise AnalysisError(
+            f"reading the Parquet file {path} needs pyarrow: pip install -r requirements/analysis.txt (or write CSV/JSONL with mate-rt embed)"
+        ) from None
+    try:
+        table = pq.read_table(path)
+    except Exception as err:  # pyarrow raises its own ArrowInvalid / OSError subclasses
+        raise AnalysisError(f"embedding file {path} is not a readable Parquet file ({err})") from None
+    header = list(table.column_names)
+    mu_cols = _numbered_columns(path, header, "mu_")
+    lv_cols = _numbered_columns(path, header, "logvar_")
+    missing = [c for c in REQUIRED_COLUMNS if c not in header] + (["mu_0.."] if not mu_cols else []) + (["logvar_0.."] if not lv_cols else [])
+    if missing:
+        raise AnalysisError(
+            f"embedding file {path} lacks the column(s) {', '.join(missing)}; expected {', '.join(REQUIRED_COLUMNS)}, "
+            f"mu_0.., logvar_0.. [, mixing_weight] as written by `mate-rt embed --format parquet` (columns: {', '.join(header)})"
+        )
+    if len(mu_cols) != len(lv_cols):
+        raise AnalysisError(f"embedding file {path} has {len(mu_cols)} mu_* but {len(lv_cols)} logvar_* columns")
+
+    def column(name: str, kind: str) -> np.ndarray:
+        col = table.column(name)
+        if col.null_count:
+            raise AnalysisError(f"embedding file {path}: column {name} has {col.null_count} missing values")
+        values = col.to_numpy()
+        if values.dtype.kind not in kind:
+            raise AnalysisError(f"embedding file {path}: column {name} has type {col.type}, expected {'integers' if kind == 'iu' else 'numbers'}")
+        return values
+
+    n = table.num_rows
+    ints = np.column_stack([column(c, "iu").astype(np.int64) for c in REQUIRED_COLUMNS]) if n else np.zeros((0, 5), np.int64)
+    floats = np.column_stack([column(c, "iuf").astype(np.float64) for c in mu_cols + lv_cols]) if n else np.zeros((0, 2 * len(mu_cols)))
+    weights = column("mixing_weight", "iuf").astype(np.float64) if "mixing_weight" in header else None
+    return {"ints": ints, "floats": floats, "weights": weights, "latent": len(mu_cols)}
+
+
+EMBEDDING_FORMATS = {".csv": "csv", ".jsonl": "jsonl", ".ndjson": "jsonl", ".parquet": "parquet", ".pq": "parquet"}
+"""File extensions of the embedding formats (what `mate-rt embed` picks its format by)."""
+
+
+def _detect_format(path: Path) -> str:
+    """The format of an embedding file from its extension, or for another extension from its
+    first bytes (`mate-rt embed --format F --out x.out`): Parquet's magic, a JSON object, or the
+    CSV header line. Anything else is a clear error, not a decoding error deep inside a reader."""
+    fmt = EMBEDDING_FORMATS.get(path.suffix.lower())
+    if fmt is not None:
+        return fmt
+    with path.open("rb") as f:
+        head = f.read(64)
+    if head.startswith(b"PAR1"):
+        return "parquet"
+    if head.lstrip().startswith(b"{"):
+        return "jsonl"
+    if head.startswith(b"episode,"):
+        return "csv"
+    known = ", ".join(EMBEDDING_FORMATS)
+    raise AnalysisError(
+        f"embedding file {path}: unknown extension {path.suffix or '(none)'!r} and contents that are not CSV, JSONL or Parquet; "
+        f"expected a file written by `mate-rt embed` ({known})"
+    )
+
+
 def load_embeddings(path: str | os.PathLike[str], fmt: str | None = None) -> EmbeddingData:
-    """Read and validate a file written by ``mate-rt embed`` (``fmt``: "csv", "jsonl", or from the
-    extension like mate-rt does: ``.jsonl`` is JSONL, anything else CSV)."""
+    """Read and validate a file written by ``mate-rt embed`` (``fmt``: "csv", "jsonl" or
+    "parquet"; by default from the extension, as mate-rt picks it, or else from the contents)."""
     path = Path(path)
     if not path.is_file():
         what = "is a folder, not a file" if path.is_dir() else "does not exist"
         raise AnalysisError(f"embedding file {path} {what}; write one with `mate-rt embed BUNDLE --out {path}`")
-    fmt = fmt or ("jsonl" if path.suffix == ".jsonl" else "csv")
-    if fmt not in ("csv", "jsonl"):
-        raise AnalysisError(f"unknown embedding format {fmt!r}: use 'csv' or 'jsonl'")
+    if fmt is not None and fmt not in ("csv", "jsonl", "parquet"):
+        raise AnalysisError(f"unknown embedding format {fmt!r}: use 'csv', 'jsonl' or 'parquet'")
     if path.stat().st_size == 0:
         raise AnalysisError(f"embedding file {path} is empty (0 bytes); write it with `mate-rt embed BUNDLE --out {path}`")
-    raw = _load_csv(path) if fmt == "csv" else _load_jsonl(path)
-    if not raw["ints"]:
+    fmt = fmt or _detect_format(path)
+    loaders = {"csv": _load_csv, "jsonl": _load_jsonl, "parquet": _load_parquet}
+    try:
+        raw = loaders[fmt](path)
+    except UnicodeDecodeError as err:
+        raise AnalysisError(f"embedding file {path} is not {fmt.upper()} text (byte {err.start} is not UTF-8); is it a Parquet file?") from None
+    if len(raw["ints"]) == 0:
         raise AnalysisError(f"embedding file {path} has a header but no rows")
     ints = np.asarray(raw["ints"], dtype=np.int64)
     floats = np.asarray(raw["floats"], dtype=np.float64)

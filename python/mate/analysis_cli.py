@@ -121,7 +121,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add `tsne`, `mixing` and `analyse` to the `mate` command's subparsers."""
     t = subparsers.add_parser("tsne", help="t-SNE figure of task embeddings written by `mate-rt embed` (colour = variant, opacity = step)")
     t.add_argument(
-        "embed_files", type=Path, nargs="+", metavar="EMBED_FILE", help="CSV or JSONL from `mate-rt embed` (several: one figure)"
+        "embed_files", type=Path, nargs="+", metavar="EMBED_FILE", help="CSV, JSONL or Parquet from `mate-rt embed` (several: one figure)"
     )
     t.add_argument("--task", action="append", required=True, help="task id of the file(s): once for all, or once per file in order")
     t.add_argument(
@@ -134,7 +134,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.set_defaults(func=cmd_tsne)
 
     m = subparsers.add_parser("mixing", help="Mix-MATE mixing weights over one episode, above frames of that episode")
-    m.add_argument("embed_file", type=Path, metavar="EMBED_FILE", help="CSV or JSONL from `mate-rt embed` of a Mix-MATE team")
+    m.add_argument("embed_file", type=Path, metavar="EMBED_FILE", help="CSV, JSONL or Parquet from `mate-rt embed` of a Mix-MATE team")
     m.add_argument("--task", required=True, help="task id the file was embedded on")
     m.add_argument(
         "--frames",

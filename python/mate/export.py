@@ -14,7 +14,13 @@ parameter of a per-agent module carries the agent axis first (checked, with a cl
 
 Models are exported with a batch of 3 (a batch-1 example can freeze the batch dimension), with a
 dynamic `batch` axis on every input and output, as single files (no external-data sidecars), and
-checked with `onnx.checker`.
+checked with `onnx.checker`. Each model describes itself: doc strings on the model, its graph and
+every input and output, and `metadata_props` naming the task, variant, role, agent, contract
+version and the bundle's manifest hash (`manifest_sha256`; the keys are in `models/README.md`).
+
+A bundle appears whole or not at all: it is written into a temporary folder next to `out`, every
+file fsynced, and renamed into place; a failure (a full disk, a bad opset, Ctrl-C) removes the
+temporary folder and leaves an existing bundle as it was.
 
 Speed: at acting sizes (batch 1, widths 64-128) ONNX Runtime's cost is per node and per weight
 byte read, not arithmetic. Traced with its agent axis of one, a module's `baddbmm` layers become
@@ -33,7 +39,10 @@ import copy
 import datetime
 import hashlib
 import json
+import os
 import shutil
+import tempfile
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,11 +56,14 @@ from mate.checkpoint import load_checkpoint, resolve_checkpoint
 from mate.config import TrainConfig, TrainingError
 from mate.embeddings import CenMate, EmbeddingRollout, MixMate, TaskEmbedding
 from mate.maa2c import Maa2c, build_models
+from mate.onnx_contract import BUNDLE_FORMAT, DEFAULT_OPSET, EXPORT_OPSETS, MANIFEST_NAME, METADATA_KEYS
 
 __all__ = [
     "BUNDLE_FORMAT",
     "DEFAULT_OPSET",
+    "EXPORT_OPSETS",
     "MANIFEST_NAME",
+    "METADATA_KEYS",
     "ExportError",
     "TeamBundle",
     "TorchTeam",
@@ -59,14 +71,11 @@ __all__ = [
     "export_run",
     "export_team",
     "load_manifest",
+    "manifest_sha256",
     "parity_rollout",
     "sha256_file",
 ]
 
-BUNDLE_FORMAT = 1
-"""Version of the bundle contract in `models/README.md`; bumped on any incompatible change."""
-DEFAULT_OPSET = 17
-MANIFEST_NAME = "manifest.json"
 EXPORT_BATCH = 3
 """Batch size of the export example: any size above 1 keeps the batch axis symbolic."""
 
@@ -232,6 +241,146 @@ def sha256_file(path: str | Path) -> str:
     return h.hexdigest()
 
 
+def manifest_sha256(manifest: dict[str, Any]) -> str:
+    """The manifest hash every model of the bundle carries (`mate.manifest_sha256`).
+
+    SHA-256 of the manifest's canonical JSON (keys sorted, no spaces, ASCII) with each model
+    entry's `sha256` removed: the model files hold this hash, so their own hashes cannot be part
+    of it. Everything else is (sizes, the acting-loop switches, the model list, provenance with
+    the checkpoint's hash). The Rust runtime computes the same (`mate_runtime::manifest_sha256`).
+    """
+    body = json.loads(json.dumps(manifest))  # plain JSON values, as a reader of the file sees them
+    for entry in body.get("models", []):
+        entry.pop("sha256", None)
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
+    return hashlib.sha256(text.encode("ascii")).hexdigest()
+
+
+# What each tensor of the contract is, written into the models as doc strings.
+_TENSOR_DOCS = {
+    "obs": "the agent's observation",
+    "task_embedding": "the agent's task embedding [mu, log sigma^2] from its task encoder (zeros, the prior, at an episode's start)",
+    "state_in": "recurrent (GRU) state carried from the previous step; zeros at an episode's start",
+    "logits": "unnormalised action scores: act with argmax (greedy) or a sample of softmax(logits)",
+    "state_out": "recurrent state to feed as state_in at the next step",
+    "action": "one-hot of the action taken",
+    "reward": "the raw environment reward received",
+    "mu": "posterior mean of the task latent",
+    "logvar": "posterior log-variance of the task latent",
+    "mixing_weights": "Mix-MATE mixing weights over agents (softmax over the agent axis; analysis only)",
+}
+_JOINT_DOCS = {
+    "obs": "every agent's observation",
+    "action": "one-hot of every agent's action",
+    "reward": "every agent's raw environment reward",
+}
+_ROLE_DOCS = {
+    "policy": "agent {agent}'s recurrent policy: (obs, [task_embedding,] state_in) -> (logits, state_out)",
+    "encoder": "agent {agent}'s task encoder on its own transition: (obs, action, reward, state_in) -> (mu, logvar, state_out)",
+    "joint_encoder": "the team's single task encoder on the joint transition (not decentralised): "
+    "(obs, action, reward, state_in) -> (mu, logvar, state_out)",
+    "mixer": "the Mix-MATE mixer (mixing network): obs -> mixing_weights (analysis only; acting does not use it)",
+}
+
+
+def _describe_model(path: Path, entry: dict[str, Any], manifest: dict[str, Any], bundle_hash: str) -> None:
+    """Give the model file at `path` its doc strings and `metadata_props`, check it, save it."""
+    import onnx
+
+    role, agent = entry["role"], entry.get("agent")
+    model = onnx.load(str(path), load_external_data=False)
+    what = _ROLE_DOCS[role].format(agent=agent)
+    model.graph.doc_string = f"{what[0].upper()}{what[1:]}"
+    model.doc_string = (
+        f"{manifest['variant']} team for {manifest['task']} ({manifest['algorithm']}, {manifest['n_agents']} agents): {what}. "
+        f"A model of a mate-team-bundle v{manifest['format_version']}; its manifest.json and the contract "
+        "(models/README.md of the MATE-RL repository) describe the acting loop."
+    )
+    specs = {t["name"]: t for t in entry["inputs"] + entry["outputs"]}
+    for vi in list(model.graph.input) + list(model.graph.output):
+        spec = specs[vi.name]
+        doc = (_JOINT_DOCS if role in ("joint_encoder", "mixer") else {}).get(vi.name, _TENSOR_DOCS[vi.name])
+        vi.doc_string = f"{doc}; float32 [{', '.join(str(d) for d in spec['shape'])}]"
+    props = {
+        "mate.format": manifest["format"],
+        "mate.format_version": str(manifest["format_version"]),
+        "mate.task": manifest["task"],
+        "mate.variant": manifest["variant"],
+        "mate.role": role,
+        **({"mate.agent": str(agent)} if agent is not None else {}),
+        "mate.manifest_sha256": bundle_hash,
+    }
+    del model.metadata_props[:]
+    for key, value in props.items():
+        model.metadata_props.add(key=key, value=value)
+    onnx.checker.check_model(model, full_check=True)
+    onnx.save(model, str(path))
+
+
+def check_opset(opset: int) -> int:
+    """`opset` if `mate export` writes it, else an `ExportError` naming the range."""
+    if isinstance(opset, bool) or not isinstance(opset, int) or opset not in EXPORT_OPSETS:
+        raise ExportError(
+            f"ONNX opset {opset!r} is not supported: choose one of {EXPORT_OPSETS.start}..{EXPORT_OPSETS.stop - 1} (default {DEFAULT_OPSET})"
+        )
+    return opset
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+_STALE_SECONDS = 3600
+
+
+def _prepare_out(out: Path, overwrite: bool) -> None:
+    """Fail early on an output that cannot be written, and clear what killed exports left."""
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise ExportError(f"output {out} exists and is not a folder")
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise ExportError(f"output folder {out} exists and is not empty; pass --force to replace it")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ExportError(f"cannot create {out.parent}: {err.strerror or err}") from None
+    now = time.time()
+    for stale in out.parent.glob(f".{out.name}.tmp-*"):
+        try:
+            if stale.is_dir() and not stale.is_symlink() and now - stale.stat().st_mtime > _STALE_SECONDS:
+                shutil.rmtree(stale, ignore_errors=True)
+        except OSError:
+            pass
+
+
+def _publish(tmp: Path, out: Path, overwrite: bool) -> None:
+    """Move the finished bundle folder `tmp` to `out` (fsynced first), replacing `out` if allowed."""
+    for f in tmp.iterdir():
+        _fsync(f)
+    _fsync(tmp)
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise ExportError(f"output {out} exists and is not a folder")
+    old = None
+    if out.exists() and any(out.iterdir()):
+        if not overwrite:
+            raise ExportError(f"output folder {out} exists and is not empty; pass --force to replace it")
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        os.replace(out, old / out.name)
+    try:
+        os.replace(tmp, out)  # also replaces an empty folder
+    except OSError:
+        if old is not None:
+            os.replace(old / out.name, out)
+            shutil.rmtree(old, ignore_errors=True)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+    _fsync(out.parent)
+
+
 def runtime_semantics(cfg: TrainConfig, mate: TaskEmbedding | None) -> dict[str, str]:
     """How the encoder state and embedding evolve when acting, as `evaluate()` runs the team.
 
@@ -317,13 +466,31 @@ def export_team(
     opset: int = DEFAULT_OPSET,
     overwrite: bool = False,
 ) -> TeamBundle:
-    """Write the bundle of `agent` (+ `mate`) into the folder `out` and return it."""
+    """Write the bundle of `agent` (+ `mate`) into the folder `out` and return it.
+
+    Written atomically (see the module doc): `out` is either the complete new bundle afterwards,
+    or untouched."""
+    check_opset(opset)
     out = Path(out)
-    if out.exists() and any(out.iterdir()):
-        if not overwrite:
-            raise ExportError(f"output folder {out} exists and is not empty; pass --force to replace it")
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    _prepare_out(out, overwrite)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        manifest = _write_bundle(agent, mate, cfg, tmp, provenance=provenance, opset=opset)
+        _publish(tmp, out, overwrite)
+    except OSError as err:
+        shutil.rmtree(tmp, ignore_errors=True)
+        where = err.filename or out
+        raise ExportError(f"cannot write the bundle {out}: {where}: {err.strerror or err}") from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return TeamBundle(out, manifest)
+
+
+def _write_bundle(
+    agent: Maa2c, mate: TaskEmbedding | None, cfg: TrainConfig, out: Path, *, provenance: dict[str, Any], opset: int
+) -> dict[str, Any]:
+    """Export every model into the (new, empty) folder `out`, describe them, write the manifest."""
     n, d, k = agent.n_agents, agent.obs_dim, agent.n_actions
     h, emb_dim = agent.cfg.actor_hidden, agent.emb_dim
     he = mate.cfg.encoder_hidden if mate is not None else 0
@@ -343,7 +510,7 @@ def export_team(
         entry: dict[str, Any] = {"role": role, "file": file}
         if agent_index is not None:
             entry["agent"] = agent_index
-        entry.update(inputs=inputs, outputs=outputs, sha256=sha256_file(out / file))
+        entry.update(inputs=inputs, outputs=outputs)
         entries.append(entry)
 
     with torch.no_grad():
@@ -409,8 +576,13 @@ def export_team(
         "models": entries,
         "provenance": provenance,
     }
-    (out / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2, sort_keys=False) + "\n")
-    return TeamBundle(out, manifest)
+    # the models' own hashes are not part of the manifest hash, so they can be taken after it
+    bundle_hash = manifest_sha256(manifest)
+    for entry in entries:
+        _describe_model(out / entry["file"], entry, manifest, bundle_hash)
+        entry["sha256"] = sha256_file(out / entry["file"])
+    (out / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2, sort_keys=False, allow_nan=False) + "\n")
+    return manifest
 
 
 def load_team(run_dir: str | Path) -> tuple[Maa2c, TaskEmbedding | None, TrainConfig, dict[str, Any]]:
@@ -429,6 +601,8 @@ def load_team(run_dir: str | Path) -> tuple[Maa2c, TaskEmbedding | None, TrainCo
 
 def export_run(run_dir: str | Path, out: str | Path, *, opset: int = DEFAULT_OPSET, overwrite: bool = False) -> TeamBundle:
     """Export the team of a training run folder (or checkpoint file) into the bundle folder `out`."""
+    check_opset(opset)
+    _prepare_out(Path(out), overwrite)  # before the checkpoint is read: fail in a second, not a minute
     ckpt_path = resolve_checkpoint(run_dir)
     agent, mate, cfg, ckpt = load_team(ckpt_path)
     import mate as mate_pkg

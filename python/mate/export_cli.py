@@ -26,12 +26,17 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add `export` to the `mate` command's subparsers."""
-    from mate.export import DEFAULT_OPSET
+    """Add `export` to the `mate` command's subparsers (without importing torch)."""
+    from mate.onnx_contract import DEFAULT_OPSET, EXPORT_OPSETS
 
     p = subparsers.add_parser("export", help="export a trained team to ONNX (a bundle mate-rt and the Rust runtime load)")
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="training run folder (or its checkpoint.pt)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="bundle folder to write, e.g. models/NAME")
-    p.add_argument("--opset", type=int, default=DEFAULT_OPSET, help=f"ONNX opset (default {DEFAULT_OPSET})")
+    p.add_argument(
+        "--opset",
+        type=int,
+        default=DEFAULT_OPSET,
+        help=f"ONNX opset, {EXPORT_OPSETS.start}..{EXPORT_OPSETS.stop - 1} (default {DEFAULT_OPSET})",
+    )
     p.add_argument("--force", action="store_true", help="replace a non-empty output folder")
     p.set_defaults(func=cmd_export)

@@ -22,7 +22,9 @@ torch = pytest.importorskip("torch")
 
 from mate.config import make_config  # noqa: E402
 from mate.export import (  # noqa: E402
+    EXPORT_OPSETS,
     MANIFEST_NAME,
+    METADATA_KEYS,
     ExportError,
     OnnxTeam,
     TorchTeam,
@@ -30,6 +32,7 @@ from mate.export import (  # noqa: E402
     export_run,
     load_manifest,
     load_team,
+    manifest_sha256,
     parity_rollout,
     sha256_file,
 )
@@ -213,3 +216,113 @@ def test_modules_that_need_the_agent_axis_export_the_3d_way(tmp_path):
         flat.flat = False
         b = flat(obs, h)
     assert all(torch.allclose(x, y, atol=1e-6) for x, y in zip(a, b, strict=True))
+
+
+@pytest.mark.parametrize("algorithm,profile", [("cen-mate", "paper"), ("mix-mate", "reference"), ("maa2c", "paper")])
+def test_models_describe_themselves(runs, algorithm, profile):
+    """Doc strings on the model, graph, inputs and outputs; `metadata_props` with the task,
+    variant, role, agent, contract version and the manifest hash, which is the manifest's
+    canonical JSON without the models' own hashes (so every model can carry it)."""
+    _, bundle = runs[(algorithm, profile)]
+    man = json.loads((bundle.path / MANIFEST_NAME).read_text())
+    digest = manifest_sha256(man)
+    assert digest == manifest_sha256(bundle.manifest)
+    for m in man["models"]:
+        model = onnx.load(str(bundle.path / m["file"]))
+        onnx.checker.check_model(model, full_check=True)
+        props = {p.key: p.value for p in model.metadata_props}
+        want = {
+            "mate.format": "mate-team-bundle",
+            "mate.format_version": "1",
+            "mate.task": "fake-grid-2ag",
+            "mate.variant": man["variant"],
+            "mate.role": m["role"],
+            "mate.manifest_sha256": digest,
+        }
+        if "agent" in m:
+            want["mate.agent"] = str(m["agent"])
+        assert props == want, m["file"]
+        assert set(props) <= set(METADATA_KEYS)
+        assert m["role"].replace("_", " ").split()[-1] in model.graph.doc_string
+        assert man["task"] in model.doc_string and "models/README.md" in model.doc_string
+        for vi in list(model.graph.input) + list(model.graph.output):
+            assert vi.doc_string and "float32 [batch" in vi.doc_string, (m["file"], vi.name)
+    # the hash covers the manifest, not the models' hashes
+    edited = json.loads(json.dumps(man))
+    edited["models"][0]["sha256"] = "0" * 64
+    assert manifest_sha256(edited) == digest
+    edited["provenance"]["step"] += 1
+    assert manifest_sha256(edited) != digest
+
+
+def test_opsets_outside_the_range_are_clear_errors_and_its_ends_export(runs, tmp_path, capsys):
+    from mate import cli
+
+    run, _ = runs[("mix-mate", "paper")]
+    for bad in (EXPORT_OPSETS.start - 1, EXPORT_OPSETS.stop, 99):
+        with pytest.raises(ExportError, match=r"opset %d is not supported: choose one of 9\.\.21" % bad):
+            export_run(run, tmp_path / f"b{bad}", opset=bad)
+        assert not (tmp_path / f"b{bad}").exists()
+    assert cli.main(["export", str(run), "--out", str(tmp_path / "cli"), "--opset", "99"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mate: error: ONNX opset 99 is not supported") and "Traceback" not in err and err.count("\n") == 1
+    agent, mate, cfg, _ = load_team(run)
+    for opset in (EXPORT_OPSETS.start, EXPORT_OPSETS.stop - 1):
+        bundle = export_run(run, tmp_path / f"ok{opset}", opset=opset)
+        assert bundle.manifest["opset"] == opset
+        for m in bundle.manifest["models"]:
+            model = onnx.load(str(bundle.path / m["file"]))
+            assert [o.version for o in model.opset_import if o.domain in ("", "ai.onnx")] == [opset]
+        env = fake_env.FakeEnvs.VecEnv("fake-grid-2ag", 2, seed=3)
+        worst = parity_rollout(TorchTeam(agent, mate, cfg, 2), OnnxTeam(bundle, 2), env, 50, seed=3)
+        assert worst["logits"] <= TOL and worst["embedding"] <= TOL, (opset, worst)
+
+
+def _leftovers(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
+
+
+def test_export_is_atomic(runs, tmp_path, monkeypatch):
+    """A failure while writing (a full disk, here injected into the third model's save) or an
+    interrupt leaves the existing bundle byte for byte and no temporary folder."""
+    import errno
+
+    import mate.export as export_mod
+
+    run, _ = runs[("ind-mate", "paper")]
+    out = tmp_path / "bundle"
+    export_run(run, out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    real_save = onnx.save
+    calls = {"n": 0}
+
+    def full_disk(model, path, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real_save(model, path, *args, **kwargs)
+
+    monkeypatch.setattr(onnx, "save", full_disk)
+    with pytest.raises(ExportError, match="cannot write the bundle .*No space left on device"):
+        export_run(run, out, overwrite=True)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert _leftovers(tmp_path) == []
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(export_mod, "_describe_model", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        export_run(run, tmp_path / "new")
+    assert not (tmp_path / "new").exists() and _leftovers(tmp_path) == []
+    monkeypatch.undo()
+    # a file where the folder should be is refused before any work
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ExportError, match="exists and is not a folder"):
+        export_run(run, tmp_path / "file", overwrite=True)
+    # an empty folder is filled; --force replaces a bundle whole
+    (tmp_path / "empty").mkdir()
+    export_run(run, tmp_path / "empty")
+    export_run(run, out, overwrite=True)
+    load_manifest(out)
+    assert _leftovers(tmp_path) == []

@@ -361,3 +361,220 @@ impl OrtModel {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! Regression tests of hostile model files: graphs `onnx.checker` rejects, NaN weights,
+    //! opsets and self-descriptions that disagree with the manifest. Each edits a real fixture
+    //! model with the `prost` types, re-hashes it, and loads it with both backends.
+    use super::*;
+    use crate::team::{ActionSelection, Team};
+    use prost::Message;
+
+    fn fixture(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/tiny_bundle").join(name)
+    }
+
+    fn copy_fixture(name: &str) -> tempfile::TempDir {
+        let dir = tempfile::tempdir().unwrap();
+        for entry in std::fs::read_dir(fixture(name)).unwrap() {
+            let p = entry.unwrap().path();
+            std::fs::copy(&p, dir.path().join(p.file_name().unwrap())).unwrap();
+        }
+        dir
+    }
+
+    fn edit_manifest(dir: &Path, f: impl FnOnce(&mut serde_json::Value)) {
+        let path = dir.join("manifest.json");
+        let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        f(&mut v);
+        std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    }
+
+    /// Rewrite `file` of the bundle in `dir` through `f` and record its new hash.
+    fn edit_model(dir: &Path, file: &str, f: impl FnOnce(&mut onnx::pb::ModelProto)) {
+        let path = dir.join(file);
+        let mut model = onnx::decode(&std::fs::read(&path).unwrap()).unwrap();
+        f(&mut model);
+        let bytes = model.encode_to_vec();
+        std::fs::write(&path, &bytes).unwrap();
+        let digest = sha256_hex(&bytes);
+        edit_manifest(dir, |v| {
+            for m in v["models"].as_array_mut().unwrap() {
+                if m["file"] == file {
+                    m["sha256"] = digest.clone().into();
+                }
+            }
+        });
+    }
+
+    /// The load error of each backend.
+    fn load_errors(dir: &Path) -> Vec<RuntimeError> {
+        let bundle = Bundle::open(dir).unwrap();
+        Backend::ALL.iter().map(|&b| Team::load_with(&bundle, 2, ActionSelection::Greedy, b).expect_err("must not load")).collect()
+    }
+
+    fn graph(m: &mut onnx::pb::ModelProto) -> &mut onnx::pb::GraphProto {
+        m.graph.as_mut().unwrap()
+    }
+
+    #[test]
+    fn a_tensor_defined_twice_is_refused_by_both_backends() {
+        // An extra node redefining the output of an earlier node that later nodes read: the
+        // native backend used to let the second definition win silently.
+        let dir = copy_fixture("mix");
+        edit_model(dir.path(), "policy_0.onnx", |m| {
+            let g = graph(m);
+            let first = g.node.iter().find(|n| n.op_type() == "MatMul" || n.op_type() == "Gemm").unwrap().clone();
+            let mut twin = onnx::pb::NodeProto {
+                op_type: Some("Relu".into()),
+                name: Some("twin".into()),
+                input: vec![first.output[0].clone()],
+                output: first.output.clone(),
+                ..Default::default()
+            };
+            twin.domain = Some(String::new());
+            let at = g.node.iter().position(|n| n.name == first.name).unwrap() + 1;
+            g.node.insert(at, twin);
+        });
+        for err in load_errors(dir.path()) {
+            let msg = err.to_string();
+            assert!(msg.contains("policy_0.onnx"), "{msg}");
+            if matches!(err, RuntimeError::Model { .. }) && msg.contains("native backend") {
+                assert!(msg.contains("defined twice"), "{msg}");
+            }
+        }
+    }
+
+    #[test]
+    fn nodes_out_of_topological_order_are_refused() {
+        let dir = copy_fixture("mix");
+        edit_model(dir.path(), "policy_0.onnx", |m| graph(m).node.reverse());
+        let bundle = Bundle::open(dir.path()).unwrap();
+        let err = Team::load_with(&bundle, 1, ActionSelection::Greedy, Backend::Native).unwrap_err().to_string();
+        assert!(err.contains("no earlier node or initializer defines"), "{err}");
+    }
+
+    #[test]
+    fn nan_weights_are_refused_by_both_backends() {
+        let dir = copy_fixture("mix");
+        edit_model(dir.path(), "encoder_1.onnx", |m| {
+            let t = graph(m).initializer.iter_mut().find(|t| t.data_type() == onnx::FLOAT && t.dims.len() >= 2).unwrap();
+            match &mut t.raw_data {
+                Some(raw) => raw[..4].copy_from_slice(&f32::NAN.to_le_bytes()),
+                None => t.float_data[0] = f32::NAN,
+            }
+        });
+        for err in load_errors(dir.path()) {
+            assert!(matches!(err, RuntimeError::Model { .. }), "{err}");
+            assert!(err.to_string().contains("encoder_1.onnx") && err.to_string().contains("holds NaN (element 0)"), "{err}");
+        }
+    }
+
+    #[test]
+    fn nan_outputs_are_errors_not_actions() {
+        let bundle = Bundle::open(fixture("mix")).unwrap();
+        let m = bundle.manifest().clone();
+        for backend in Backend::ALL {
+            let mut team = Team::load_with(&bundle, 1, ActionSelection::Greedy, backend).unwrap();
+            let mut obs = vec![0.5f32; m.n_agents * m.obs_dim];
+            obs[3] = f32::NAN;
+            let mut actions = vec![0i64; m.n_agents];
+            let err = team.act(&obs, &mut actions).unwrap_err();
+            assert!(matches!(err, RuntimeError::Inference { .. }), "{backend}: {err}");
+            assert!(err.to_string().contains("policy_0.onnx") && err.to_string().contains("holds NaN"), "{backend}: {err}");
+        }
+    }
+
+    #[test]
+    fn the_declared_opset_must_be_the_manifests() {
+        let dir = copy_fixture("cen");
+        edit_manifest(dir.path(), |v| v["opset"] = 16.into());
+        for err in load_errors(dir.path()) {
+            assert!(matches!(err, RuntimeError::Contract { .. }), "{err}");
+            assert!(err.to_string().contains("imports opset 17, the manifest says 16"), "{err}");
+        }
+        let dir = copy_fixture("cen");
+        edit_model(dir.path(), "encoder.onnx", |m| m.opset_import.retain(|o| !matches!(o.domain(), "" | "ai.onnx")));
+        for err in load_errors(dir.path()) {
+            assert!(err.to_string().contains("imports no default-domain opset"), "{err}");
+        }
+    }
+
+    /// The `metadata_props` `mate export` writes, for `file` of the bundle in `dir`.
+    fn describe(dir: &Path, file: &str, edit: impl Fn(&mut Vec<(String, String)>)) {
+        let bundle = Bundle::open(dir).unwrap();
+        let m = bundle.manifest().clone();
+        let entry = m.models.iter().find(|e| e.file == file).unwrap().clone();
+        let role = serde_json::to_value(entry.role).unwrap().as_str().unwrap().to_string();
+        let mut props = vec![
+            (onnx::keys::FORMAT.to_string(), "mate-team-bundle".to_string()),
+            (onnx::keys::FORMAT_VERSION.into(), m.format_version.to_string()),
+            (onnx::keys::TASK.into(), m.task.clone()),
+            (onnx::keys::VARIANT.into(), m.variant.to_string()),
+            (onnx::keys::ROLE.into(), role),
+            (onnx::keys::MANIFEST_SHA256.into(), bundle.manifest_sha256().to_string()),
+        ];
+        if let Some(a) = entry.agent {
+            props.push((onnx::keys::AGENT.into(), a.to_string()));
+        }
+        edit(&mut props);
+        // the manifest hash does not cover the models' hashes, so re-hashing keeps it valid
+        edit_model(dir, file, |model| {
+            model.metadata_props = props
+                .iter()
+                .map(|(k, v)| onnx::pb::StringStringEntryProto { key: Some(k.clone()), value: Some(v.clone()) })
+                .collect();
+        });
+    }
+
+    #[test]
+    fn a_self_description_must_match_the_manifest() {
+        let dir = copy_fixture("mix");
+        describe(dir.path(), "policy_1.onnx", |_| {});
+        describe(dir.path(), "mixer.onnx", |_| {});
+        let bundle = Bundle::open(dir.path()).unwrap();
+        for backend in Backend::ALL {
+            Team::load_with(&bundle, 1, ActionSelection::Greedy, backend).unwrap();
+        }
+        let info = bundle.model_info(bundle.manifest().models.iter().find(|e| e.file == "policy_1.onnx").unwrap()).unwrap();
+        assert_eq!(info.get(onnx::keys::AGENT), Some("1"));
+        assert_eq!(info.get(onnx::keys::MANIFEST_SHA256), Some(bundle.manifest_sha256()));
+
+        let cases: [(&str, &str, Option<&str>); 4] = [
+            (onnx::keys::TASK, "metadata mate.task is \"lbf-8x8-2p-2f\"", Some("lbf-8x8-2p-2f")),
+            (onnx::keys::AGENT, "metadata mate.agent is \"0\"", Some("0")),
+            (onnx::keys::MANIFEST_SHA256, "metadata mate.manifest_sha256 is \"0000", Some("0000")),
+            (onnx::keys::ROLE, "metadata mate.role is absent", None),
+        ];
+        for (key, needle, value) in cases {
+            let dir = copy_fixture("mix");
+            describe(dir.path(), "policy_1.onnx", |props| {
+                props.retain(|(k, _)| k != key);
+                if let Some(v) = value {
+                    props.push((key.to_string(), v.to_string()));
+                }
+            });
+            for err in load_errors(dir.path()) {
+                assert!(matches!(err, RuntimeError::Contract { .. }), "{key}: {err}");
+                assert!(err.to_string().contains("policy_1.onnx") && err.to_string().contains(needle), "{key}: {err}");
+            }
+        }
+        // a model of another manifest: everything matches but the hash (here: another seed)
+        let dir = copy_fixture("mix");
+        describe(dir.path(), "policy_0.onnx", |_| {});
+        edit_manifest(dir.path(), |v| v["provenance"]["seed_note"] = "another run".into());
+        for err in load_errors(dir.path()) {
+            assert!(err.to_string().contains("mate.manifest_sha256"), "{err}");
+        }
+    }
+
+    #[test]
+    fn batch_sizes_are_capped_before_allocation() {
+        let bundle = Bundle::open(fixture("ind")).unwrap();
+        for backend in Backend::ALL {
+            let err = Team::load_with(&bundle, crate::team::MAX_BATCH + 1, ActionSelection::Greedy, backend).unwrap_err();
+            assert!(matches!(err, RuntimeError::Input { .. }) && err.to_string().contains("1 to 65536"), "{err}");
+        }
+    }
+}
