@@ -107,3 +107,34 @@ def test_rust_greedy_eval_equals_python(tmp_path, mate_rt, task, algorithm, prof
                 total += 1
                 same += int(rust_actions[key][i] == a)
         assert same / total >= 0.99, f"{backend}: {same}/{total} identical actions"
+
+
+def test_every_opset_end_runs_in_rust_and_models_describe_the_bundle(tmp_path, mate_rt):
+    """Bundles at both ends of `mate export --opset` load and evaluate in Rust with either backend,
+    with the same returns; `mate-rt inspect` shows each model's description, whose manifest hash
+    (computed by Python) equals the one Rust computes from manifest.json (it checks it on load)."""
+    from mate.export import EXPORT_OPSETS, manifest_sha256
+
+    torch.set_num_threads(1)
+    run = tmp_path / "run"
+    train(make_config("mpe-navigation-pen1", "mix-mate", total_steps=1000, seed=2, eval_episodes=0, tensorboard=False), run)
+    returns = {}
+    for opset in (EXPORT_OPSETS.start, EXPORT_OPSETS.stop - 1):
+        bundle = export_run(run, tmp_path / f"b{opset}", opset=opset)
+        res = subprocess.run([str(mate_rt), "inspect", str(bundle.path), "--json"], capture_output=True, text=True, timeout=300)
+        assert res.returncode == 0, res.stderr
+        info = json.loads(res.stdout)
+        assert info["manifest_sha256"] == manifest_sha256(bundle.manifest)
+        assert info["checks"]["native"] == "ok"
+        for described, entry in zip(info["files"], bundle.manifest["models"], strict=True):
+            assert described["opset"] == opset and described["metadata"]["mate.role"] == entry["role"]
+            assert described["metadata"]["mate.manifest_sha256"] == info["manifest_sha256"]
+            assert described["graph_doc"] and all(t["doc"] for t in described["inputs"] + described["outputs"])
+        for backend in ("ort", "native"):
+            common = ["--episodes", "4", "--seed", "3", "--greedy", "--backend", backend, "--json"]
+            res = subprocess.run([str(mate_rt), "eval", str(bundle.path), *common], capture_output=True, text=True, timeout=300)
+            assert res.returncode == 0, res.stderr
+            returns[(opset, backend)] = json.loads(res.stdout)["returns"]
+    first = next(iter(returns.values()))
+    for key, r in returns.items():
+        np.testing.assert_allclose(r, first, atol=1e-5, err_msg=str(key))

@@ -141,6 +141,84 @@ def test_malformed_jsonl(tmp_path: Path, content: str, match: str):
         analysis.load_embeddings(p)
 
 
+def write_embed_parquet(path: Path, rows: list[dict], latent: int, mixing: bool = False, **overrides) -> Path:
+    """The table `mate-rt embed --format parquet` writes (INT64 ids, FLOAT values), via pyarrow."""
+    pa = pytest.importorskip("pyarrow")
+    pq = pytest.importorskip("pyarrow.parquet")
+    cols: dict = {k: pa.array([r[k] for r in rows], pa.int64()) for k in ("episode", "step", "agent", "variant", "action")}
+    for j in range(latent):
+        cols[f"mu_{j}"] = pa.array([float(r["mu"][j]) for r in rows], pa.float32())
+    for j in range(latent):
+        cols[f"logvar_{j}"] = pa.array([float(r["logvar"][j]) for r in rows], pa.float32())
+    if mixing:
+        cols["mixing_weight"] = pa.array([float(r["mixing_weight"]) for r in rows], pa.float32())
+    cols.update(overrides)
+    pq.write_table(pa.table({k: v for k, v in cols.items() if v is not None}), path, compression="zstd")
+    return path
+
+
+def test_load_parquet_agrees_with_csv(tmp_path: Path):
+    rows = synthetic_rows(steps=4)
+    a = analysis.load_embeddings(write_embed_csv(tmp_path / "e.csv", rows, latent=3, mixing=True))
+    b = analysis.load_embeddings(write_embed_parquet(tmp_path / "e.parquet", rows, latent=3, mixing=True))
+    assert a.n_rows == b.n_rows == len(rows) and b.latent_dim == 3
+    for name in ("episode", "step", "agent", "variant", "action"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+        assert getattr(b, name).dtype == np.int64
+    # Parquet holds float32, as mate-rt computes them
+    np.testing.assert_allclose(a.mu, b.mu, rtol=1e-6)
+    np.testing.assert_allclose(a.mixing_weight, b.mixing_weight, rtol=1e-6)
+    none = analysis.load_embeddings(write_embed_parquet(tmp_path / "n.pq", rows, latent=3))
+    assert none.mixing_weight is None
+
+
+def test_malformed_parquet(tmp_path: Path):
+    pa = pytest.importorskip("pyarrow")
+    rows = synthetic_rows(steps=2)
+    cases = [
+        ({"variant": None}, "lacks the column.*variant"),
+        ({"mu_1": None, "mu_2": None}, r"1 mu_\* but 3 logvar_\*"),
+        ({"step": pa.array([None] * len(rows), pa.int64())}, f"column step has {len(rows)} missing values"),
+        ({"agent": pa.array(["a"] * len(rows))}, "column agent has type string, expected integers"),
+        ({"mu_0": pa.array([float("nan")] * len(rows), pa.float32())}, "NaN"),
+    ]
+    for i, (override, match) in enumerate(cases):
+        p = write_embed_parquet(tmp_path / f"bad{i}.parquet", rows, latent=3, **override)
+        with pytest.raises(AnalysisError, match=match) as err:
+            analysis.load_embeddings(p)
+        assert str(p) in str(err.value)
+    empty = write_embed_parquet(tmp_path / "empty.parquet", [], latent=2)
+    with pytest.raises(AnalysisError, match="no rows"):
+        analysis.load_embeddings(empty)
+    truncated = tmp_path / "cut.parquet"
+    truncated.write_bytes((tmp_path / "bad0.parquet").read_bytes()[:40])
+    with pytest.raises(AnalysisError, match="not a readable Parquet file"):
+        analysis.load_embeddings(truncated)
+
+
+def test_formats_by_extension_then_by_contents(tmp_path: Path):
+    """`mate tsne out/emb.parquet` used to die in a UnicodeDecodeError (every non-.jsonl file
+    was read as CSV). Known extensions choose the reader; other names are recognised by their
+    first bytes; anything else is a clear error."""
+    rows = synthetic_rows(steps=2)
+    parquet = write_embed_parquet(tmp_path / "e.parquet", rows, latent=3)
+    for name, source in (("e.out", parquet), ("c.txt", write_embed_csv(tmp_path / "e.csv", rows, latent=3))):
+        (tmp_path / name).write_bytes(source.read_bytes())
+        assert analysis.load_embeddings(tmp_path / name).n_rows == len(rows)
+    (tmp_path / "j.log").write_text('{"episode": 0, "step": 0, "agent": 0, "variant": 0, "action": 1, "mu": [0.1], "logvar": [0.2]}\n')
+    assert analysis.load_embeddings(tmp_path / "j.log").latent_dim == 1
+    (tmp_path / "x.bin").write_bytes(bytes(range(256)))
+    with pytest.raises(AnalysisError, match=r"unknown extension '\.bin' and contents that are not CSV, JSONL or Parquet"):
+        analysis.load_embeddings(tmp_path / "x.bin")
+    # a Parquet file named .csv: a clear error naming the likely cause, not a UnicodeDecodeError
+    (tmp_path / "p.csv").write_bytes(parquet.read_bytes())
+    with pytest.raises(AnalysisError, match="is not CSV text .* is it a Parquet file"):
+        analysis.load_embeddings(tmp_path / "p.csv")
+    assert analysis.load_embeddings(tmp_path / "p.csv", fmt="parquet").n_rows == len(rows)
+    with pytest.raises(AnalysisError, match="use 'csv', 'jsonl' or 'parquet'"):
+        analysis.load_embeddings(parquet, fmt="feather")
+
+
 def test_missing_file_says_how_to_make_one(tmp_path: Path):
     with pytest.raises(AnalysisError, match=r"does not exist; write one with `mate-rt embed"):
         analysis.load_embeddings(tmp_path / "nope.csv")
@@ -478,3 +556,27 @@ def test_analyse_tiny_fixtures(tmp_path: Path, mate_rt: Path, variant: str, caps
         assert "(gif)" in out and (tmp_path / "mixing.pdf").is_file()
     else:
         assert "no mixer" in out and not (tmp_path / "mixing.png").exists()
+
+
+def test_rust_written_parquet_reads_back_as_the_csv(tmp_path: Path, mate_rt: Path, capsys):
+    """`mate-rt embed` writes zstd-compressed Parquet with the `parquet` crate; pyarrow reads it
+    through `load_embeddings` with the CSV's rows, bit for bit in float32; `mate tsne` takes it."""
+    pq = pytest.importorskip("pyarrow.parquet")
+    bundle = REPO / "tests/fixtures/tiny_bundle/mix"
+    for out in ("e.csv", "e.parquet"):
+        subprocess.run(
+            [str(mate_rt), "embed", str(bundle), "--episodes", "3", "--seed", "5", "--out", str(tmp_path / out)], check=True, capture_output=True
+        )
+    a, b = analysis.load_embeddings(tmp_path / "e.csv"), analysis.load_embeddings(tmp_path / "e.parquet")
+    assert a.n_rows == b.n_rows == 3 * 25 * 3
+    for name in ("episode", "step", "agent", "variant", "action"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    # the CSV prints the shortest text that reads back as the same float32
+    np.testing.assert_array_equal(a.mu.astype(np.float32), b.mu.astype(np.float32))
+    np.testing.assert_array_equal(a.logvar.astype(np.float32), b.logvar.astype(np.float32))
+    np.testing.assert_array_equal(a.mixing_weight.astype(np.float32), b.mixing_weight.astype(np.float32))
+    meta = pq.ParquetFile(tmp_path / "e.parquet").metadata
+    codecs = {meta.row_group(0).column(j).compression for j in range(meta.num_columns)}
+    assert codecs == {"ZSTD"}, codecs
+    assert run_cli(["tsne", str(tmp_path / "e.parquet"), "--task", "mpe-navigation-pen1", "--out", str(tmp_path), "--per", "step"]) == 0
+    assert "t-SNE of" in capsys.readouterr().out

@@ -47,6 +47,7 @@ impl AtomicFile {
             None => PathBuf::from("."),
         };
         let name = dest.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        remove_stale(&dir, &name);
         let tmp = tempfile::Builder::new()
             .prefix(&format!(".{name}."))
             .suffix(".tmp")
@@ -76,6 +77,25 @@ impl AtomicFile {
             }
         }
         Ok(())
+    }
+}
+
+/// Temporary files older than this are left over from a killed run, not from one in progress.
+const STALE: std::time::Duration = std::time::Duration::from_secs(3600);
+
+/// Remove the temporary files of killed runs for the same destination (`.NAME.*.tmp`, over an hour old).
+fn remove_stale(dir: &Path, name: &str) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let prefix = format!(".{name}.");
+    for entry in entries.flatten() {
+        let file_name = entry.file_name().to_string_lossy().into_owned();
+        if !(file_name.starts_with(&prefix) && file_name.ends_with(".tmp")) {
+            continue;
+        }
+        let old = entry.metadata().ok().filter(|m| m.is_file()).and_then(|m| m.modified().ok()).and_then(|t| t.elapsed().ok());
+        if old.is_some_and(|age| age > STALE) {
+            let _ = std::fs::remove_file(entry.path());
+        }
     }
 }
 
