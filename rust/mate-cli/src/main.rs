@@ -139,7 +139,7 @@ enum Command {
     Inspect {
         /// Team bundle folder.
         bundle: PathBuf,
-        /// Check the manifest and hashes only; do not load the models.
+        /// Check the manifest and hashes (and show what each model file says of itself) only; do not load the models.
         #[arg(long)]
         no_load: bool,
         /// Load the models with this engine only (default: both; the native check may report an
@@ -418,8 +418,10 @@ fn cmd_inspect(dir: PathBuf, no_load: bool, backend: Option<BackendArg>, as_json
         }
     };
     let m = bundle.manifest();
-    // what each file says of itself (checked against the manifest on the way)
-    let infos = m.models.iter().map(|e| bundle.model_info(e)).collect::<mate_runtime::Result<Vec<_>>>()?;
+    // what each file says of itself (checked against the manifest on the way); with --no-load a
+    // file that cannot be decoded is reported, not fatal: only the hashes are checked then
+    let infos: Vec<std::result::Result<mate_runtime::ModelInfo, String>> =
+        m.models.iter().map(|e| bundle.model_info(e).map_err(|err| err.to_string())).collect();
     if as_json {
         let models = if loaded.is_some() || native.as_deref() == Some("ok") { "ok" } else { "not loaded" };
         let described: Vec<_> = m
@@ -427,6 +429,10 @@ fn cmd_inspect(dir: PathBuf, no_load: bool, backend: Option<BackendArg>, as_json
             .iter()
             .zip(&infos)
             .map(|(e, i)| {
+                let i = match i {
+                    Ok(i) => i,
+                    Err(err) => return json!({"file": e.file, "error": err}),
+                };
                 let docs = |v: &[(String, String)]| v.iter().map(|(n, d)| json!({"name": n, "doc": d})).collect::<Vec<_>>();
                 json!({
                     "file": e.file, "doc": i.doc, "graph_doc": i.graph_doc, "producer": i.producer, "ir_version": i.ir_version,
@@ -485,8 +491,15 @@ fn cmd_inspect(dir: PathBuf, no_load: bool, backend: Option<BackendArg>, as_json
 }
 
 /// The doc strings and metadata a model file carries, indented under its manifest line.
-fn describe_model(info: &mate_runtime::ModelInfo) -> Result<()> {
+fn describe_model(info: &std::result::Result<mate_runtime::ModelInfo, String>) -> Result<()> {
     let mut out = std::io::stdout();
+    let info = match info {
+        Ok(info) => info,
+        Err(e) => {
+            writeln!(out, "      cannot read its description: {e}")?;
+            return Ok(());
+        }
+    };
     if info.metadata.is_empty() && info.graph_doc.is_empty() {
         writeln!(out, "      (no description in the file: exported before models described themselves)")?;
         return Ok(());

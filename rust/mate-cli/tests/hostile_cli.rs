@@ -138,6 +138,7 @@ fn a_killed_embed_leaves_no_partial_file() {
             .spawn()
             .unwrap();
         std::thread::sleep(Duration::from_millis(delay_ms));
+        assert!(child.try_wait().unwrap().is_none(), "the embed must still be running after {delay_ms} ms");
         child.kill().unwrap();
         child.wait().unwrap();
         assert!(!out.exists(), "killed after {delay_ms} ms: {} exists", out.display());

@@ -196,8 +196,14 @@ fn corrupt_onnx_with_matching_hash() {
     });
     fails_with(bin().arg("eval").arg(dir.path()).args(["--episodes", "1"]), "encoder_0.onnx: not a loadable ONNX model");
     fails_with(bin().arg("inspect").arg(dir.path()), "encoder_0.onnx");
-    // --no-load checks the hashes only, so it passes
-    bin().arg("inspect").arg(dir.path()).arg("--no-load").assert().success();
+    // --no-load checks the hashes only, so it passes, and says the file cannot be described
+    bin()
+        .arg("inspect")
+        .arg(dir.path())
+        .arg("--no-load")
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("cannot read its description").and(predicate::str::contains("not an ONNX model")));
 }
 
 fn mate_runtime_sha(path: &Path) -> String {
@@ -250,7 +256,7 @@ fn bundle_that_does_not_fit_the_task() {
     fails_with(bin().args(["render", "--task", "rware-tiny-2ag", "--bundle"]).arg(fixture("cen")), "does not fit");
     fails_with(bin().arg("bench").arg(fixture("ind")).args(["--task", "bpush-small-2ag"]), "does not fit");
     fails_with(bin().arg("eval").arg(fixture("ind")).args(["--task", "nope"]), "unknown task id");
-    fails_with(bin().arg("eval").arg(fixture("ind")).args(["--episodes", "0"]), "--episodes must be at least 1");
+    fails_with(bin().arg("eval").arg(fixture("ind")).args(["--episodes", "0"]), "--episodes must be between 1 and 65536, got 0");
 }
 
 #[test]

@@ -97,6 +97,17 @@ impl Model {
     /// A NaN in an output is an error naming the output (a damaged model or a NaN fed in),
     /// never a value passed on: NaN logits would make argmax and sampling meaningless.
     pub(crate) fn run(&mut self, inputs: &[&[f32]], outputs: &mut [&mut [f32]]) -> Result<()> {
+        // a NaN fed in can vanish inside the graph (ONNX Runtime's `Relu` maps it to 0), so it is
+        // refused at the door rather than hoped to show up in an output
+        for (i, data) in inputs.iter().enumerate() {
+            if let Some(at) = data.iter().position(|v| v.is_nan()) {
+                return Err(RuntimeError::input(
+                    format!("{} input {}", self.path().display(), self.input_name(i)),
+                    "no NaN",
+                    format!("NaN at element {at}"),
+                ));
+            }
+        }
         match self {
             Model::Ort(m) => m.run(inputs, outputs)?,
             Model::Native(m) => m.run(inputs, outputs)?,
@@ -111,6 +122,14 @@ impl Model {
             }
         }
         Ok(())
+    }
+
+    fn input_name(&self, i: usize) -> String {
+        match self {
+            Model::Ort(m) => m.inputs.get(i).map(|s| s.spec.name.clone()),
+            Model::Native(m) => m.input_name(i),
+        }
+        .unwrap_or_else(|| i.to_string())
     }
 
     fn output_name(&self, i: usize) -> String {
@@ -472,17 +491,41 @@ mod tests {
     }
 
     #[test]
-    fn nan_outputs_are_errors_not_actions() {
+    fn nan_inputs_and_outputs_are_errors_not_actions() {
         let bundle = Bundle::open(fixture("mix")).unwrap();
         let m = bundle.manifest().clone();
+        let mut obs = vec![0.5f32; m.n_agents * m.obs_dim];
+        let mut actions = vec![0i64; m.n_agents];
         for backend in Backend::ALL {
             let mut team = Team::load_with(&bundle, 1, ActionSelection::Greedy, backend).unwrap();
-            let mut obs = vec![0.5f32; m.n_agents * m.obs_dim];
-            obs[3] = f32::NAN;
-            let mut actions = vec![0i64; m.n_agents];
+            obs[m.obs_dim + 3] = f32::NAN;
+            let err = team.act(&obs, &mut actions).unwrap_err();
+            assert!(matches!(err, RuntimeError::Input { .. }), "{backend}: {err}");
+            assert!(err.to_string().contains("policy_1.onnx input obs: expected no NaN, got NaN at element 3"), "{backend}: {err}");
+            obs[m.obs_dim + 3] = 0.5;
+            let mut rewards = vec![0.0f32; m.n_agents];
+            rewards[1] = f32::NAN;
+            let err = team.observe(&obs, &actions, &rewards, &[false]).unwrap_err();
+            assert!(err.to_string().contains("encoder_1.onnx input reward"), "{backend}: {err}");
+        }
+        // infinite weights (allowed: they are not NaN) of opposite signs in the logits layer make
+        // NaN logits from finite inputs: an error naming the output, not an argmax over NaN
+        let dir = copy_fixture("mix");
+        edit_model(dir.path(), "policy_0.onnx", |model| {
+            let g = graph(model);
+            let head = g.node.iter().rev().find(|n| matches!(n.op_type(), "MatMul" | "Gemm")).unwrap().input[1].clone();
+            let t = g.initializer.iter_mut().find(|t| t.name() == head).unwrap();
+            let n = t.dims.iter().product::<i64>() as usize;
+            let inf: Vec<f32> = (0..n).map(|i| if i % 2 == 0 { f32::INFINITY } else { f32::NEG_INFINITY }).collect();
+            t.raw_data = Some(inf.iter().flat_map(|v| v.to_le_bytes()).collect());
+            t.float_data.clear();
+        });
+        let bundle = Bundle::open(dir.path()).unwrap();
+        for backend in Backend::ALL {
+            let mut team = Team::load_with(&bundle, 1, ActionSelection::Greedy, backend).unwrap();
             let err = team.act(&obs, &mut actions).unwrap_err();
             assert!(matches!(err, RuntimeError::Inference { .. }), "{backend}: {err}");
-            assert!(err.to_string().contains("policy_0.onnx") && err.to_string().contains("holds NaN"), "{backend}: {err}");
+            assert!(err.to_string().contains("policy_0.onnx: inference failed: output logits holds NaN"), "{backend}: {err}");
         }
     }
 

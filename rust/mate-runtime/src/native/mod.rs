@@ -71,6 +71,11 @@ impl NativeModel {
         Ok(NativeModel { path: path.to_path_buf(), batch, plan, input_specs, output_lens })
     }
 
+    /// The name of graph input `i`.
+    pub(crate) fn input_name(&self, i: usize) -> Option<String> {
+        self.input_specs.get(i).map(|(spec, _)| spec.name.clone())
+    }
+
     /// The name of graph output `i`.
     pub(crate) fn output_name(&self, i: usize) -> Option<String> {
         self.plan.outputs.get(i).map(|(_, name)| name.clone())
