@@ -266,7 +266,9 @@ def _load_parquet(path: Path) -> dict[str, Any]:
     header = list(table.column_names)
     mu_cols = _numbered_columns(path, header, "mu_")
     lv_cols = _numbered_columns(path, header, "logvar_")
-    missing = [c for c in REQUIRED_COLUMNS if c not in header] + (["mu_0.."] if not mu_cols else []) + (["logvar_0.."] if not lv_cols else [])
+    missing = (
+        [c for c in REQUIRED_COLUMNS if c not in header] + (["mu_0.."] if not mu_cols else []) + (["logvar_0.."] if not lv_cols else [])
+    )
     if missing:
         raise AnalysisError(
             f"embedding file {path} lacks the column(s) {', '.join(missing)}; expected {', '.join(REQUIRED_COLUMNS)}, "
@@ -281,7 +283,9 @@ def _load_parquet(path: Path) -> dict[str, Any]:
             raise AnalysisError(f"embedding file {path}: column {name} has {col.null_count} missing values")
         values = col.to_numpy()
         if values.dtype.kind not in kind:
-            raise AnalysisError(f"embedding file {path}: column {name} has type {col.type}, expected {'integers' if kind == 'iu' else 'numbers'}")
+            raise AnalysisError(
+                f"embedding file {path}: column {name} has type {col.type}, expected {'integers' if kind == 'iu' else 'numbers'}"
+            )
         return values
 
     n = table.num_rows
@@ -333,7 +337,9 @@ def load_embeddings(path: str | os.PathLike[str], fmt: str | None = None) -> Emb
     try:
         raw = loaders[fmt](path)
     except UnicodeDecodeError as err:
-        raise AnalysisError(f"embedding file {path} is not {fmt.upper()} text (byte {err.start} is not UTF-8); is it a Parquet file?") from None
+        raise AnalysisError(
+            f"embedding file {path} is not {fmt.upper()} text (byte {err.start} is not UTF-8); is it a Parquet file?"
+        ) from None
     if len(raw["ints"]) == 0:
         raise AnalysisError(f"embedding file {path} has a header but no rows")
     ints = np.asarray(raw["ints"], dtype=np.int64)

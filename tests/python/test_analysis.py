@@ -565,7 +565,9 @@ def test_rust_written_parquet_reads_back_as_the_csv(tmp_path: Path, mate_rt: Pat
     bundle = REPO / "tests/fixtures/tiny_bundle/mix"
     for out in ("e.csv", "e.parquet"):
         subprocess.run(
-            [str(mate_rt), "embed", str(bundle), "--episodes", "3", "--seed", "5", "--out", str(tmp_path / out)], check=True, capture_output=True
+            [str(mate_rt), "embed", str(bundle), "--episodes", "3", "--seed", "5", "--out", str(tmp_path / out)],
+            check=True,
+            capture_output=True,
         )
     a, b = analysis.load_embeddings(tmp_path / "e.csv"), analysis.load_embeddings(tmp_path / "e.parquet")
     assert a.n_rows == b.n_rows == 3 * 25 * 3

@@ -260,7 +260,7 @@ def test_opsets_outside_the_range_are_clear_errors_and_its_ends_export(runs, tmp
 
     run, _ = runs[("mix-mate", "paper")]
     for bad in (EXPORT_OPSETS.start - 1, EXPORT_OPSETS.stop, 99):
-        with pytest.raises(ExportError, match=r"opset %d is not supported: choose one of 9\.\.21" % bad):
+        with pytest.raises(ExportError, match=rf"opset {bad} is not supported: choose one of 9\.\.21"):
             export_run(run, tmp_path / f"b{bad}", opset=bad)
         assert not (tmp_path / f"b{bad}").exists()
     assert cli.main(["export", str(run), "--out", str(tmp_path / "cli"), "--opset", "99"]) == 2

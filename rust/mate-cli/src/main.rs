@@ -233,8 +233,17 @@ fn cmd_eval(reg: &Registry, p: PlayArgs, as_json: bool) -> Result<()> {
         writeln!(std::io::stdout(), "{}", serde_json::to_string_pretty(&out)?)?;
     } else {
         let mode = if p.greedy { "greedy" } else { "sampled" };
-        writeln!(std::io::stdout(), "{} team ({}) on {}: {} episodes, seed {}, {mode} actions", m.variant, p.bundle.display(), spec.id, returns.len(), p.seed)?;
-        writeln!(std::io::stdout(), 
+        writeln!(
+            std::io::stdout(),
+            "{} team ({}) on {}: {} episodes, seed {}, {mode} actions",
+            m.variant,
+            p.bundle.display(),
+            spec.id,
+            returns.len(),
+            p.seed
+        )?;
+        writeln!(
+            std::io::stdout(),
             "  return mean {mean:.4}  IQM {iqm:.4}  95% CI [{lo:.4}, {hi:.4}]  mean length {:.1}",
             lengths.iter().map(|&l| f64::from(l)).sum::<f64>() / lengths.len() as f64
         )?;
@@ -317,7 +326,8 @@ fn cmd_embed(reg: &Registry, p: PlayArgs, out: PathBuf, format: Option<EmbedForm
         table.write(&mut *w).with_context(|| format!("cannot write {}", out.display()))?;
     }
     file.commit()?;
-    writeln!(std::io::stdout(), 
+    writeln!(
+        std::io::stdout(),
         "wrote {}: {rows} rows ({} episodes × steps × {n} agents) of {} embeddings on {}",
         out.display(),
         p.episodes,
@@ -387,7 +397,8 @@ fn cmd_render(
     }
     let returns: Vec<String> = env.episode_returns().iter().map(|r| format!("{r:.3}")).collect();
     let label = env.task().variants[env.variant()].label.clone();
-    writeln!(std::io::stdout(), 
+    writeln!(
+        std::io::stdout(),
         "wrote {}: {} steps of {who} on {} (variant {label}), returns [{}]",
         out.display(),
         env.episode_length(),
@@ -447,11 +458,20 @@ fn cmd_inspect(dir: PathBuf, no_load: bool, backend: Option<BackendArg>, as_json
         return Ok(());
     }
     writeln!(std::io::stdout(), "bundle {}: {} team (algorithm {}) for {}", dir.display(), m.variant, m.algorithm, m.task)?;
-    writeln!(std::io::stdout(), 
+    writeln!(
+        std::io::stdout(),
         "  agents {}, obs {}, actions {}, actor hidden {}, encoder hidden {}, latent {}, embedding {}, opset {}",
-        m.n_agents, m.obs_dim, m.n_actions, m.actor_hidden, m.encoder_hidden, m.latent_dim, m.embedding_dim, m.opset
+        m.n_agents,
+        m.obs_dim,
+        m.n_actions,
+        m.actor_hidden,
+        m.encoder_hidden,
+        m.latent_dim,
+        m.embedding_dim,
+        m.opset
     )?;
-    writeln!(std::io::stdout(), 
+    writeln!(
+        std::io::stdout(),
         "  {}; encoder state {:?}, embedding after an episode ends {:?}",
         if m.decentralised {
             "decentralised: every agent runs on its own observation, action and reward"
@@ -478,7 +498,9 @@ fn cmd_inspect(dir: PathBuf, no_load: bool, backend: Option<BackendArg>, as_json
         describe_model(info)?;
     }
     match (&loaded, &native) {
-        (Some(lib), _) => writeln!(std::io::stdout(), "checks: manifest ok, sha256 ok, every model loads and matches the manifest (ONNX Runtime {lib})")?,
+        (Some(lib), _) => {
+            writeln!(std::io::stdout(), "checks: manifest ok, sha256 ok, every model loads and matches the manifest (ONNX Runtime {lib})")?
+        }
         (None, Some(n)) if n == "ok" => {
             writeln!(std::io::stdout(), "checks: manifest ok, sha256 ok, every model loads and matches the manifest (native backend)")?
         }
@@ -596,7 +618,8 @@ fn cmd_bench(
         });
         writeln!(std::io::stdout(), "{}", serde_json::to_string_pretty(&out)?)?;
     } else {
-        writeln!(std::io::stdout(), 
+        writeln!(
+            std::io::stdout(),
             "{} team on {} ({} agents), encoder + policy inference per step with the {backend} backend{} (env stepping not timed)",
             m.variant,
             spec.id,
@@ -604,7 +627,8 @@ fn cmd_bench(
             if backend == Backend::Native { format!(" ({} kernels)", mate_runtime::native_kernels()) } else { String::new() }
         )?;
         writeln!(std::io::stdout(), "  batch 1: per agent-step mean {:.2} µs, p50 {p50:.2}, p90 {p90:.2}, p99 {p99:.2} µs ({single_rate:.0} agent-steps/s, {} steps)", stats::mean(&per_agent_us), single.len())?;
-        writeln!(std::io::stdout(), 
+        writeln!(
+            std::io::stdout(),
             "  batch {batch}: {batched_rate:.0} agent-steps/s ({:.3} ms per step of {batch} envs, {} steps)",
             stats::mean(&batched) * 1e3,
             batched.len()
@@ -623,7 +647,8 @@ fn run(cli: Cli) -> Result<()> {
             writeln!(std::io::stdout(), "{:28} {:>6} {:>5} {:>4} {:>5} {:>8}", "id", "agents", "obs", "acts", "limit", "variants")?;
             for t in reg.tasks() {
                 let d = t.dims;
-                writeln!(std::io::stdout(), 
+                writeln!(
+                    std::io::stdout(),
                     "{:28} {:>6} {:>5} {:>4} {:>5} {:>8}",
                     t.id,
                     d.n_agents,

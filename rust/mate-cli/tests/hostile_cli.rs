@@ -44,12 +44,7 @@ fn one_line_error(cmd: &mut Command, needle: &str) {
 fn a_closed_stdout_ends_quietly() {
     // `mate-rt tasks | head -1`: the reader is gone after one line
     for args in [vec!["tasks"], vec!["inspect", fixture("mix").to_str().unwrap(), "--no-load"]] {
-        let mut child = std::process::Command::new(bin_path())
-            .args(&args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
+        let mut child = std::process::Command::new(bin_path()).args(&args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
         drop(child.stdout.take()); // close the read end before it writes
         let status = child.wait().unwrap();
         let mut err = String::new();
@@ -117,7 +112,8 @@ fn outputs_appear_whole_or_not_at_all() {
     let before = std::fs::read(&out).unwrap();
     one_line_error(bin().arg("embed").arg(fixture("cen")).args(["--task", "lbf-8x8-2p-2f", "--out"]).arg(&out), "does not fit");
     assert_eq!(std::fs::read(&out).unwrap(), before);
-    let names: Vec<String> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    let names: Vec<String> =
+        std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
     assert!(names.iter().all(|n| !n.starts_with('.')), "no temporary files: {names:?}");
 }
 
@@ -153,7 +149,10 @@ fn model_files_that_are_devices_fifos_or_huge_are_refused_quickly() {
     let dir = copy_fixture("mix");
     std::fs::remove_file(dir.path().join("policy_0.onnx")).unwrap();
     std::os::unix::fs::symlink("/dev/zero", dir.path().join("policy_0.onnx")).unwrap();
-    one_line_error(bin().arg("inspect").arg(dir.path()), "policy_0.onnx: cannot read: the model file must be a regular file, this is a device");
+    one_line_error(
+        bin().arg("inspect").arg(dir.path()),
+        "policy_0.onnx: cannot read: the model file must be a regular file, this is a device",
+    );
     // a FIFO used to hang the reader forever
     let dir = copy_fixture("mix");
     std::fs::remove_file(dir.path().join("mixer.onnx")).unwrap();
@@ -170,7 +169,12 @@ fn model_files_that_are_devices_fifos_or_huge_are_refused_quickly() {
     std::fs::File::create(dir.path().join("encoder_0.onnx")).unwrap().set_len(mate_runtime::MAX_MODEL_BYTES + 1).unwrap();
     one_line_error(bin().arg("inspect").arg(dir.path()), "more than the limit of 268435456");
     let dir = copy_fixture("mix");
-    std::fs::File::options().append(true).open(dir.path().join("manifest.json")).unwrap().set_len(mate_runtime::MAX_MANIFEST_BYTES + 1).unwrap();
+    std::fs::File::options()
+        .append(true)
+        .open(dir.path().join("manifest.json"))
+        .unwrap()
+        .set_len(mate_runtime::MAX_MANIFEST_BYTES + 1)
+        .unwrap();
     one_line_error(bin().arg("inspect").arg(dir.path()), "more than the limit of 16777216");
     assert!(start.elapsed() < Duration::from_secs(30), "took {:?}", start.elapsed());
 }
@@ -204,5 +208,11 @@ fn inspect_prints_what_each_model_says_of_itself() {
         assert_eq!(f["metadata"]["mate.manifest_sha256"], hash, "{}", f["file"]);
         assert_eq!(f["metadata"]["mate.format_version"], "1");
     }
-    bin().arg("inspect").arg(fixture("cen")).arg("--no-load").assert().success().stdout(predicate::str::contains("no description in the file"));
+    bin()
+        .arg("inspect")
+        .arg(fixture("cen"))
+        .arg("--no-load")
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("no description in the file"));
 }

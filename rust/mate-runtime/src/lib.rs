@@ -37,11 +37,11 @@ mod team;
 
 pub use error::{Result, RuntimeError};
 pub use manifest::{
-    canonical_json, describe, manifest_sha256, sha256_file, Bundle, Dim, EmbeddingAfterDone, EncoderState, Manifest, ModelEntry, Role, Semantics, TensorSpec, Variant,
-    BATCH_DIM, BUNDLE_FORMAT, BUNDLE_FORMAT_VERSION, MANIFEST_NAME, MAX_MANIFEST_BYTES, MAX_SIZE,
+    canonical_json, describe, manifest_sha256, sha256_file, Bundle, Dim, EmbeddingAfterDone, EncoderState, Manifest, ModelEntry, Role,
+    Semantics, TensorSpec, Variant, BATCH_DIM, BUNDLE_FORMAT, BUNDLE_FORMAT_VERSION, MANIFEST_NAME, MAX_MANIFEST_BYTES, MAX_SIZE,
 };
-pub use onnx::{keys as metadata_keys, ModelInfo, MAX_MODEL_BYTES, SUPPORTED_OPSETS};
 pub use model::Backend;
 pub use native::{kernels_name as native_kernels, KERNELS_ENV as NATIVE_KERNELS_ENV};
+pub use onnx::{keys as metadata_keys, ModelInfo, MAX_MODEL_BYTES, SUPPORTED_OPSETS};
 pub use ortlib::{find_library, loaded_library, ORT_DYLIB_ENV};
 pub use team::{ActionSelection, Agent, Team, MAX_BATCH};

@@ -564,10 +564,8 @@ mod tests {
         edit(&mut props);
         // the manifest hash does not cover the models' hashes, so re-hashing keeps it valid
         edit_model(dir, file, |model| {
-            model.metadata_props = props
-                .iter()
-                .map(|(k, v)| onnx::pb::StringStringEntryProto { key: Some(k.clone()), value: Some(v.clone()) })
-                .collect();
+            model.metadata_props =
+                props.iter().map(|(k, v)| onnx::pb::StringStringEntryProto { key: Some(k.clone()), value: Some(v.clone()) }).collect();
         });
     }
 
