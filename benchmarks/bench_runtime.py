@@ -67,11 +67,45 @@ def summarise(name: str, t1: np.ndarray, tb: np.ndarray, n: int, batch: int) -> 
     }
 
 
-def find_mate_rt() -> list[str]:
+def find_mate_rt(explicit: str | None = None) -> list[str]:
+    if explicit:
+        return [explicit]
     target = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target"))
     exe = target / "release" / "mate-rt"
     subprocess.run(["cargo", "build", "--release", "-q", "-p", "mate-cli", "--bin", "mate-rt"], cwd=REPO, check=True)
     return [str(exe)]
+
+
+def bench_rust(mate_rt: list[str], bundle, args: argparse.Namespace, backend: str, name: str) -> dict:
+    """One `mate-rt bench` of the exported team: per agent-step latency, throughput, load time."""
+    res = subprocess.run(
+        [
+            *mate_rt,
+            "bench",
+            str(bundle.path),
+            "--task",
+            args.task,
+            "--steps",
+            str(args.steps),
+            "--batch",
+            str(args.batch),
+            "--seed",
+            str(args.seed),
+            "--backend",
+            backend,
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    rust = json.loads(res.stdout)
+    return {
+        "name": name if backend == "ort" else name.replace("native", f"native ({rust['kernels']})", 1),
+        "batch1_us": rust["batch1"]["per_agent_step_us"],
+        "batched_agent_steps_per_s": rust["batched"]["agent_steps_per_s"],
+        "load_ms": rust.get("load_ms"),  # absent from builds before it was reported
+    }
 
 
 def main() -> int:
@@ -82,6 +116,14 @@ def main() -> int:
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--mate-rt",
+        action="append",
+        default=None,
+        metavar="PATH",
+        help="mate-rt binary to time (repeatable, e.g. a build before and after a change; default: build target/release/mate-rt)",
+    )
+    p.add_argument("--rounds", type=int, default=1, help="repeat the mate-rt measurements, alternating binaries (default 1)")
     args = p.parse_args()
     torch.set_num_threads(1)
 
@@ -116,37 +158,13 @@ def main() -> int:
             args.batch,
         )
     )
-    mate_rt = find_mate_rt()
-    for backend, name in (("ort", "mate-runtime ort"), ("native", "mate-runtime native")):
-        res = subprocess.run(
-            [
-                *mate_rt,
-                "bench",
-                str(bundle.path),
-                "--task",
-                args.task,
-                "--steps",
-                str(args.steps),
-                "--batch",
-                str(args.batch),
-                "--seed",
-                str(args.seed),
-                "--backend",
-                backend,
-                "--json",
-            ],
-            capture_output=True,
-            text=True,
-            check=True,
-        )
-        rust = json.loads(res.stdout)
-        rows.append(
-            {
-                "name": name if backend == "ort" else f"{name} ({rust['kernels']})",
-                "batch1_us": rust["batch1"]["per_agent_step_us"],
-                "batched_agent_steps_per_s": rust["batched"]["agent_steps_per_s"],
-            }
-        )
+    binaries = args.mate_rt or [None]
+    for round_ in range(args.rounds):
+        for binary in binaries:
+            mate_rt = find_mate_rt(binary)
+            label = (f" [{binary}]" if binary else "") + (f" round {round_ + 1}" if args.rounds > 1 else "")
+            for backend, name in (("ort", "mate-runtime ort"), ("native", "mate-runtime native")):
+                rows.append(bench_rust(mate_rt, bundle, args, backend, name + label))
 
     if args.json:
         print(json.dumps({"task": args.task, "variant": args.variant, "n_agents": n, "batch": args.batch, "results": rows}, indent=2))
@@ -155,13 +173,16 @@ def main() -> int:
         f"{args.variant} team on {args.task} ({n} agents, actor 128, encoder 64), encoder + policy per agent-step; env stepping not timed"
     )
     batched = f"b={args.batch} agent-steps/s"
-    print(f"{'implementation':<30} {'b=1 mean µs':>11} {'p50':>8} {'p90':>8} {'p99':>8} {batched:>20} {'speed-up b=1 mean':>18} {'p50':>6}")
+    width = max(30, *(len(r["name"]) for r in rows))
+    head = f"{'b=1 mean µs':>11} {'p50':>8} {'p90':>8} {'p99':>8} {batched:>20} {'speed-up b=1 mean':>18} {'p50':>6} {'load ms':>8}"
+    print(f"{'implementation':<{width}} {head}")
     base = rows[0]["batch1_us"]
     for r in rows:
         b1 = r["batch1_us"]
         cols = f"{b1['mean']:>11.2f} {b1['p50']:>8.2f} {b1['p90']:>8.2f} {b1['p99']:>8.2f}"
         ups = f"{base['mean'] / b1['mean']:>17.2f}x {base['p50'] / b1['p50']:>5.2f}x"
-        print(f"{r['name']:<30} {cols} {r['batched_agent_steps_per_s']:>20,.0f} {ups}")
+        load = f"{r['load_ms']:>8.2f}" if r.get("load_ms") is not None else f"{'':>8}"
+        print(f"{r['name']:<{width}} {cols} {r['batched_agent_steps_per_s']:>20,.0f} {ups} {load}")
     rust = min(rows[2:], key=lambda r: r["batch1_us"]["p50"])
     fastest = max(rows[2:], key=lambda r: r["batched_agent_steps_per_s"])
     print(f"best mate-runtime backend: {rust['name']} at batch 1, {fastest['name']} batched")

@@ -543,9 +543,19 @@ fn describe_model(info: &std::result::Result<mate_runtime::ModelInfo, String>) -
 }
 
 /// Time `steps` calls of act + observe on real observations of `task`, batch `batch`.
-fn bench_inference(bundle: &Bundle, spec: &Arc<TaskSpec>, batch: usize, steps: usize, seed: u64, backend: Backend) -> Result<Vec<f64>> {
+/// Also returns the seconds `Team::load_with` took (read, check, decode and build every model).
+fn bench_inference(
+    bundle: &Bundle,
+    spec: &Arc<TaskSpec>,
+    batch: usize,
+    steps: usize,
+    seed: u64,
+    backend: Backend,
+) -> Result<(f64, Vec<f64>)> {
     let d = spec.dims;
+    let loading = Instant::now();
     let mut team = Team::load_with(bundle, batch, ActionSelection::Sample { seed }, backend)?;
+    let load_s = loading.elapsed().as_secs_f64();
     let mut env = mate_envs::VecEnv::new(spec.clone(), batch, seed, mate_envs::AutoReset::SameStep)?;
     let (n, row) = (d.n_agents, d.n_agents * d.obs_dim);
     let mut obs = vec![0f32; batch * row];
@@ -582,7 +592,7 @@ fn bench_inference(bundle: &Bundle, spec: &Arc<TaskSpec>, batch: usize, steps: u
             times.push((acted + observed).as_secs_f64());
         }
     }
-    Ok(times)
+    Ok((load_s, times))
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -600,9 +610,9 @@ fn cmd_bench(
     check_count("--batch", batch, MAX_EPISODES)?;
     let (bundle, spec) = open_team_task(reg, &dir, task.as_deref())?;
     let n = spec.dims.n_agents as f64;
-    let single = bench_inference(&bundle, &spec, 1, steps, seed, backend)?;
+    let (load_s, single) = bench_inference(&bundle, &spec, 1, steps, seed, backend)?;
     let per_agent_us: Vec<f64> = single.iter().map(|t| t * 1e6 / n).collect();
-    let batched = bench_inference(&bundle, &spec, batch, (steps / 4).max(10), seed, backend)?;
+    let (_, batched) = bench_inference(&bundle, &spec, batch, (steps / 4).max(10), seed, backend)?;
     let batched_total: f64 = batched.iter().sum();
     let batched_rate = batched.len() as f64 * batch as f64 * n / batched_total;
     let single_rate = single.len() as f64 * n / single.iter().sum::<f64>();
@@ -613,6 +623,7 @@ fn cmd_bench(
         let out = json!({
             "bundle": dir, "task": spec.id, "variant": m.variant.to_string(), "n_agents": m.n_agents, "backend": backend.name(),
             "kernels": if backend == Backend::Native { mate_runtime::native_kernels() } else { "onnxruntime" },
+            "load_ms": load_s * 1e3, "models": m.models.len(),
             "batch1": {"steps": single.len(), "per_agent_step_us": {"mean": stats::mean(&per_agent_us), "p50": p50, "p90": p90, "p99": p99}, "agent_steps_per_s": single_rate},
             "batched": {"envs": batch, "steps": batched.len(), "agent_steps_per_s": batched_rate, "per_step_ms": stats::mean(&batched) * 1e3},
         });
@@ -626,6 +637,7 @@ fn cmd_bench(
             m.n_agents,
             if backend == Backend::Native { format!(" ({} kernels)", mate_runtime::native_kernels()) } else { String::new() }
         )?;
+        writeln!(std::io::stdout(), "  load: {:.2} ms for {} models (read, checked, decoded, built)", load_s * 1e3, m.models.len())?;
         writeln!(std::io::stdout(), "  batch 1: per agent-step mean {:.2} µs, p50 {p50:.2}, p90 {p90:.2}, p99 {p99:.2} µs ({single_rate:.0} agent-steps/s, {} steps)", stats::mean(&per_agent_us), single.len())?;
         writeln!(
             std::io::stdout(),

@@ -412,6 +412,15 @@ fn manifest_that_breaks_the_contract() {
         ("version", Box::new(|v: &mut Value| v["format_version"] = 9.into()), "format_version 9"),
         ("renamed input", Box::new(|v: &mut Value| v["models"][0]["inputs"][0]["name"] = "observation".into()), "differ from the contract"),
         ("path escape", Box::new(|v: &mut Value| v["models"][0]["file"] = "../policy_0.onnx".into()), "plain file name"),
+        ("algorithm", Box::new(|v: &mut Value| v["algorithm"] = "ppo".into()), "algorithm \"ppo\" is not one of maa2c, ind-mate"),
+        (
+            "algorithm of another variant",
+            Box::new(|v: &mut Value| v["algorithm"] = "ind-mate".into()),
+            "algorithm ind-mate trains variant ind-mate, the manifest says variant mix-mate",
+        ),
+        ("opset", Box::new(|v: &mut Value| v["opset"] = 99.into()), "opset 99 is outside the supported range 7..=21"),
+        ("old opset", Box::new(|v: &mut Value| v["opset"] = 6.into()), "opset 6 is outside"),
+        ("huge size", Box::new(|v: &mut Value| v["actor_hidden"] = (1u64 << 40).into()), "larger than the limit of 1048576"),
         (
             "missing field",
             Box::new(|v: &mut Value| {
