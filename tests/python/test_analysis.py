@@ -196,6 +196,15 @@ def test_malformed_parquet(tmp_path: Path):
         analysis.load_embeddings(truncated)
 
 
+def test_parquet_without_pyarrow_names_the_extra(tmp_path: Path, monkeypatch):
+    import sys
+
+    p = write_embed_parquet(tmp_path / "e.parquet", synthetic_rows(steps=2), latent=3)
+    monkeypatch.setitem(sys.modules, "pyarrow.parquet", None)  # `import pyarrow.parquet` now fails
+    with pytest.raises(AnalysisError, match=r"needs pyarrow: pip install -r requirements/analysis.txt"):
+        analysis.load_embeddings(p)
+
+
 def test_formats_by_extension_then_by_contents(tmp_path: Path):
     """`mate tsne out/emb.parquet` used to die in a UnicodeDecodeError (every non-.jsonl file
     was read as CSV). Known extensions choose the reader; other names are recognised by their
