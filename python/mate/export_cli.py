@@ -11,13 +11,10 @@ from pathlib import Path
 
 from mate import cli_types as ct
 
-DEFAULT_OPSET = 17
-"""`mate.export.DEFAULT_OPSET`, repeated here so that building the parser does not import torch
-(tests/python/test_cli.py checks that the two agree)."""
-MIN_OPSET, MAX_OPSET = 13, 20
-"""Opsets `mate export` accepts: from 13, the oldest whose Softmax and Reduce semantics the native
-backend of `mate-rt` implements (rust/mate-runtime/src/native/plan.rs), to 20, the newest that
-torch's TorchScript exporter writes (tests/python/test_cli.py checks it against torch)."""
+from mate.onnx_contract import DEFAULT_OPSET, EXPORT_OPSETS
+
+MIN_OPSET, MAX_OPSET = EXPORT_OPSETS.start, EXPORT_OPSETS.stop - 1
+"""Opsets `mate export` accepts (`mate.onnx_contract.EXPORT_OPSETS`, torch-free)."""
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -36,7 +33,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add `export` to the `mate` command's subparsers."""
+    """Add `export` to the `mate` command's subparsers (without importing torch)."""
     p = subparsers.add_parser("export", help="export a trained team to ONNX (a bundle mate-rt and the Rust runtime load)")
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="training run folder (or its checkpoint.pt)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="bundle folder to write, e.g. models/NAME")

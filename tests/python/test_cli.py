@@ -94,9 +94,7 @@ def test_constants_repeated_for_the_parser_agree_with_their_sources() -> None:
 
     assert export_cli.DEFAULT_OPSET == export.DEFAULT_OPSET
     assert export_cli.MIN_OPSET <= export.DEFAULT_OPSET <= export_cli.MAX_OPSET
-    from torch.onnx import _constants
-
-    assert export_cli.MAX_OPSET <= _constants.ONNX_TORCHSCRIPT_EXPORTER_MAX_OPSET
+    assert range(export_cli.MIN_OPSET, export_cli.MAX_OPSET + 1) == export.EXPORT_OPSETS
     assert report_cli.SOURCES == report.SOURCES
 
 
