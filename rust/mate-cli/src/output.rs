@@ -112,22 +112,10 @@ fn set_readable(tmp: &tempfile::NamedTempFile, dest: &Path) {
     let _ = (tmp, dest);
 }
 
-/// Encode `frames` as an endlessly looping GIF, `delay_cs` hundredths of a second per frame.
+/// Encode `frames` as an endlessly looping GIF, `delay_cs` hundredths of a second per frame
+/// (the encoder of `mate_envs::render`, into the caller's writer).
 pub fn write_gif(out: impl Write, frames: &[Frame], delay_cs: u16) -> Result<()> {
-    let Some(first) = frames.first() else { bail!("no frames to write") };
-    let (w, h) = (first.width, first.height);
-    let (Ok(w16), Ok(h16)) = (u16::try_from(w), u16::try_from(h)) else { bail!("frame {w}x{h} is too large for GIF") };
-    if let Some(bad) = frames.iter().position(|f| f.width != w || f.height != h) {
-        bail!("frame {bad} is {}x{}, expected {w}x{h}", frames[bad].width, frames[bad].height);
-    }
-    let mut enc = gif::Encoder::new(out, w16, h16, &[])?;
-    enc.set_repeat(gif::Repeat::Infinite)?;
-    for f in frames {
-        let mut gf = gif::Frame::from_rgb_speed(w16, h16, &f.data, 10);
-        gf.delay = delay_cs;
-        enc.write_frame(&gf)?;
-    }
-    Ok(())
+    mate_envs::render::encode_gif(out, frames, delay_cs).map_err(anyhow::Error::msg)
 }
 
 /// Whether `err` comes from writing into a closed pipe (`mate-rt tasks | head -1`).

@@ -5,4 +5,4 @@ mod canvas;
 mod gif_writer;
 
 pub use canvas::{Color, Frame};
-pub use gif_writer::write_gif;
+pub use gif_writer::{encode_gif, write_gif};
