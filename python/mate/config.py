@@ -299,6 +299,12 @@ class TrainConfig:
     flush_denormal: bool = True
     """Flush denormal floats to zero while training (`torch.set_flush_denormal`): Adam moments
     decaying below 1.2e-38 otherwise slow every op on them down many times."""
+    compile: bool = False
+    """Compile the MAA2C and MATE losses with `torch.compile` (the same definitions, fused by
+    TorchInductor; needs a C++ compiler). About 40 s of compilation per loss at the start of every
+    process, then the MATE update's forward + backward about 2.4x faster and MAA2C's 1.1x
+    (docs/training.md, "Performance"): worth it for runs of millions of steps, not for short ones.
+    Numerically close to, not bit-identical with, the eager run; deterministic either way."""
 
     @property
     def uses_mate(self) -> bool:

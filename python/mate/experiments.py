@@ -46,7 +46,18 @@ class PhaseResult:
 
 # Settings that may differ between a finished run and a request to run it again without
 # changing what the run computed.
-_REUSE_IGNORED = ("total_steps", "eval_interval", "save_interval", "log_interval", "tensorboard", "torch_threads")
+_REUSE_IGNORED = (
+    "total_steps",
+    "eval_interval",
+    "save_interval",
+    "log_interval",
+    "tensorboard",
+    "torch_threads",
+    "save_seconds",
+    "probe_episodes",
+    "compile",
+    "flush_denormal",
+)
 
 
 def _check_reusable(cfg: TrainConfig, run_dir: Path) -> None:

@@ -85,6 +85,8 @@ def _train(cfg: TrainConfig, run_dir: Path, saved: dict | None, env_module: Any,
         load_source(agent, mate, cfg, cfg.init_from)
     elif mate is not None and cfg.mate.frozen:
         mate.freeze()
+    if cfg.compile:
+        compile_losses(agent, mate)
     collector = RolloutCollector(env, agent, mate, cfg.profile_settings, cfg.maa2c.n_steps, cfg.seed)
     evaluator = Evaluator(envs, cfg, info.n_variants)
     state = RunState.start(cfg)
@@ -556,6 +558,14 @@ def build_models(cfg: TrainConfig, n_agents: int, obs_dim: int, n_actions: int) 
     mate = make_mate(cfg.algorithm, n_agents, obs_dim, n_actions, cfg.mate, cfg.profile_settings) if cfg.uses_mate else None
     agent = Maa2c(n_agents, obs_dim, n_actions, mate.emb_dim if mate is not None else 0, cfg.maa2c, cfg.profile_settings)
     return agent, mate
+
+
+def compile_losses(agent: Maa2c, mate: TaskEmbedding | None) -> None:
+    """Replace the agents' and MATE's loss methods by their `torch.compile`d versions (the same
+    definitions; `update` calls whatever `loss` is)."""
+    agent.loss = torch.compile(agent.loss)  # type: ignore[method-assign]
+    if mate is not None:
+        mate.loss = torch.compile(mate.loss)  # type: ignore[method-assign]
 
 
 def preflight(cfg: TrainConfig, env_module: Any | None = None) -> None:

@@ -174,6 +174,12 @@ def _add_common(p: argparse.ArgumentParser, *, task_default: str | None = "lbf-8
         help="episodes of the embeddings' linear variant probe at each evaluation (default 32; 0: off)",
     )
     r.add_argument("--log-interval", type=ct.steps(0), default=None, help="write losses every N env steps (default 10k)")
+    r.add_argument(
+        "--compile",
+        action="store_true",
+        default=None,
+        help="torch.compile the losses (about 40 s each at start-up; MATE updates about 2.4x faster: for long runs)",
+    )
     r.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard event files")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -197,6 +203,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         "save_seconds",
         "probe_episodes",
         "log_interval",
+        "compile",
     ]
     out = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
     if getattr(args, "no_tensorboard", False):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import sys
 from pathlib import Path
 
@@ -210,3 +211,25 @@ def test_sigint_saves_a_checkpoint_and_the_run_resumes_exactly(tmp_path):
     resumed = train(None, tmp_path / "cut", resume=True, env_module=ENVS)
     assert resumed.global_step == 800
     assert _logs(tmp_path / "cut") == _logs(full.run_dir)
+
+
+@pytest.mark.skipif(shutil.which("c++") is None and shutil.which("g++") is None, reason="torch.compile needs a C++ compiler")
+def test_compiled_losses_train_like_the_eager_ones(tmp_path):
+    """`compile=True` runs the same definitions through torch.compile: deterministic, and (MAA2C,
+    whose loss draws no random numbers) close to the eager run; TorchInductor reorders float
+    operations, so not bit-identical."""
+    for name, algorithm, compiled in (
+        ("eager", "maa2c", False),
+        ("compiled", "maa2c", True),
+        ("mate-a", "ind-mate", True),
+        ("mate-b", "ind-mate", True),
+    ):
+        train(_cfg(algorithm, steps=300, compile=compiled), tmp_path / name, env_module=ENVS)
+    e, c = load_checkpoint(tmp_path / "eager"), load_checkpoint(tmp_path / "compiled")
+    assert c["config"]["compile"] is True
+    for key in e["agent"]:
+        assert torch.allclose(c["agent"][key], e["agent"][key], rtol=1e-4, atol=1e-5), key
+    a, b = load_checkpoint(tmp_path / "mate-a"), load_checkpoint(tmp_path / "mate-b")
+    for part in ("agent", "mate"):
+        for key in a[part]:
+            assert torch.equal(a[part][key], b[part][key]), key
