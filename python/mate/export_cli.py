@@ -10,7 +10,6 @@ import argparse
 from pathlib import Path
 
 from mate import cli_types as ct
-
 from mate.onnx_contract import DEFAULT_OPSET, EXPORT_OPSETS
 
 MIN_OPSET, MAX_OPSET = EXPORT_OPSETS.start, EXPORT_OPSETS.stop - 1
