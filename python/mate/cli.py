@@ -128,7 +128,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 EXTRA_MODULES: dict[str, tuple[str, ...]] = {
     "train": ("torch", "safetensors", "tensorboard", "tqdm"),
     "export": ("torch", "safetensors", "onnx", "onnxruntime"),
-    "analysis": ("scipy", "matplotlib", "sklearn", "PIL", "ray"),
+    "analysis": ("scipy", "matplotlib", "sklearn", "PIL", "pyarrow", "ray"),
 }
 """The import names behind each extra of pyproject.toml (tests/python/test_packaging.py checks
 that the two agree)."""
