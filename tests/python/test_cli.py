@@ -143,7 +143,7 @@ BAD = [
     ["report", "x", "--ddof", "-1"],
     ["report", "x", "--bootstrap-samples", "0"],
     ["export", "run", "--out", "o", "--opset", "99"],
-    ["export", "run", "--out", "o", "--opset", "12"],
+    ["export", "run", "--out", "o", "--opset", "8"],
 ]
 
 

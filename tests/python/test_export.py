@@ -263,9 +263,12 @@ def test_opsets_outside_the_range_are_clear_errors_and_its_ends_export(runs, tmp
         with pytest.raises(ExportError, match=rf"opset {bad} is not supported: choose one of 9\.\.21"):
             export_run(run, tmp_path / f"b{bad}", opset=bad)
         assert not (tmp_path / f"b{bad}").exists()
-    assert cli.main(["export", str(run), "--out", str(tmp_path / "cli"), "--opset", "99"]) == 2
+    with pytest.raises(SystemExit) as exit_info:  # argparse rejects it before anything is read
+        cli.main(["export", str(run), "--out", str(tmp_path / "cli"), "--opset", "99"])
+    assert exit_info.value.code == 2
     err = capsys.readouterr().err
-    assert err.startswith("mate: error: ONNX opset 99 is not supported") and "Traceback" not in err and err.count("\n") == 1
+    assert err.startswith("mate: error:") and "--opset: 99 is out of range: must be between 9 and 21" in err
+    assert "Traceback" not in err and err.count("\n") == 1
     agent, mate, cfg, _ = load_team(run)
     for opset in (EXPORT_OPSETS.start, EXPORT_OPSETS.stop - 1):
         bundle = export_run(run, tmp_path / f"ok{opset}", opset=opset)
