@@ -141,14 +141,6 @@ class TaskEmbedding(nn.Module):
         packed, h = self.encoders.forward_packed(self.encoder_inputs(obs, actions, rewards), hidden)
         return self.packed_embedding(packed), h
 
-    def prior_embedding(self, batch: int) -> torch.Tensor:
-        """`[μ = 0, log σ² = 0]` for every agent: the embedding before any transition is seen."""
-        return torch.zeros(batch, self.n_agents, self.emb_dim)
-
-    def mixture_weights(self, obs: torch.Tensor) -> torch.Tensor | None:
-        """Mix-MATE's weights  # (M, N) of the agents' posteriors; None for the other variants."""
-        return None
-
     # -- loss -------------------------------------------------------------------------------
     def encode_segment(self, batch: Rollout) -> torch.Tensor:
         """`[μ, log σ²]  # (encoders, T, E, 2d)` of every transition of the rollout, with
@@ -267,9 +259,6 @@ class MixMate(TaskEmbedding):
     def mixing_weights(self, obs: torch.Tensor) -> torch.Tensor:
         """obs  # (B, N, D) → w  # (B, N), one weight per agent's embedding."""
         return self.mixer(obs.reshape(obs.shape[0], -1))
-
-    def mixture_weights(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.mixing_weights(obs)
 
     def decode(self, z, obs, actions):
         m = obs.shape[0]
