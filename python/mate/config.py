@@ -303,7 +303,8 @@ class TrainConfig:
     """Compile the MAA2C and MATE losses with `torch.compile` (the same definitions, fused by
     TorchInductor; needs a C++ compiler). About 40 s of compilation per loss at the start of every
     process, then the MATE update's forward + backward about 2.4x faster and MAA2C's 1.1x
-    (docs/training.md, "Performance"): worth it for runs of millions of steps, not for short ones.
+    (docs/training.md, "Performance"; a 1M-step Ind-MATE run: 367 s eager, 339 s compiled): worth
+    it for runs of several million steps, not for short ones.
     Numerically close to, not bit-identical with, the eager run; deterministic either way."""
 
     @property
