@@ -62,7 +62,9 @@ def train(
         raise TrainingError("train() needs a config unless it resumes a run folder")
     if cfg is not None and not resume:
         cfg.validate()
-        preflight(cfg, env_module)  # before anything is written
+        source = preflight(cfg, env_module)  # before anything is written
+    else:
+        source = None
     run_dir = Path(run_dir)
     if resume and not run_dir.is_dir():
         raise TrainingError(f"cannot resume {run_dir}: no such run folder")
@@ -70,10 +72,12 @@ def train(
         cfg, saved = open_run_dir(cfg, run_dir, resume, total_steps)
         if saved is not None and saved["counters"].get("finished") and saved["counters"]["global_step"] >= cfg.total_steps:
             return TrainResult.finished(run_dir)
-        return _train(cfg, run_dir, saved, env_module, progress, _interrupt_at_step)
+        return _train(cfg, run_dir, saved, source, env_module, progress, _interrupt_at_step)
 
 
-def _train(cfg: TrainConfig, run_dir: Path, saved: dict | None, env_module: Any, progress: bool, interrupt_at: int | None) -> TrainResult:
+def _train(
+    cfg: TrainConfig, run_dir: Path, saved: dict | None, source: dict | None, env_module: Any, progress: bool, interrupt_at: int | None
+) -> TrainResult:
     # ---- set-up ------------------------------------------------------------------------------
     torch.set_num_threads(cfg.torch_threads)
     envs = _env_module(env_module)
@@ -82,7 +86,7 @@ def _train(cfg: TrainConfig, run_dir: Path, saved: dict | None, env_module: Any,
     env = envs.VecEnv(cfg.task, cfg.maa2c.num_envs, seed=cfg.seed)
     agent, mate = build_models(cfg, env.n_agents, env.obs_dim, env.n_actions)
     if cfg.init_from and saved is None:
-        load_source(agent, mate, cfg, cfg.init_from)
+        load_source(agent, mate, cfg, cfg.init_from, source)
     elif mate is not None and cfg.mate.frozen:
         mate.freeze()
     if cfg.compile:
@@ -568,12 +572,13 @@ def compile_losses(agent: Maa2c, mate: TaskEmbedding | None) -> None:
         mate.loss = torch.compile(mate.loss)  # type: ignore[method-assign]
 
 
-def preflight(cfg: TrainConfig, env_module: Any | None = None) -> None:
+def preflight(cfg: TrainConfig, env_module: Any | None = None) -> dict[str, Any] | None:
     """The checks a fresh run can make before it writes anything: the task exists and a
-    fine-tune source fits it."""
+    fine-tune source fits it. Returns the source's checkpoint (None without `init_from`)."""
     info = task_info(_env_module(env_module), cfg.task)
-    if cfg.init_from:
-        read_source(cfg, cfg.init_from, {"n_agents": info.n_agents, "obs_dim": info.obs_dim, "n_actions": info.n_actions})
+    if not cfg.init_from:
+        return None
+    return read_source(cfg, cfg.init_from, {"n_agents": info.n_agents, "obs_dim": info.obs_dim, "n_actions": info.n_actions})
 
 
 def read_source(cfg: TrainConfig, source: str, mine: dict[str, int]) -> dict[str, Any]:
@@ -594,10 +599,12 @@ def read_source(cfg: TrainConfig, source: str, mine: dict[str, int]) -> dict[str
     return saved
 
 
-def load_source(agent: Maa2c, mate: TaskEmbedding | None, cfg: TrainConfig, source: str) -> None:
+def load_source(agent: Maa2c, mate: TaskEmbedding | None, cfg: TrainConfig, source: str, saved: dict[str, Any] | None = None) -> None:
     """Fine-tuning: load actors and critics (targets, optimiser per profile) and, for MATE, the
-    encoders, decoder and mixer, which are then frozen when `cfg.mate.frozen`."""
-    saved = read_source(cfg, source, {"n_agents": agent.n_agents, "obs_dim": agent.obs_dim, "n_actions": agent.n_actions})
+    encoders, decoder and mixer, which are then frozen when `cfg.mate.frozen`. `saved`: the
+    source's checkpoint as `preflight` already read and checked it (else it is read here)."""
+    if saved is None:
+        saved = read_source(cfg, source, {"n_agents": agent.n_agents, "obs_dim": agent.obs_dim, "n_actions": agent.n_actions})
     state = saved["agent"]
     _load_state(agent.actors, _prefixed(state, "actors."), "the actors")
     _load_state(agent.critics, _prefixed(state, "critics."), "the critics")
