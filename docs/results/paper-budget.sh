@@ -12,6 +12,9 @@
 #   docs/results/paper-budget.sh rware         Table 1 RWARE tiny-2ag -> small-2ag, five methods, 5M / 5M
 #   docs/results/paper-budget.sh export        write docs/results/curves/<domain>.csv from the runs so far
 # WORKERS (default: CPU count) sets the parallel runs; OUT (default runs/paper) the output root.
+# curves, bpush and rware share one grid folder ($OUT/curves): the Table-1 rows' training phases are
+# the curves' training runs (same task, method, seed, budget and settings), so each runs once; the
+# rows bring their own N_test (grid.json records it per row).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 MATE="${MATE:-.venv/bin/mate}"
@@ -28,13 +31,13 @@ case "${1:-}" in
     "$MATE" grid --rows "${ROWS[@]}" --methods fine-tune --phases train --train-steps 5M --profile reference \
       --out "$OUT/curves-reference" "${COMMON[@]}" ;;
   bpush)
-    "$MATE" grid --rows bpush-small-2ag/bpush-medium-2ag --train-steps 5M --test-steps 10M --out "$OUT/bpush" "${COMMON[@]}" ;;
+    "$MATE" grid --rows bpush-small-2ag/bpush-medium-2ag --train-steps 5M --test-steps 10M --out "$OUT/curves" "${COMMON[@]}" ;;
   rware)
-    "$MATE" grid --rows rware-tiny-2ag/rware-small-2ag --train-steps 5M --test-steps 5M --out "$OUT/rware" "${COMMON[@]}" ;;
+    "$MATE" grid --rows rware-tiny-2ag/rware-small-2ag --train-steps 5M --test-steps 5M --out "$OUT/curves" "${COMMON[@]}" ;;
   export)
     for domain in lbf bpush mpe rware; do
       runs=()
-      for d in "$OUT"/curves/train/"$domain"-* "$OUT"/curves-reference/train/"$domain"-* "$OUT/$domain"; do
+      for d in "$OUT"/curves/train/"$domain"-* "$OUT"/curves/test/"$domain"-* "$OUT"/curves-reference/train/"$domain"-*; do
         [ -d "$d" ] && runs+=("$d")
       done
       [ ${#runs[@]} -gt 0 ] && "$MATE" curves "${runs[@]}" --out "docs/results/curves/$domain.csv"

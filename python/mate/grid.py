@@ -13,8 +13,10 @@ Resumable: a phase whose folder holds `summary.json` is skipped (after checking 
 with the settings asked for now), one interrupted after a checkpoint resumes from it, and one killed
 before its first checkpoint starts again (`mate.train.train(resume=True)`), so running the same
 command again always makes progress. The grid's settings are written to `grid.json` in the output
-folder; a later grid into the same folder must use the same budgets and profile (rows, methods and
-seeds may differ). While a grid runs it holds the folder's lock (`<out>/.lock`, a
+folder; a later grid into the same folder must use the same training budget, profile and settings
+(rows, methods and seeds may differ), and the same N_test for any row whose testing phases both run.
+So a training-only grid (the learning curves) and Table-1 grids with their own N_test per row can
+share one folder, and with it every training run. While a grid runs it holds the folder's lock (`<out>/.lock`, a
 `mate.rundir.RunLock`): a second grid into the same folder is refused with a clear error instead of
 running every phase twice. The grid's own files (`grid.json`, and `grid-status.json`: each phase's
 last outcome, rewritten after every phase) are written atomically.
@@ -47,7 +49,8 @@ BLOCKS = ("rware", "mpe", "bpush", "lbf")
 
 GRID_FILE = "grid.json"
 STATUS_FILE = "grid-status.json"
-_SHARED_SETTINGS = ("train_steps", "test_steps", "profile", "profile_overrides", "overrides")
+_SHARED_SETTINGS = ("train_steps", "profile", "profile_overrides", "overrides")
+"""Settings every grid into one folder must share; N_test is checked per row (`test_budgets`)."""
 
 
 def select_rows(names: Iterable[str]) -> list[str]:
@@ -128,6 +131,12 @@ class GridSpec:
     def shared_settings(self) -> dict[str, Any]:
         return {k: _jsonable(getattr(self, k)) for k in _SHARED_SETTINGS}
 
+    def test_budgets(self) -> dict[str, int]:
+        """N_test of every row whose testing phases this grid runs (none for a training-only grid)."""
+        if self.only == "train":
+            return {}
+        return {row: self.test_steps if self.test_steps is not None else find_row(row).n_test for row in self.rows}
+
 
 def _jsonable(value: Any) -> Any:
     if isinstance(value, tuple):
@@ -138,23 +147,44 @@ def _jsonable(value: Any) -> Any:
 def record_spec(spec: GridSpec) -> None:
     """Write (or check against) the grid's settings in `<out>/grid.json`."""
     path = Path(spec.out) / GRID_FILE
-    mine = spec.shared_settings()
+    mine, budgets = spec.shared_settings(), spec.test_budgets()
     if path.exists():
         try:
             old = json.loads(path.read_text())
         except json.JSONDecodeError as err:
             raise TrainingError(f"{path} is not valid JSON ({err}); remove it or use another --out") from None
-        diffs = [k for k in _SHARED_SETTINGS if old.get(k) != mine[k]]
+        if not isinstance(old, dict):
+            raise TrainingError(f"{path} is not a grid's settings (a JSON object); remove it or use another --out")
+        diffs = [f"{k}: {old.get(k)!r} there, {mine[k]!r} asked" for k in _SHARED_SETTINGS if old.get(k) != mine[k]]
+        old_budgets = _recorded_test_budgets(old)
+        diffs += [
+            f"N_test of {row}: {old_budgets[row]} there, {steps} asked"
+            for row, steps in budgets.items()
+            if old_budgets.get(row, steps) != steps
+        ]
         if diffs:
-            detail = "; ".join(f"{k}: {old.get(k)!r} there, {mine[k]!r} asked" for k in diffs)
-            raise TrainingError(f"{spec.out} holds a grid with other settings ({detail}); use another --out or the same settings")
+            raise TrainingError(f"{spec.out} holds a grid with other settings ({'; '.join(diffs)}); use another --out or the same settings")
+        budgets = {**old_budgets, **budgets}
         rows = list(dict.fromkeys([*old.get("rows", []), *spec.rows]))
         methods = list(dict.fromkeys([*old.get("methods", []), *spec.methods]))
         seeds = sorted(set(old.get("seeds", [])) | set(spec.seeds))
     else:
         rows, methods, seeds = list(spec.rows), list(spec.methods), sorted(spec.seeds)
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, json.dumps({**mine, "rows": rows, "methods": methods, "seeds": seeds}, indent=2) + "\n")
+    record = {**mine, "test_budgets": budgets, "rows": rows, "methods": methods, "seeds": seeds}
+    atomic_write_text(path, json.dumps(record, indent=2) + "\n")
+
+
+def _recorded_test_budgets(recorded: dict[str, Any]) -> dict[str, int]:
+    """Per row N_test of a recorded grid. Files written before budgets were kept per row hold one
+    `test_steps` for all their rows (null: the paper's N_test); that is read as each row's budget."""
+    budgets = recorded.get("test_budgets")
+    if isinstance(budgets, dict):
+        return {str(k): v for k, v in budgets.items()}
+    if "test_steps" not in recorded:
+        return {}
+    legacy = recorded["test_steps"]
+    return {row: legacy if legacy is not None else find_row(row).n_test for row in recorded.get("rows", [])}
 
 
 @contextlib.contextmanager

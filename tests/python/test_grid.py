@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -10,7 +11,7 @@ import pytest
 
 from mate import grid
 from mate.cli import main
-from mate.config import TrainingError
+from mate.config import TrainingError, find_row
 from mate.experiments import Phase
 from mate.train import train
 
@@ -120,8 +121,43 @@ def test_grid_settings_must_match(tmp_path):
     grid.record_spec(_spec(tmp_path, methods=("fine-tune",), seeds=(3,)))  # more rows/methods/seeds: fine
     recorded = json.loads((tmp_path / "grid.json").read_text())
     assert recorded["methods"] == ["scratch", "fine-tune"] and recorded["seeds"] == [0, 3]
-    with pytest.raises(TrainingError, match="test_steps: 600 there, 900 asked"):
+    with pytest.raises(TrainingError, match=f"N_test of {ROW}: 600 there, 900 asked"):
         grid.record_spec(grid.GridSpec(rows=(ROW,), out=str(tmp_path), train_steps=600, test_steps=900, overrides=TINY))
+    with pytest.raises(TrainingError, match="train_steps: 600 there, 700 asked"):
+        grid.record_spec(_spec(tmp_path, steps=700))
+    assert json.loads((tmp_path / "grid.json").read_text()) == recorded  # a refused grid changes nothing
+
+
+def test_training_only_and_table1_grids_share_a_folder(tmp_path):
+    other_row = "lbf-8x8-2p-2f/lbf-15x15-2p-2f-pen"  # same training task as ROW
+    curves = grid.GridSpec(rows=(ROW, other_row), methods=("fine-tune",), out=str(tmp_path), train_steps=600, overrides=TINY, only="train")
+    grid.record_spec(curves)
+    assert json.loads((tmp_path / "grid.json").read_text())["test_budgets"] == {}
+    # each row's Table-1 grid brings its own N_test; the training runs are the curves' runs
+    first = grid.GridSpec(rows=(ROW,), methods=("fine-tune",), out=str(tmp_path), train_steps=600, test_steps=900, overrides=TINY)
+    second = grid.GridSpec(rows=(other_row,), methods=("fine-tune",), out=str(tmp_path), train_steps=600, test_steps=1200, overrides=TINY)
+    grid.record_spec(first)
+    grid.record_spec(second)
+    assert json.loads((tmp_path / "grid.json").read_text())["test_budgets"] == {ROW: 900, other_row: 1200}
+    train_dirs = {p.run_dir for p in curves.phases()}
+    assert {p.run_dir for p in first.phases() if p.kind == "train"} == train_dirs
+    assert {p.run_dir for p in second.phases() if p.kind == "train"} == train_dirs
+    with pytest.raises(TrainingError, match=f"N_test of {other_row}: 1200 there, 900 asked"):
+        grid.record_spec(dataclasses.replace(second, test_steps=900))
+    grid.record_spec(dataclasses.replace(curves, test_steps=5))  # a training-only grid has no N_test to disagree on
+
+
+def test_grid_files_of_one_n_test_for_all_rows_are_read_per_row(tmp_path):
+    legacy = {"train_steps": 600, "test_steps": None, "profile": "paper", "profile_overrides": [], "overrides": [list(kv) for kv in TINY]}
+    (tmp_path / "grid.json").write_text(json.dumps({**legacy, "rows": [ROW], "methods": ["fine-tune"], "seeds": [0]}))
+    paper_n_test = find_row(ROW).n_test
+    with pytest.raises(TrainingError, match=f"N_test of {ROW}: {paper_n_test} there, 900 asked"):
+        grid.record_spec(grid.GridSpec(rows=(ROW,), out=str(tmp_path), train_steps=600, test_steps=900, overrides=TINY))
+    grid.record_spec(grid.GridSpec(rows=(ROW,), out=str(tmp_path), train_steps=600, overrides=TINY))
+    assert json.loads((tmp_path / "grid.json").read_text())["test_budgets"] == {ROW: paper_n_test}
+    (tmp_path / "grid.json").write_text("[1, 2]")
+    with pytest.raises(TrainingError, match="not a grid's settings"):
+        grid.record_spec(grid.GridSpec(rows=(ROW,), out=str(tmp_path), train_steps=600, overrides=TINY))
 
 
 def test_finished_run_with_other_settings_is_not_reused(tmp_path):
