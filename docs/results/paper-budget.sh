@@ -21,8 +21,9 @@ MATE="${MATE:-.venv/bin/mate}"
 OUT="${OUT:-runs/paper}"
 WORKERS="${WORKERS:-$(nproc)}"
 COMMON=(--seeds 3 --workers "$WORKERS" --no-tensorboard --no-progress --eval-interval 500k --log-interval 50k)
-ROWS=(lbf-8x8-2p-2f/lbf-10x10-2p-2f-coop lbf-8x8-4p-4f/lbf-10x10-4p-2f-coop bpush-small-2ag/bpush-medium-2ag
-  mpe-navigation-pen1/mpe-navigation-pen5 rware-tiny-2ag/rware-small-2ag)
+# the grid runs seed-major and in this row order: each domain's first seed before the second LBF task
+ROWS=(lbf-8x8-2p-2f/lbf-10x10-2p-2f-coop bpush-small-2ag/bpush-medium-2ag mpe-navigation-pen1/mpe-navigation-pen5
+  rware-tiny-2ag/rware-small-2ag lbf-8x8-4p-4f/lbf-10x10-4p-2f-coop)
 case "${1:-}" in
   curves)
     "$MATE" grid --rows "${ROWS[@]}" --methods fine-tune ind-mate cen-mate mix-mate --phases train --train-steps 5M \
