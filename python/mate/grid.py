@@ -22,15 +22,26 @@ running every phase twice. The grid's own files (`grid.json`, and `grid-status.j
 last outcome, rewritten after every phase) are written atomically.
 
 A phase that fails is reported with its error and its dependants are skipped; the others go on.
+
+SIGINT or SIGTERM to the grid process (`GridStop`) starts no new phase and is passed on once to
+the local workers, whose runs checkpoint at the end of their current update and report
+`interrupted`; the grid then exits (130 / 143), and the same command continues. The workers sit
+in their own session (a terminal's Ctrl-C reaches only the grid, which forwards it once) and, on
+Linux, get SIGTERM when the grid process dies, so a killed grid leaves no run training on.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import dataclasses
 import json
+import multiprocessing
 import os
+import signal
 import socket
+import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -38,11 +49,13 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 from mate.config import METHODS, TABLE1_ROWS, TrainingError, find_row
 from mate.experiments import Phase, plan_phases
 from mate.rundir import RunLock, atomic_write_text, clean_stale_temps
+from mate.train import TrainingInterrupted
 
 BLOCKS = ("rware", "mpe", "bpush", "lbf")
 """Row blocks of Table 1, selectable by name (`all` selects every row)."""
@@ -234,7 +247,8 @@ class Outcome:
 
     label: str
     status: str
-    """`done`, `skipped` (finished before), `failed` or `blocked` (its training phase failed)."""
+    """`done`, `skipped` (finished before), `failed`, `blocked` (its training phase failed) or
+    `interrupted` (SIGINT/SIGTERM: checkpointed, continues when the grid runs again)."""
     wall_s: float = 0.0
     error: str = ""
 
@@ -248,11 +262,90 @@ def execute(phase: Phase) -> Outcome:
         phase.run_dir.mkdir(parents=True, exist_ok=True)
         result = phase.run()
         return Outcome(phase.label, "skipped" if result.reused else "done", time.perf_counter() - start)
+    except TrainingInterrupted as err:
+        return Outcome(phase.label, "interrupted", time.perf_counter() - start, str(err))
     except Exception as err:  # reported to the driver, which keeps the other phases going
         detail = f"{type(err).__name__}: {err}"
         if not isinstance(err, TrainingError):
             detail += "\n" + traceback.format_exc(limit=4)
         return Outcome(phase.label, "failed", time.perf_counter() - start, detail)
+
+
+_in_phase = False
+"""True while a pool worker executes a phase (read by its signal handler)."""
+
+
+def _init_worker(grid_pid: int) -> None:
+    """Set-up of a local pool worker (see the module doc): its own session; SIGTERM when the grid
+    dies (Linux `PR_SET_PDEATHSIG`). A phase's training loop installs its own SIGINT/SIGTERM
+    handler, which checkpoints and stops; outside it, a signal ends a phase that is still setting
+    up (TrainingInterrupted: nothing to save yet), is ignored by an idle worker, and ends the
+    worker if the grid is gone."""
+    os.setsid()
+
+    def outside_training(signum: int, frame: FrameType | None) -> None:
+        if os.getppid() != grid_pid:
+            os._exit(128 + signum)
+        if _in_phase:
+            raise TrainingInterrupted(f"{signal.Signals(signum).name} before the training loop began; nothing to save")
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, outside_training)
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # 1 = PR_SET_PDEATHSIG
+    if os.getppid() != grid_pid:  # the grid died before the above took effect
+        os._exit(1)
+
+
+def _execute_in_worker(phase: Phase, grid_pid: int) -> Outcome:
+    global _in_phase
+    _in_phase = True
+    try:
+        outcome = execute(phase)
+    finally:
+        _in_phase = False
+    if os.getppid() != grid_pid:  # nobody is left to read the outcome; the run is checkpointed
+        os._exit(1)
+    return outcome
+
+
+class GridStop:
+    """While active (main thread only): the first SIGINT/SIGTERM is recorded and sent on to this
+    process's child processes (the local workers); the scheduler then starts no new phase. A
+    second signal stops at once (KeyboardInterrupt)."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.signal is not None:
+            raise KeyboardInterrupt
+        self.signal = signum
+        for child in multiprocessing.active_children():
+            if child.pid is not None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(child.pid, signum)
+        if _in_phase:  # `--workers 1`: a phase of this process is setting up (its loop has its own handler)
+            raise TrainingInterrupted(f"{signal.Signals(signum).name} before the training loop began; nothing to save")
+
+    def requested(self) -> bool:
+        return self.signal is not None
+
+    @property
+    def name(self) -> str:
+        return signal.Signals(self.signal).name if self.signal is not None else ""
+
+    def __enter__(self) -> GridStop:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -266,16 +359,20 @@ Submit = Callable[[Phase], Any]
 @dataclass
 class GridReport:
     outcomes: list[Outcome] = field(default_factory=list)
+    stopped: bool = False
+    """A stop was requested (signal, or a phase interrupted): phases not yet started did not run."""
 
     def count(self, status: str) -> int:
         return sum(o.status == status for o in self.outcomes)
 
     @property
     def ok(self) -> bool:
-        return self.count("failed") == 0 and self.count("blocked") == 0
+        return not self.stopped and all(o.status in ("done", "skipped") for o in self.outcomes)
 
     def summary(self) -> str:
         parts = [f"{self.count(s)} {s}" for s in ("done", "skipped", "failed", "blocked")]
+        if self.count("interrupted"):
+            parts.append(f"{self.count('interrupted')} interrupted")
         return f"{len(self.outcomes)} phases: " + ", ".join(parts)
 
 
@@ -286,8 +383,10 @@ def schedule(
     result_of: Callable[[Any], Outcome],
     capacity: int,
     on_outcome: Callable[[Outcome], None] | None = None,
+    stop: Callable[[], bool] = lambda: False,
 ) -> GridReport:
-    """Run `phases` respecting their dependencies with at most `capacity` in flight."""
+    """Run `phases` respecting their dependencies with at most `capacity` in flight. Once `stop()`
+    is true or a phase was interrupted, no further phase starts and the running ones are awaited."""
     report = GridReport()
     by_dir = {p.run_dir: p for p in phases}
     pending = list(phases)
@@ -307,10 +406,15 @@ def schedule(
 
     def record(o: Outcome) -> None:
         report.outcomes.append(o)
+        if o.status == "interrupted":
+            report.stopped = True
         if on_outcome is not None:
             on_outcome(o)
 
     while pending or running:
+        if report.stopped or stop():
+            report.stopped = True
+            pending.clear()  # not started: they stay `to run` for the next grid
         for p in list(pending):
             if len(running) >= capacity:
                 break
@@ -342,7 +446,9 @@ def schedule(
 # backends
 
 
-def run_local(phases: Sequence[Phase], workers: int, on_outcome: Callable[[Outcome], None] | None = None) -> GridReport:
+def run_local(
+    phases: Sequence[Phase], workers: int, on_outcome: Callable[[Outcome], None] | None = None, stop: Callable[[], bool] = lambda: False
+) -> GridReport:
     """Run on a process pool of `workers` processes (1: in this process, no pool)."""
     if workers < 1:
         raise TrainingError(f"--workers must be at least 1, got {workers}")
@@ -350,21 +456,28 @@ def run_local(phases: Sequence[Phase], workers: int, on_outcome: Callable[[Outco
         outcomes: dict[int, Outcome] = {}
 
         def submit(p: Phase) -> int:
-            outcomes[len(outcomes)] = execute(p)
+            global _in_phase
+            _in_phase = True
+            try:
+                outcomes[len(outcomes)] = execute(p)
+            finally:
+                _in_phase = False
             return len(outcomes) - 1
 
-        return schedule(phases, submit, lambda handles: (handles, []), outcomes.__getitem__, 1, on_outcome)
+        return schedule(phases, submit, lambda handles: (handles, []), outcomes.__getitem__, 1, on_outcome, stop)
     # each run sets its own torch thread count (TrainConfig.torch_threads, 1 by default)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+    with ProcessPoolExecutor(
+        max_workers=workers, mp_context=get_context("spawn"), initializer=_init_worker, initargs=(os.getpid(),)
+    ) as pool:
 
         def submit_pool(p: Phase) -> Future[Outcome]:
-            return pool.submit(execute, p)
+            return pool.submit(_execute_in_worker, p, os.getpid())
 
         def wait_pool(handles: list[Future[Outcome]]) -> tuple[list[Future[Outcome]], list[Future[Outcome]]]:
             done, rest = wait(handles, return_when=FIRST_COMPLETED)
             return list(done), list(rest)
 
-        return schedule(phases, submit_pool, wait_pool, lambda f: f.result(), workers, on_outcome)
+        return schedule(phases, submit_pool, wait_pool, lambda f: f.result(), workers, on_outcome, stop)
 
 
 def check_ray_address(address: str, timeout_s: float = 5.0) -> None:

@@ -1,7 +1,9 @@
 """`mate report`: the paper's Table 1 and learning curves from run folders.
 
 Input: run folders (each with `config.json`, `episodes.csv`, `eval.csv` and, once finished,
-`summary.json`) or roots to search for them, such as a `mate grid` output folder.
+`summary.json`) or roots to search for them, such as a `mate grid` output folder; or curve files
+written by `mate curves` (docs/results/curves/<domain>.csv), so that the committed curves alone
+rebuild the tables and figures (`read_curves_file`: training-episode returns only).
 
 What is reported (the paper's evaluation protocol; docs/results/README.md):
 - The return of an episode is the sum over agents of its undiscounted rewards.
@@ -237,14 +239,85 @@ def diagnostics_table(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+CURVE_COLUMNS = ("phase", "train_task", "test_task", "method", "profile", "seed", "step", "return")
+CURVE_POINTS = 100
+"""Rows per run of a curve file (`mate.curves.COLUMNS` / `POINTS`; a test checks they agree)."""
+
+
+def read_curves_file(path: str | Path) -> list[Run]:
+    """The runs of a `mate curves` file, each rebuilt from its rows.
+
+    A run is the rows of one (phase, train_task, test_task, method, profile, seed); its row k
+    (k = 1..100) holds the mean training-episode return of the window ending at `step`. Each
+    window becomes one point at the window's centre, so binning into the file's 100 windows gives
+    back its values (and x = the window centre, where a run folder gives the mean logging step).
+    N_train is `step · 100 / k` of the run's last row; a run with all 100 rows counts as finished,
+    one with fewer as unfinished (a grid still running). Only `--source train` can be reported:
+    the file holds no evaluations and no diagnostics.
+    """
+    path = Path(path)
+    try:
+        with open(path, newline="") as f:
+            reader = csv.reader(f)
+            header = next(reader, None)
+            body = list(reader)
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        raise ReportError(f"{path}: cannot read it as a curve file ({err})") from None
+    if header is None or tuple(header) != CURVE_COLUMNS:
+        raise ReportError(f"{path} is not a curve file of `mate curves`: its header must be {','.join(CURVE_COLUMNS)}, got {header}")
+    by_run: dict[tuple[str, ...], list[tuple[int, float]]] = defaultdict(list)
+    for line_no, row in enumerate(body, start=2):
+        if len(row) != len(CURVE_COLUMNS):
+            raise ReportError(f"{path}:{line_no}: {len(row)} fields, expected {len(CURVE_COLUMNS)}")
+        phase, train_task, test_task, method, profile, seed, step, ret = row
+        if phase not in ("training", "finetuning") or method not in METHODS:
+            raise ReportError(f"{path}:{line_no}: phase must be training or finetuning and method one of {', '.join(METHODS)}")
+        try:
+            key = (phase, train_task, test_task, method, profile, str(int(seed)))
+            point = (int(step), float(ret) if ret != "" else math.nan)
+        except ValueError:
+            raise ReportError(f"{path}:{line_no}: seed and step must be integers and return a number or empty") from None
+        if point[0] <= 0 or math.isinf(point[1]):
+            raise ReportError(f"{path}:{line_no}: step must be positive and return finite")
+        by_run[key].append(point)
+    runs = []
+    for (phase, train_task, test_task, method, profile, seed), points in sorted(by_run.items()):
+        steps = [s for s, _ in points]
+        label = f"{path}#{phase}/{train_task}/{test_task or '-'}/{method}/{profile}/seed{seed}"
+        if len(points) > CURVE_POINTS or any(b <= a for a, b in zip(steps, steps[1:], strict=False)):
+            raise ReportError(f"{label}: at most {CURVE_POINTS} rows with increasing steps expected")
+        total = round(steps[-1] * CURVE_POINTS / len(steps))
+        width = total / CURVE_POINTS
+        episodes = np.array([(s - width / 2, r) for s, r in points if not math.isnan(r)], dtype=np.float64).reshape(-1, 2)
+        if method == "scratch":  # a scratch run trains on its testing task
+            run_phase, tt, te = "test", None, train_task
+        elif phase == "finetuning":
+            run_phase, tt, te = "test", train_task, test_task
+        else:
+            run_phase, tt, te = "train", train_task, None
+        config = {"task": te if run_phase == "test" else tt, "algorithm": method, "seed": int(seed), "total_steps": total, "profile": profile}
+        finished = len(points) == CURVE_POINTS
+        runs.append(Run(Path(label), config, run_phase, method, tt, te, finished, episodes, {}))
+    if not runs:
+        raise ReportError(f"{path} holds no runs")
+    return runs
+
+
 def find_runs(paths: Iterable[str | Path]) -> list[Run]:
-    """Every run folder at or below `paths` (a folder with config.json is a run)."""
+    """Every run folder at or below `paths` (a folder with config.json is a run), and every run
+    of the curve files (`.csv`) among them."""
     runs: list[Run] = []
     seen: set[Path] = set()
     for p in paths:
         p = Path(p)
         if not p.exists():
             raise ReportError(f"{p} does not exist")
+        if p.is_file() and p.suffix == ".csv":
+            for run in read_curves_file(p):
+                if run.path not in seen:
+                    seen.add(run.path)
+                    runs.append(run)
+            continue
         found = [p] if (p / "config.json").exists() else sorted(c.parent for c in p.rglob("config.json"))
         if not found:
             raise ReportError(f"no run folders (with config.json) found under {p}")

@@ -57,9 +57,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r = subparsers.add_parser(
         "report",
         help="Table 1 (IQM ± std across seeds, best in bold) and learning curves with bootstrap CIs from run folders",
-        description="Report runs: pass run folders or roots holding them (e.g. a `mate grid` --out folder).",
+        description="Report runs: pass run folders or roots holding them (e.g. a `mate grid` --out folder), or the curve "
+        "files `mate curves` writes (training-episode returns only).",
     )
-    r.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders, or folders to search for runs")
+    r.add_argument(
+        "runs",
+        nargs="+",
+        metavar="RUN_DIR",
+        help="run folders, folders to search for runs, or curve files of `mate curves` (e.g. docs/results/curves/lbf.csv)",
+    )
     r.add_argument("--out", default="out/report", help="output folder (default out/report)")
     r.add_argument(
         "--source",

@@ -12,6 +12,7 @@ import dataclasses
 import itertools
 import json
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -331,11 +332,16 @@ def cmd_grid(args: argparse.Namespace) -> int:
             line = f"[{seen}/{total} {time.perf_counter() - started:7.0f}s] {o.status:<8} {o.label} ({o.wall_s:.0f}s)"
             print(line + (f"\n    {o.error}" if o.error else ""), flush=True)
 
-        if args.ray is not None:
-            report = grid.run_ray(phases, args.ray, args.cpus_per_run, on_outcome=show)
-        else:
-            report = grid.run_local(phases, args.workers, on_outcome=show)
+        with grid.GridStop() as stop:
+            if args.ray is not None:
+                report = grid.run_ray(phases, args.ray, args.cpus_per_run, on_outcome=show)
+            else:
+                report = grid.run_local(phases, args.workers, on_outcome=show, stop=stop.requested)
     print(report.summary())
+    if report.stopped:
+        why = stop.name or "a phase was interrupted"
+        print(f"grid stopped ({why}): running phases saved checkpoints; run the same command again to continue", file=sys.stderr)
+        return 128 + (stop.signal or signal.SIGINT)
     if not report.ok:
         print("grid: some phases failed or were blocked; fix the cause and run the same command again to continue", file=sys.stderr)
         return 1

@@ -281,3 +281,84 @@ def test_training_phases_only():
         GridSpec(rows=rows, methods=("scratch",), only="train").phases()
     with pytest.raises(TrainingError, match="phase selection"):
         GridSpec(rows=rows, only="test")
+
+
+# ---------------------------------------------------------------------------------------------
+# stopping a grid: SIGTERM checkpoints the running phases; a killed grid leaves no orphans
+
+
+def _children(pid: int) -> list[int]:
+    """Pool workers (multiprocessing `spawn` children, not the resource tracker) of `pid`."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            cmdline = (stat.parent / "cmdline").read_bytes()
+        except (OSError, IndexError):
+            continue
+        if int(fields[1]) == pid and b"spawn_main" in cmdline and b"resource_tracker" not in cmdline:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _start_long_grid(out: Path):
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "mate", "grid", "--rows", ROW, "--methods", "fine-tune", "ind-mate", "--seed-list", "0"]
+    cmd += ["--phases", "train", "--train-steps", "5M", "--workers", "2", "--out", str(out), "--save-seconds", "1e6", *CLI_TINY]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    runs = [out / "train" / "lbf-8x8-2p-2f" / m / "seed0" for m in ("fine-tune", "ind-mate")]
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline:  # both runs are inside their training loops
+        if all((r / "episodes.csv").is_file() and len((r / "episodes.csv").read_text().splitlines()) > 5 for r in runs):
+            break
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.5)
+    else:
+        proc.kill()
+        pytest.fail("the grid's runs did not start within 240 s")
+    workers = _children(proc.pid)
+    assert len(workers) == 2
+    return proc, runs, workers
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_sigterm_to_the_grid_checkpoints_its_runs_and_stops(tmp_path):
+    import signal
+
+    out = tmp_path / "g"
+    proc, runs, workers = _start_long_grid(out)
+    proc.send_signal(signal.SIGTERM)  # the grid process only, as `kill PID` does
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "grid stopped (SIGTERM)" in err and "run the same command again" in err
+    status = json.loads((out / grid.STATUS_FILE).read_text())
+    assert status["counts"] == {"interrupted": 2}
+    for run in runs:
+        assert (run / "checkpoint.pt").is_file() and not (run / "summary.json").exists()
+        assert "checkpoint saved" in status["phases"][str(run.relative_to(out))]["error"]
+    assert not any(_alive(w) for w in workers)
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists() or not __import__("sys").platform.startswith("linux"), reason="Linux")
+def test_a_killed_grid_leaves_no_worker_training_on(tmp_path):
+    import signal
+
+    out = tmp_path / "g"
+    proc, runs, workers = _start_long_grid(out)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)
+    deadline = time.monotonic() + 120
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert not any(_alive(w) for w in workers), "pool workers outlived the killed grid"
+    for run in runs:  # each orphaned run got SIGTERM from the kernel and checkpointed
+        assert (run / "checkpoint.pt").is_file()

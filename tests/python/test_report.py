@@ -303,3 +303,54 @@ def test_embedding_diagnostics_are_reported_per_group(tmp_path):
     (root / "train" / "rware-tiny-2ag" / "mix-mate" / "seed0" / "diagnostics.csv").write_text("step,key,value\n1,probe/accuracy,abc\n")
     with pytest.raises(ReportError, match="diagnostics.csv holds a value that is not a number"):
         write_report([root], tmp_path / "out2", n_resamples=200)
+
+
+def test_a_curve_file_reports_like_the_run_folders_it_came_from(tmp_path):
+    from mate import curves, report
+
+    assert report.CURVE_COLUMNS == curves.COLUMNS and report.CURVE_POINTS == curves.POINTS
+    root = make_grid(tmp_path / "grid")
+    _write_run(root / "train" / "lbf-8x8-4p-4f" / "ind-mate" / "seed0", "lbf-8x8-4p-4f", "ind-mate", 0, finished=False, level=0.3)
+    # an unfinished run stops early: drop the episodes after the first half
+    eps = root / "train" / "lbf-8x8-4p-4f" / "ind-mate" / "seed0" / "episodes.csv"
+    eps.write_text("\n".join(eps.read_text().splitlines()[:21]) + "\n")
+    csv_path = tmp_path / "lbf.csv"
+    curves.write_curves(curves.find_runs([root]), csv_path)
+    from_dirs, from_csv = tmp_path / "a", tmp_path / "b"
+    write_report([root], from_dirs, n_resamples=200)
+    write_report([csv_path], from_csv, n_resamples=200, compare=Path(__file__).parents[2] / "docs/results/paper-table1.csv")
+
+    def finals(out):
+        groups = json.loads((out / "results.json").read_text())["groups"]
+        return {(g["phase"], g["train_task"], g["test_task"], g["method"]): (g["seeds"], g["total_steps"], g["final_returns"]) for g in groups}
+
+    a, b = finals(from_dirs), finals(from_csv)
+    assert a.keys() == b.keys() and len(a) == 2 * 5 + 4  # scratch is attached to its rows, as from folders
+    for key in a:
+        assert a[key][:2] == b[key][:2]
+        assert np.allclose(a[key][2], b[key][2], rtol=1e-5)
+    (run,) = [r for r in find_runs([csv_path]) if r.train_task == "lbf-8x8-4p-4f"]
+    assert not run.finished and run.total_steps == STEPS and run.phase == "train"
+    assert "Against the published Table 1" in (from_csv / "report.md").read_text()
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("a,b\n1,2\n", "header must be"),
+        ("phase,train_task,test_task,method,profile,seed,step,return\n", "holds no runs"),
+        ("phase,train_task,test_task,method,profile,seed,step,return\ntraining,t,,fine-tune,paper,0,10\n", ":2: 7 fields"),
+        ("phase,train_task,test_task,method,profile,seed,step,return\ntraining,t,,qmix,paper,0,10,1\n", "method one of"),
+        ("phase,train_task,test_task,method,profile,seed,step,return\ntraining,t,,fine-tune,paper,x,10,1\n", "must be integers"),
+        ("phase,train_task,test_task,method,profile,seed,step,return\ntraining,t,,fine-tune,paper,0,10,inf\n", "finite"),
+        (
+            "phase,train_task,test_task,method,profile,seed,step,return\ntraining,t,,fine-tune,paper,0,20,1\ntraining,t,,fine-tune,paper,0,10,1\n",
+            "increasing steps",
+        ),
+    ],
+)
+def test_malformed_curve_files_are_refused_with_the_line(tmp_path, text, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(ReportError, match=message):
+        find_runs([path])
