@@ -10,7 +10,8 @@
 #   docs/results/paper-budget.sh reference     MAA2C under --profile reference on the same tasks, 5M, 3 seeds
 #   docs/results/paper-budget.sh bpush         Table 1 BPUSH small -> medium, five methods, N_train 5M, N_test 10M
 #   docs/results/paper-budget.sh rware         Table 1 RWARE tiny-2ag -> small-2ag, five methods, 5M / 5M
-#   docs/results/paper-budget.sh export        write docs/results/curves/<domain>.csv from the runs so far
+#   docs/results/paper-budget.sh export        write docs/results/curves/<domain>.csv (and <domain>-diagnostics.csv)
+#                                              from the runs so far
 # WORKERS (default: CPU count) sets the parallel runs; OUT (default runs/paper) the output root.
 # curves, bpush and rware share one grid folder ($OUT/curves): the Table-1 rows' training phases are
 # the curves' training runs (same task, method, seed, budget and settings), so each runs once; the
@@ -41,7 +42,9 @@ case "${1:-}" in
       for d in "$OUT"/curves/train/"$domain"-* "$OUT"/curves/test/"$domain"-* "$OUT"/curves-reference/train/"$domain"-*; do
         [ -d "$d" ] && runs+=("$d")
       done
-      [ ${#runs[@]} -gt 0 ] && "$MATE" curves "${runs[@]}" --out "docs/results/curves/$domain.csv"
+      if [ ${#runs[@]} -gt 0 ]; then
+        "$MATE" curves "${runs[@]}" --out "docs/results/curves/$domain.csv" --diagnostics "docs/results/curves/$domain-diagnostics.csv"
+      fi
     done ;;
   *)
     sed -n '2,16p' "$0"; exit 2 ;;

@@ -10,6 +10,11 @@ method where the run sits in a `mate grid` / `table1-row` folder
 
 Reads only `config.json` and `episodes.csv` of each run folder, so the curves of a grid can be
 rebuilt at any time, also while it is still running (unfinished runs give their rows so far).
+
+`write_diagnostics` (`mate curves --diagnostics FILE`) writes the runs' embedding diagnostics
+beside them: columns `phase,train_task,test_task,method,profile,seed,step,key,value`, every row
+of each MATE run's `diagnostics.csv` (KL per latent dimension, active units, the variant probe;
+docs/training.md, "Embedding diagnostics"). `mate report` reads both files.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from typing import Any
 from mate.config import METHODS, TrainingError
 
 COLUMNS = ("phase", "train_task", "test_task", "method", "profile", "seed", "step", "return")
+DIAGNOSTICS_COLUMNS = (*COLUMNS[:-1], "key", "value")
 POINTS = 100
 
 
@@ -61,16 +67,21 @@ def _source_task(cfg: dict[str, Any], run_dir: Path) -> str:
         return ""
 
 
-def run_curve(run_dir: str | Path, points: int = POINTS) -> list[dict[str, Any]]:
-    """The rows of one run folder."""
-    run_dir = Path(run_dir)
+def _read_config(run_dir: Path) -> dict[str, Any]:
     try:
         cfg = json.loads((run_dir / "config.json").read_text())
-        total = int(cfg["total_steps"])
+        int(cfg["total_steps"])
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise TrainingError(f"{run_dir}/config.json is not a run config ({err})") from err
+    if not isinstance(cfg, dict):
+        raise TrainingError(f"{run_dir}/config.json is not a run config (not a JSON object)")
+    return cfg
+
+
+def _identity(run_dir: Path, cfg: dict[str, Any]) -> dict[str, Any]:
+    """The columns that name a run: phase, train_task, test_task, method, profile, seed."""
     finetuning = bool(cfg.get("init_from"))
-    base = {
+    return {
         "phase": "finetuning" if finetuning else "training",
         "train_task": _source_task(cfg, run_dir) if finetuning else cfg["task"],
         "test_task": cfg["task"] if finetuning else "",
@@ -78,6 +89,14 @@ def run_curve(run_dir: str | Path, points: int = POINTS) -> list[dict[str, Any]]
         "profile": cfg.get("profile", "paper"),
         "seed": int(cfg.get("seed", 0)),
     }
+
+
+def run_curve(run_dir: str | Path, points: int = POINTS) -> list[dict[str, Any]]:
+    """The rows of one run folder."""
+    run_dir = Path(run_dir)
+    cfg = _read_config(run_dir)
+    total = int(cfg["total_steps"])
+    base = _identity(run_dir, cfg)
     sums, counts = [0.0] * points, [0] * points
     width = total / points
     with open(run_dir / "episodes.csv", newline="") as f:
@@ -110,6 +129,40 @@ def write_curves(runs: Iterable[str | Path], out: str | Path, points: int = POIN
     for r in rows:
         ret = "" if r["return"] is None else f"{r['return']:.6g}"
         w.writerow([r["phase"], r["train_task"], r["test_task"], r["method"], r["profile"], r["seed"], r["step"], ret])
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out, buf.getvalue())
+    return len(rows)
+
+
+def run_diagnostics(run_dir: str | Path) -> list[dict[str, Any]]:
+    """The diagnostics rows of one run folder (none without a diagnostics.csv: MAA2C runs)."""
+    run_dir = Path(run_dir)
+    path = run_dir / "diagnostics.csv"
+    if not path.is_file():
+        return []
+    base = _identity(run_dir, _read_config(run_dir))
+    rows = []
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            try:
+                step, key, value = int(row["step"]), str(row["key"]), float(row["value"])
+            except (KeyError, TypeError, ValueError) as err:
+                raise TrainingError(f"{path}: bad row {row} ({err})") from err
+            rows.append({**base, "step": step, "key": key, "value": value})
+    return rows
+
+
+def write_diagnostics(runs: Iterable[str | Path], out: str | Path) -> int:
+    """Write the diagnostics of `runs` to `out` (atomically); returns the number of rows."""
+    from mate.rundir import atomic_write_text
+
+    rows = [r for run in runs for r in run_diagnostics(run)]
+    rows.sort(key=lambda r: (r["phase"], r["train_task"], r["test_task"], r["method"], r["profile"], r["seed"], r["step"], r["key"]))
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(DIAGNOSTICS_COLUMNS)
+    for r in rows:
+        w.writerow([*(r[c] for c in DIAGNOSTICS_COLUMNS[:-1]), f"{r['value']:.6g}"])
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out, buf.getvalue())
     return len(rows)

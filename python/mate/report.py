@@ -240,8 +240,46 @@ def diagnostics_table(rows: Sequence[dict[str, Any]]) -> str:
 
 
 CURVE_COLUMNS = ("phase", "train_task", "test_task", "method", "profile", "seed", "step", "return")
+DIAGNOSTICS_FILE_COLUMNS = (*CURVE_COLUMNS[:-1], "key", "value")
 CURVE_POINTS = 100
-"""Rows per run of a curve file (`mate.curves.COLUMNS` / `POINTS`; a test checks they agree)."""
+"""Rows per run of a curve file (`mate.curves.COLUMNS`, `DIAGNOSTICS_COLUMNS` and `POINTS`; a
+test checks they agree)."""
+
+
+def _csv_header(path: Path) -> list[str] | None:
+    try:
+        with open(path, newline="") as f:
+            return next(csv.reader(f), None)
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        raise ReportError(f"{path}: cannot read it as a CSV file ({err})") from None
+
+
+def _curve_label(phase: str, train_task: str, test_task: str, method: str, profile: str, seed: str) -> str:
+    return f"{phase}/{train_task}/{test_task or '-'}/{method}/{profile}/seed{seed}"
+
+
+def read_diagnostics_file(path: str | Path) -> dict[str, dict[str, float]]:
+    """A `mate curves --diagnostics` file: per run (its curve-file label) the last logged value
+    of every key, as `read_diagnostics` gives for a run folder."""
+    path = Path(path)
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if header is None or tuple(header) != DIAGNOSTICS_FILE_COLUMNS:
+            raise ReportError(f"{path}: the header of a diagnostics file must be {','.join(DIAGNOSTICS_FILE_COLUMNS)}, got {header}")
+        last: dict[str, dict[str, tuple[int, float]]] = defaultdict(dict)
+        for line_no, row in enumerate(reader, start=2):
+            if len(row) != len(DIAGNOSTICS_FILE_COLUMNS):
+                raise ReportError(f"{path}:{line_no}: {len(row)} fields, expected {len(DIAGNOSTICS_FILE_COLUMNS)}")
+            phase, train_task, test_task, method, profile, seed, step, key, value = row
+            try:
+                point = (int(step), float(value))
+                label = _curve_label(phase, train_task, test_task, method, profile, str(int(seed)))
+            except ValueError:
+                raise ReportError(f"{path}:{line_no}: seed and step must be integers and value a number") from None
+            if key not in last[label] or point[0] >= last[label][key][0]:
+                last[label][key] = point
+    return {label: {k: v for k, (_, v) in keys.items()} for label, keys in last.items()}
 
 
 def read_curves_file(path: str | Path) -> list[Run]:
@@ -283,7 +321,7 @@ def read_curves_file(path: str | Path) -> list[Run]:
     runs = []
     for (phase, train_task, test_task, method, profile, seed), points in sorted(by_run.items()):
         steps = [s for s, _ in points]
-        label = f"{path}#{phase}/{train_task}/{test_task or '-'}/{method}/{profile}/seed{seed}"
+        label = f"{path}#{_curve_label(phase, train_task, test_task, method, profile, seed)}"
         if len(points) > CURVE_POINTS or any(b <= a for a, b in zip(steps, steps[1:], strict=False)):
             raise ReportError(f"{label}: at most {CURVE_POINTS} rows with increasing steps expected")
         total = round(steps[-1] * CURVE_POINTS / len(steps))
@@ -295,7 +333,13 @@ def read_curves_file(path: str | Path) -> list[Run]:
             run_phase, tt, te = "test", train_task, test_task
         else:
             run_phase, tt, te = "train", train_task, None
-        config = {"task": te if run_phase == "test" else tt, "algorithm": method, "seed": int(seed), "total_steps": total, "profile": profile}
+        config = {
+            "task": te if run_phase == "test" else tt,
+            "algorithm": method,
+            "seed": int(seed),
+            "total_steps": total,
+            "profile": profile,
+        }
         finished = len(points) == CURVE_POINTS
         runs.append(Run(Path(label), config, run_phase, method, tt, te, finished, episodes, {}))
     if not runs:
@@ -304,15 +348,20 @@ def read_curves_file(path: str | Path) -> list[Run]:
 
 
 def find_runs(paths: Iterable[str | Path]) -> list[Run]:
-    """Every run folder at or below `paths` (a folder with config.json is a run), and every run
-    of the curve files (`.csv`) among them."""
+    """Every run folder at or below `paths` (a folder with config.json is a run), every run of
+    the curve files (`.csv`) among them, and the diagnostics files' values attached to those."""
     runs: list[Run] = []
     seen: set[Path] = set()
+    diagnostics: dict[str, dict[str, float]] = {}
     for p in paths:
         p = Path(p)
         if not p.exists():
             raise ReportError(f"{p} does not exist")
         if p.is_file() and p.suffix == ".csv":
+            header = _csv_header(p)
+            if header is not None and tuple(header) == DIAGNOSTICS_FILE_COLUMNS:
+                diagnostics.update(read_diagnostics_file(p))
+                continue
             for run in read_curves_file(p):
                 if run.path not in seen:
                     seen.add(run.path)
@@ -328,6 +377,13 @@ def find_runs(paths: Iterable[str | Path]) -> list[Run]:
                 runs.append(read_run(d))
     if not runs:
         raise ReportError("no run folders given")
+    if diagnostics:
+        from_files = {str(r.path).split("#", 1)[1]: r for r in runs if "#" in str(r.path)}
+        if not from_files:
+            raise ReportError("a diagnostics file belongs beside its curve file: pass the curves of `mate curves` too")
+        for label, values in diagnostics.items():
+            if label in from_files:
+                from_files[label].diagnostics = values
     return runs
 
 

@@ -39,6 +39,11 @@ def cmd_curves(args: argparse.Namespace) -> int:
     runs = find_runs(args.runs)
     n = write_curves(runs, args.out, points=args.points)
     print(f"wrote {args.out}: {n} rows from {len(runs)} runs")
+    if args.diagnostics is not None:
+        from mate.curves import write_diagnostics
+
+        n = write_diagnostics(runs, args.diagnostics)
+        print(f"wrote {args.diagnostics}: {n} rows of embedding diagnostics")
     return 0
 
 
@@ -53,6 +58,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     c.add_argument("--out", required=True, help="the CSV file to write (atomically)")
     c.add_argument("--points", type=ct.count(1, 100_000), default=100, help="rows per run (default 100: one per hundredth)")
+    c.add_argument(
+        "--diagnostics",
+        metavar="CSV",
+        help="also write the MATE runs' embedding diagnostics (every logged KL per dim, active units, probe) to this file",
+    )
     c.set_defaults(func=cmd_curves)
     r = subparsers.add_parser(
         "report",

@@ -88,3 +88,15 @@ def test_cli_curves(tmp_path, capsys):
     assert out.read_text().splitlines()[1] == "training,lbf-8x8-2p-2f,,ind-mate,paper,2,2,1"
     assert main(["curves", str(tmp_path / "nope"), "--out", str(out)]) == 2
     assert "no such folder" in capsys.readouterr().err
+    (tmp_path / "runs" / "a" / "diagnostics.csv").write_text("step,key,value\n100,mate/active_units,2\n200,mate/kl_dim_0,0.25\n")
+    diag = tmp_path / "diag.csv"
+    assert main(["curves", str(tmp_path / "runs"), "--out", str(out), "--diagnostics", str(diag)]) == 0
+    assert "2 rows of embedding diagnostics" in capsys.readouterr().out
+    assert diag.read_text().splitlines() == [
+        "phase,train_task,test_task,method,profile,seed,step,key,value",
+        "training,lbf-8x8-2p-2f,,ind-mate,paper,2,100,mate/active_units,2",
+        "training,lbf-8x8-2p-2f,,ind-mate,paper,2,200,mate/kl_dim_0,0.25",
+    ]
+    (tmp_path / "runs" / "a" / "diagnostics.csv").write_text("step,key,value\n100,mate/active_units,lots\n")
+    assert main(["curves", str(tmp_path / "runs"), "--out", str(out), "--diagnostics", str(diag)]) == 2
+    assert "bad row" in capsys.readouterr().err

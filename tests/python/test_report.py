@@ -309,20 +309,38 @@ def test_a_curve_file_reports_like_the_run_folders_it_came_from(tmp_path):
     from mate import curves, report
 
     assert report.CURVE_COLUMNS == curves.COLUMNS and report.CURVE_POINTS == curves.POINTS
+    assert report.DIAGNOSTICS_FILE_COLUMNS == curves.DIAGNOSTICS_COLUMNS
     root = make_grid(tmp_path / "grid")
+    mix = root / "train" / "lbf-8x8-2p-2f" / "mix-mate"
+    for seed in (0, 1, 2):  # diagnostics of the Mix-MATE training runs: the last step's values count
+        rows = [
+            f"{step},{key},{value + seed}"
+            for step in (500, 1000)
+            for key, value in (("mate/active_units", step / 1000), ("mate/kl_dim_0", 0.5))
+        ]
+        (mix / f"seed{seed}" / "diagnostics.csv").write_text("step,key,value\n" + "\n".join(rows) + "\n")
     _write_run(root / "train" / "lbf-8x8-4p-4f" / "ind-mate" / "seed0", "lbf-8x8-4p-4f", "ind-mate", 0, finished=False, level=0.3)
     # an unfinished run stops early: drop the episodes after the first half
     eps = root / "train" / "lbf-8x8-4p-4f" / "ind-mate" / "seed0" / "episodes.csv"
     eps.write_text("\n".join(eps.read_text().splitlines()[:21]) + "\n")
-    csv_path = tmp_path / "lbf.csv"
+    csv_path, diag_path = tmp_path / "lbf.csv", tmp_path / "lbf-diagnostics.csv"
     curves.write_curves(curves.find_runs([root]), csv_path)
+    assert curves.write_diagnostics(curves.find_runs([root]), diag_path) == 3 * 4
     from_dirs, from_csv = tmp_path / "a", tmp_path / "b"
     write_report([root], from_dirs, n_resamples=200)
-    write_report([csv_path], from_csv, n_resamples=200, compare=Path(__file__).parents[2] / "docs/results/paper-table1.csv")
+    paper = Path(__file__).parents[2] / "docs/results/paper-table1.csv"
+    write_report([diag_path, csv_path], from_csv, n_resamples=200, compare=paper)
+    diag_a = json.loads((from_dirs / "results.json").read_text())["diagnostics"]
+    diag_b = json.loads((from_csv / "results.json").read_text())["diagnostics"]
+    assert diag_a == diag_b and diag_a[0]["mate/active_units"] == 2.0  # mean over seeds of 1, 2, 3
+    with pytest.raises(ReportError, match="beside its curve file"):
+        find_runs([diag_path, root])
 
     def finals(out):
         groups = json.loads((out / "results.json").read_text())["groups"]
-        return {(g["phase"], g["train_task"], g["test_task"], g["method"]): (g["seeds"], g["total_steps"], g["final_returns"]) for g in groups}
+        return {
+            (g["phase"], g["train_task"], g["test_task"], g["method"]): (g["seeds"], g["total_steps"], g["final_returns"]) for g in groups
+        }
 
     a, b = finals(from_dirs), finals(from_csv)
     assert a.keys() == b.keys() and len(a) == 2 * 5 + 4  # scratch is attached to its rows, as from folders
@@ -354,3 +372,12 @@ def test_malformed_curve_files_are_refused_with_the_line(tmp_path, text, message
     path.write_text(text)
     with pytest.raises(ReportError, match=message):
         find_runs([path])
+
+
+def test_malformed_diagnostics_files_are_refused_with_the_line(tmp_path):
+    head = "phase,train_task,test_task,method,profile,seed,step,key,value\n"
+    for body, message in (("training,t,,ind-mate,paper,0,10,k\n", ":2: 8 fields"), ("training,t,,ind-mate,paper,0,10,k,x\n", "a number")):
+        path = tmp_path / "d.csv"
+        path.write_text(head + body)
+        with pytest.raises(ReportError, match=message):
+            find_runs([path])
