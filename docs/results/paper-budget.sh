@@ -12,6 +12,8 @@
 #   docs/results/paper-budget.sh rware         Table 1 RWARE tiny-2ag -> small-2ag, five methods, 5M / 5M
 #   docs/results/paper-budget.sh export        write docs/results/curves/<domain>.csv (and <domain>-diagnostics.csv)
 #                                              from the runs so far
+#   docs/results/paper-budget.sh report        docs/results/paper-budget/<domain>/ (report.md, figures, results.json)
+#                                              from the committed curve files alone (no run folders needed)
 # WORKERS (default: CPU count) sets the parallel runs; OUT (default runs/paper) the output root.
 # curves, bpush and rware share one grid folder ($OUT/curves): the Table-1 rows' training phases are
 # the curves' training runs (same task, method, seed, budget and settings), so each runs once; the
@@ -46,6 +48,15 @@ case "${1:-}" in
         "$MATE" curves "${runs[@]}" --out "docs/results/curves/$domain.csv" --diagnostics "docs/results/curves/$domain-diagnostics.csv"
       fi
     done ;;
+  report)
+    for domain in lbf bpush mpe rware; do
+      curves="docs/results/curves/$domain.csv"
+      if [ -f "$curves" ]; then
+        "$MATE" report "$curves" "docs/results/curves/$domain-diagnostics.csv" --out "docs/results/paper-budget/$domain" \
+          --compare docs/results/paper-table1.csv --bootstrap-samples 100000 --title "$domain at the paper's budgets (runs so far)" >/dev/null
+        echo "wrote docs/results/paper-budget/$domain"
+      fi
+    done ;;
   *)
-    sed -n '2,16p' "$0"; exit 2 ;;
+    sed -n '2,20p' "$0"; exit 2 ;;
 esac

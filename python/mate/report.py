@@ -628,6 +628,43 @@ def markdown_table(
     return "\n".join(lines)
 
 
+def training_table(groups: Sequence[Group], profile: str, source: str, bins: int, ddof: int = DEFAULT_DDOF, n_resamples: int = 2000) -> str:
+    """The training phase of one profile: per training task and method the final return (IQM ±
+    std across seeds) and, in brackets, the step where the IQM curve first reaches 90 % of its
+    final value (how fast it learned; – where the final IQM is not positive)."""
+    trained = [g for g in groups if g.profile == profile and g.phase == "train"]
+    methods = [m for m in METHODS if any(g.method == m for g in trained)]
+    lines = [
+        "| training task (N_train) | "
+        + " | ".join("MAA2C (Fine-tune)" if m == "fine-tune" else METHOD_LABELS.get(m, m) for m in methods)
+        + " |",
+        "| --- | " + " | ".join("---:" for _ in methods) + " |",
+    ]
+    for task in sorted({str(g.train_task) for g in trained}, key=lambda t: _row_order(("", t, ""))):
+        row_groups = {g.method: g for g in trained if g.train_task == task}
+        steps = next(iter(row_groups.values())).total_steps
+        row = [f"{task} ({format_steps(steps)})"]
+        for m in methods:
+            g = row_groups.get(m)
+            if g is None:
+                row.append("–")
+                continue
+            if not g.runs:
+                row.append(f"running (0/{len(g.unfinished)} seeds finished)")
+                continue
+            finals = final_returns(g, source, bins)
+            centre = float(iqm(finals))
+            text = f"{centre:.2f} ± {seed_std(finals, ddof):.2f}"
+            curve = group_curve(g, source, bins, n_resamples)
+            reached = np.nonzero(curve.iqm >= 0.9 * centre)[0] if centre > 0 else np.array([], dtype=int)
+            text += f" ({format_steps(int(round(curve.x[reached[0]])))})" if len(reached) else " (–)"
+            n = len(g.runs) + len(g.unfinished)
+            text += f", {len(g.runs)}/{n} seeds" if g.unfinished else f", {n} seed{'s' if n > 1 else ''}"
+            row.append(text)
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
 @dataclass(frozen=True)
 class PaperCell:
     """One cell of a published table."""
@@ -818,6 +855,15 @@ def write_report(
                 ]
         else:
             lines.append("(no finished testing-phase runs)")
+        if any(g.profile == profile and g.phase == "train" for g in groups):
+            lines += [
+                "",
+                f"## Training phase (profile `{profile}`)",
+                "",
+                "Final return (IQM ± std across seeds; in brackets the step where the IQM curve first reaches 90 % of it).",
+                "",
+                training_table(groups, profile, source, bins, ddof, min(n_resamples, 2000)),
+            ]
         for phase in ("test", "train"):
             panels: list[tuple[str, dict[str, Curve]]] = []
             keys = sorted(

@@ -381,3 +381,16 @@ def test_malformed_diagnostics_files_are_refused_with_the_line(tmp_path):
         path.write_text(head + body)
         with pytest.raises(ReportError, match=message):
             find_runs([path])
+
+
+def test_the_training_phase_table(tmp_path):
+    root = make_grid(tmp_path / "grid", seeds=(0, 1))
+    _write_run(root / "train" / "lbf-8x8-4p-4f" / "cen-mate" / "seed0", "lbf-8x8-4p-4f", "cen-mate", 0, finished=False, level=0.3)
+    md = write_report([root], tmp_path / "rep", n_resamples=200).read_text()
+    table = md.split("## Training phase (profile `paper`)", 1)[1].split("###", 1)[0]
+    assert "| training task (N_train) | MAA2C (Fine-tune) | Ind-MATE | Cen-MATE | Mix-MATE |" in table
+    row = next(line for line in table.splitlines() if line.startswith("| lbf-8x8-2p-2f (1k) |"))
+    # every training run ramps linearly to 0.5 at step 1000: 90 % of it (0.45) is first reached at step 900
+    assert row.count("0.50 ± 0.00 (900), 2 seeds") == 4, row
+    row = next(line for line in table.splitlines() if line.startswith("| lbf-8x8-4p-4f (1k) |"))
+    assert "running (0/1 seeds finished)" in row and row.count("–") == 3
