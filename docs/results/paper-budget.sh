@@ -11,7 +11,8 @@
 #   docs/results/paper-budget.sh bpush         Table 1 BPUSH small -> medium, five methods, N_train 5M, N_test 10M
 #   docs/results/paper-budget.sh rware         Table 1 RWARE tiny-2ag -> small-2ag, five methods, 5M / 5M
 #   docs/results/paper-budget.sh export        write docs/results/curves/<domain>.csv (and <domain>-diagnostics.csv)
-#                                              from the runs so far
+#                                              from the runs so far, and copy each run's config.json, summary.json
+#                                              and eval.csv to docs/results/runs/
 #   docs/results/paper-budget.sh report        docs/results/paper-budget/<domain>/ (report.md, figures, results.json)
 #                                              from the committed curve files alone (no run folders needed)
 # WORKERS (default: CPU count) sets the parallel runs; OUT (default runs/paper) the output root.
@@ -47,7 +48,14 @@ case "${1:-}" in
       if [ ${#runs[@]} -gt 0 ]; then
         "$MATE" curves "${runs[@]}" --out "docs/results/curves/$domain.csv" --diagnostics "docs/results/curves/$domain-diagnostics.csv"
       fi
-    done ;;
+    done
+    # each run's small files (settings, summary, evaluations), in the grid's layout; no checkpoints or episode logs
+    for grid_dir in curves curves-reference; do
+      [ -d "$OUT/$grid_dir" ] || continue
+      (cd "$OUT" && find "$grid_dir" -mindepth 4 \( -name config.json -o -name summary.json -o -name eval.csv \)) |
+        while read -r f; do install -D -m 644 "$OUT/$f" "docs/results/runs/$f"; done
+    done
+    echo "copied the runs' config.json, summary.json and eval.csv to docs/results/runs/" ;;
   report)
     for domain in lbf bpush mpe rware; do
       curves="docs/results/curves/$domain.csv"
