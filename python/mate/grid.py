@@ -41,7 +41,6 @@ import os
 import signal
 import socket
 import sys
-import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -55,7 +54,7 @@ from typing import Any
 from mate.config import METHODS, TABLE1_ROWS, TrainingError, find_row
 from mate.experiments import Phase, plan_phases
 from mate.rundir import RunLock, atomic_write_text, clean_stale_temps
-from mate.train import TrainingInterrupted
+from mate.train import StopSignals, TrainingInterrupted
 
 BLOCKS = ("rware", "mpe", "bpush", "lbf")
 """Row blocks of Table 1, selectable by name (`all` selects every row)."""
@@ -275,6 +274,10 @@ _in_phase = False
 """True while a pool worker executes a phase (read by its signal handler)."""
 
 
+def _interrupted_before_training(signum: int) -> TrainingInterrupted:
+    return TrainingInterrupted(f"{signal.Signals(signum).name} before the training loop began; nothing to save")
+
+
 def _init_worker(grid_pid: int) -> None:
     """Set-up of a local pool worker (see the module doc): its own session; SIGTERM when the grid
     dies (Linux `PR_SET_PDEATHSIG`). A phase's training loop installs its own SIGINT/SIGTERM
@@ -287,7 +290,7 @@ def _init_worker(grid_pid: int) -> None:
         if os.getppid() != grid_pid:
             os._exit(128 + signum)
         if _in_phase:
-            raise TrainingInterrupted(f"{signal.Signals(signum).name} before the training loop began; nothing to save")
+            raise _interrupted_before_training(signum)
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, outside_training)
@@ -310,42 +313,21 @@ def _execute_in_worker(phase: Phase, grid_pid: int) -> Outcome:
     return outcome
 
 
-class GridStop:
+class GridStop(StopSignals):
     """While active (main thread only): the first SIGINT/SIGTERM is recorded and sent on to this
     process's child processes (the local workers); the scheduler then starts no new phase. A
     second signal stops at once (KeyboardInterrupt)."""
 
-    def __init__(self) -> None:
-        self.signal: int | None = None
-        self._previous: dict[int, Any] = {}
-
-    def _handle(self, signum: int, frame: FrameType | None) -> None:
-        if self.signal is not None:
-            raise KeyboardInterrupt
-        self.signal = signum
+    def first(self, signum: int) -> None:
         for child in multiprocessing.active_children():
             if child.pid is not None:
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(child.pid, signum)
         if _in_phase:  # `--workers 1`: a phase of this process is setting up (its loop has its own handler)
-            raise TrainingInterrupted(f"{signal.Signals(signum).name} before the training loop began; nothing to save")
+            raise _interrupted_before_training(signum)
 
     def requested(self) -> bool:
         return self.signal is not None
-
-    @property
-    def name(self) -> str:
-        return signal.Signals(self.signal).name if self.signal is not None else ""
-
-    def __enter__(self) -> GridStop:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._previous[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
 
 
 # ---------------------------------------------------------------------------------------------

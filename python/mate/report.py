@@ -42,6 +42,9 @@ from typing import Any
 import numpy as np
 
 from mate.config import METHODS, TABLE1_ROWS, format_steps
+from mate.curves import COLUMNS as CURVE_COLUMNS
+from mate.curves import DIAGNOSTICS_COLUMNS as DIAGNOSTICS_FILE_COLUMNS
+from mate.curves import POINTS as CURVE_POINTS
 from mate.errors import MateError
 from mate.rundir import atomic_write_bytes, atomic_write_text
 from mate.stats import DEFAULT_DDOF, bin_curve, iqm, seed_std, stratified_bootstrap_ci
@@ -237,13 +240,6 @@ def diagnostics_table(rows: Sequence[dict[str, Any]]) -> str:
                 cells.append("–" if v is None else f"{v:.2f}")
         lines.append(f"| {r['profile']} | {r['phase']} | {task} | {r['method']} | {r['seeds']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
-
-
-CURVE_COLUMNS = ("phase", "train_task", "test_task", "method", "profile", "seed", "step", "return")
-DIAGNOSTICS_FILE_COLUMNS = (*CURVE_COLUMNS[:-1], "key", "value")
-CURVE_POINTS = 100
-"""Rows per run of a curve file (`mate.curves.COLUMNS`, `DIAGNOSTICS_COLUMNS` and `POINTS`; a
-test checks they agree)."""
 
 
 def _csv_header(path: Path) -> list[str] | None:

@@ -20,7 +20,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -106,7 +106,7 @@ def _train(
 
     steps_per_update = cfg.maa2c.n_steps * cfg.maa2c.num_envs
     bar = _progress_bar(cfg, state) if progress else None
-    stop = _StopSignals()
+    stop = StopSignals()
     start_time, start_step = time.perf_counter(), state.global_step
     final_eval: dict[str, float] = {}
     trains_mate = mate is not None and not mate.frozen
@@ -624,20 +624,30 @@ def _prefixed(state: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Te
     return {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
 
 
-class _StopSignals:
+_Signals = TypeVar("_Signals", bound="StopSignals")
+
+
+class StopSignals:
     """While active (main thread only), SIGINT and SIGTERM are recorded instead of raising, so
-    the loop can finish its update, checkpoint and stop cleanly."""
+    the loop can finish its update, checkpoint and stop cleanly; a second signal stops at once
+    (KeyboardInterrupt). `first` is called on the first one (the grid forwards it to its workers)."""
 
     def __init__(self) -> None:
         self.signal: str | None = None
+        """Name of the first signal (SIGINT, SIGTERM), None while none came."""
+        self.signum: int | None = None
         self._previous: dict[int, Any] = {}
 
     def _handle(self, signum: int, frame: Any) -> None:
-        if self.signal is not None:  # a second signal: stop at once
+        if self.signal is not None:
             raise KeyboardInterrupt
-        self.signal = signal.Signals(signum).name
+        self.signum, self.signal = signum, signal.Signals(signum).name
+        self.first(signum)
 
-    def __enter__(self) -> _StopSignals:
+    def first(self, signum: int) -> None:
+        """Hook run on the first signal, inside the handler."""
+
+    def __enter__(self: _Signals) -> _Signals:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._previous[sig] = signal.signal(sig, self._handle)

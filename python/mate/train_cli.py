@@ -339,9 +339,9 @@ def cmd_grid(args: argparse.Namespace) -> int:
                 report = grid.run_local(phases, args.workers, on_outcome=show, stop=stop.requested)
     print(report.summary())
     if report.stopped:
-        why = stop.name or "a phase was interrupted"
+        why = stop.signal or "a phase was interrupted"
         print(f"grid stopped ({why}): running phases saved checkpoints; run the same command again to continue", file=sys.stderr)
-        return 128 + (stop.signal or signal.SIGINT)
+        return 128 + (stop.signum or signal.SIGINT)
     if not report.ok:
         print("grid: some phases failed or were blocked; fix the cause and run the same command again to continue", file=sys.stderr)
         return 1

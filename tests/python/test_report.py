@@ -306,10 +306,8 @@ def test_embedding_diagnostics_are_reported_per_group(tmp_path):
 
 
 def test_a_curve_file_reports_like_the_run_folders_it_came_from(tmp_path):
-    from mate import curves, report
+    from mate import curves
 
-    assert report.CURVE_COLUMNS == curves.COLUMNS and report.CURVE_POINTS == curves.POINTS
-    assert report.DIAGNOSTICS_FILE_COLUMNS == curves.DIAGNOSTICS_COLUMNS
     root = make_grid(tmp_path / "grid")
     mix = root / "train" / "lbf-8x8-2p-2f" / "mix-mate"
     for seed in (0, 1, 2):  # diagnostics of the Mix-MATE training runs: the last step's values count
