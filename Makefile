@@ -13,7 +13,7 @@ BUILD_STAMP := $(VENV)/.core-built
 RUST_SOURCES := $(shell find rust -name '*.rs' -o -name Cargo.toml) Cargo.toml Cargo.lock pyproject.toml
 
 .DEFAULT_GOAL := help
-.PHONY: help setup build demo test test-rust test-python lint fmt bench bench-training clean reproduce-curves reproduce-reference reproduce-bpush reproduce-rware reproduce-report
+.PHONY: help setup build demo test test-rust test-python lint fmt bench bench-training clean reproduce-curves reproduce-reference reproduce-bpush reproduce-rware reproduce-all reproduce-report
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk -F':.*?## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -75,6 +75,10 @@ bench-training: setup ## training throughput: 100k steps on RWARE tiny, MAA2C vs
 reproduce-curves reproduce-reference reproduce-bpush reproduce-rware: reproduce-%: setup ## the paper-budget reproduction blocks (resumable mate grid; days of CPU: docs/results/README.md)
 	docs/results/paper-budget.sh $*
 	docs/results/paper-budget.sh export
+	docs/results/paper-budget.sh report
+
+reproduce-all: setup ## every paper-budget block, one seed at a time (resumable; run it again to continue)
+	docs/results/paper-budget.sh all
 	docs/results/paper-budget.sh report
 
 reproduce-report: setup ## docs/results/paper-budget/<domain>/ from the committed curve files alone (seconds)

@@ -10,35 +10,59 @@
 #   docs/results/paper-budget.sh reference     MAA2C under --profile reference on the same tasks, 5M, 3 seeds
 #   docs/results/paper-budget.sh bpush         Table 1 BPUSH small -> medium, five methods, N_train 5M, N_test 10M
 #   docs/results/paper-budget.sh rware         Table 1 RWARE tiny-2ag -> small-2ag, five methods, 5M / 5M
+#   docs/results/paper-budget.sh all           all four, one seed at a time (seed 0 of every block first), exporting
+#                                              after each seed: the one command to continue the reproduction
 #   docs/results/paper-budget.sh export        write docs/results/curves/<domain>.csv (and <domain>-diagnostics.csv)
 #                                              from the runs so far, and copy each run's config.json, summary.json
 #                                              and eval.csv to docs/results/runs/
 #   docs/results/paper-budget.sh report        docs/results/paper-budget/<domain>/ (report.md, figures, results.json)
 #                                              from the committed curve files alone (no run folders needed)
-# WORKERS (default: CPU count) sets the parallel runs; OUT (default runs/paper) the output root.
+# WORKERS (default: CPU count) sets the parallel runs; OUT (default runs/paper) the output root; SEEDS
+# (default "0 1 2") the seeds.
 # curves, bpush and rware share one grid folder ($OUT/curves): the Table-1 rows' training phases are
 # the curves' training runs (same task, method, seed, budget and settings), so each runs once; the
 # rows bring their own N_test (grid.json records it per row).
 set -euo pipefail
+SELF="$(cd "$(dirname "$0")" && pwd)/$(basename "$0")"
 cd "$(dirname "$0")/../.."
 MATE="${MATE:-.venv/bin/mate}"
 OUT="${OUT:-runs/paper}"
 WORKERS="${WORKERS:-$(nproc)}"
-COMMON=(--seeds 3 --workers "$WORKERS" --no-tensorboard --no-progress --eval-interval 500k --log-interval 50k)
+SEEDS="${SEEDS:-0 1 2}"  # the seeds of every block (`all` takes them one at a time)
+COMMON=(--workers "$WORKERS" --no-tensorboard --no-progress --eval-interval 500k --log-interval 50k)
 # the grid runs seed-major and in this row order: each domain's first seed before the second LBF task
 ROWS=(lbf-8x8-2p-2f/lbf-10x10-2p-2f-coop bpush-small-2ag/bpush-medium-2ag mpe-navigation-pen1/mpe-navigation-pen5
   rware-tiny-2ag/rware-small-2ag lbf-8x8-4p-4f/lbf-10x10-4p-2f-coop)
+block() {  # block NAME SEED...
+  local name=$1; shift
+  local seeds=(--seed-list "$@")
+  case "$name" in
+    curves)
+      "$MATE" grid --rows "${ROWS[@]}" --methods fine-tune ind-mate cen-mate mix-mate --phases train --train-steps 5M \
+        --out "$OUT/curves" "${seeds[@]}" "${COMMON[@]}" ;;
+    reference)
+      "$MATE" grid --rows "${ROWS[@]}" --methods fine-tune --phases train --train-steps 5M --profile reference \
+        --out "$OUT/curves-reference" "${seeds[@]}" "${COMMON[@]}" ;;
+    bpush)
+      "$MATE" grid --rows bpush-small-2ag/bpush-medium-2ag --train-steps 5M --test-steps 10M --out "$OUT/curves" \
+        "${seeds[@]}" "${COMMON[@]}" ;;
+    rware)
+      "$MATE" grid --rows rware-tiny-2ag/rware-small-2ag --train-steps 5M --test-steps 5M --out "$OUT/curves" \
+        "${seeds[@]}" "${COMMON[@]}" ;;
+  esac
+}
 case "${1:-}" in
-  curves)
-    "$MATE" grid --rows "${ROWS[@]}" --methods fine-tune ind-mate cen-mate mix-mate --phases train --train-steps 5M \
-      --out "$OUT/curves" "${COMMON[@]}" ;;
-  reference)
-    "$MATE" grid --rows "${ROWS[@]}" --methods fine-tune --phases train --train-steps 5M --profile reference \
-      --out "$OUT/curves-reference" "${COMMON[@]}" ;;
-  bpush)
-    "$MATE" grid --rows bpush-small-2ag/bpush-medium-2ag --train-steps 5M --test-steps 10M --out "$OUT/curves" "${COMMON[@]}" ;;
-  rware)
-    "$MATE" grid --rows rware-tiny-2ag/rware-small-2ag --train-steps 5M --test-steps 5M --out "$OUT/curves" "${COMMON[@]}" ;;
+  curves | reference | bpush | rware)
+    # shellcheck disable=SC2086  # SEEDS is a list
+    block "$1" $SEEDS ;;
+  all)
+    # every block, one seed at a time: a whole first seed of everything is on record before the second starts
+    for seed in $SEEDS; do
+      for name in curves bpush rware reference; do
+        block "$name" "$seed"
+      done
+      "$SELF" export
+    done ;;
   export)
     for domain in lbf bpush mpe rware; do
       runs=()
@@ -66,5 +90,5 @@ case "${1:-}" in
       fi
     done ;;
   *)
-    sed -n '2,20p' "$0"; exit 2 ;;
+    sed -n '2,24p' "$SELF"; exit 2 ;;
 esac
