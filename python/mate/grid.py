@@ -16,9 +16,9 @@ command again always makes progress. The grid's settings are written to `grid.js
 folder; a later grid into the same folder must use the same training budget, profile and settings
 (rows, methods and seeds may differ), and the same N_test for any row whose testing phases both run.
 So a training-only grid (the learning curves) and Table-1 grids with their own N_test per row can
-share one folder, and with it every training run. While a grid runs it holds the folder's lock (`<out>/.lock`, a
-`mate.rundir.RunLock`): a second grid into the same folder is refused with a clear error instead of
-running every phase twice. The grid's own files (`grid.json`, and `grid-status.json`: each phase's
+share one folder, and with it every training run. While a grid runs it holds the folder's lock
+(`<out>/.lock`, a `mate.rundir.RunLock`): a second grid into the same folder is refused with a
+clear error instead of running every phase twice. The grid's own files (`grid.json`, and `grid-status.json`: each phase's
 last outcome, rewritten after every phase) are written atomically.
 
 A phase that fails is reported with its error and its dependants are skipped; the others go on.
@@ -301,13 +301,18 @@ def _init_worker(grid_pid: int) -> None:
         os._exit(1)
 
 
-def _execute_in_worker(phase: Phase, grid_pid: int) -> Outcome:
+def _execute_flagged(phase: Phase) -> Outcome:
+    """`execute` with `_in_phase` set, for the signal handlers."""
     global _in_phase
     _in_phase = True
     try:
-        outcome = execute(phase)
+        return execute(phase)
     finally:
         _in_phase = False
+
+
+def _execute_in_worker(phase: Phase, grid_pid: int) -> Outcome:
+    outcome = _execute_flagged(phase)
     if os.getppid() != grid_pid:  # nobody is left to read the outcome; the run is checkpointed
         os._exit(1)
     return outcome
@@ -438,12 +443,7 @@ def run_local(
         outcomes: dict[int, Outcome] = {}
 
         def submit(p: Phase) -> int:
-            global _in_phase
-            _in_phase = True
-            try:
-                outcomes[len(outcomes)] = execute(p)
-            finally:
-                _in_phase = False
+            outcomes[len(outcomes)] = _execute_flagged(p)
             return len(outcomes) - 1
 
         return schedule(phases, submit, lambda handles: (handles, []), outcomes.__getitem__, 1, on_outcome, stop)
