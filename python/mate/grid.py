@@ -26,21 +26,21 @@ A phase that fails is reported with its error and its dependants are skipped; th
 SIGINT or SIGTERM to the grid process (`GridStop`) starts no new phase and is passed on once to
 the local workers, whose runs checkpoint at the end of their current update and report
 `interrupted`; the grid then exits (130 / 143), and the same command continues. The workers sit
-in their own session (a terminal's Ctrl-C reaches only the grid, which forwards it once) and, on
-Linux, get SIGTERM when the grid process dies, so a killed grid leaves no run training on.
+in their own session (a terminal's Ctrl-C reaches only the grid, which forwards it once) and
+watch the grid process: when it dies (`kill -9`), each running phase checkpoints and stops and
+the worker exits, so a killed grid leaves no run training on unobserved.
 """
 
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import dataclasses
 import json
 import multiprocessing
 import os
 import signal
 import socket
-import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -279,26 +279,33 @@ def _interrupted_before_training(signum: int) -> TrainingInterrupted:
 
 
 def _init_worker(grid_pid: int) -> None:
-    """Set-up of a local pool worker (see the module doc): its own session; SIGTERM when the grid
-    dies (Linux `PR_SET_PDEATHSIG`). A phase's training loop installs its own SIGINT/SIGTERM
-    handler, which checkpoints and stops; outside it, a signal ends a phase that is still setting
-    up (TrainingInterrupted: nothing to save yet), is ignored by an idle worker, and ends the
-    worker if the grid is gone."""
+    """Set-up of a local pool worker (see the module doc). Its own session, so a terminal's Ctrl-C
+    reaches it only through the grid (once). A phase's training loop installs its own SIGINT /
+    SIGTERM handler, which checkpoints and stops, and here a second signal does not cut the
+    checkpoint short (in a worker it is never an impatient user: SIGKILL stops a worker at once);
+    outside that loop a signal ends a phase still setting up (TrainingInterrupted, nothing to save
+    yet) and is ignored by an idle worker. A watchdog thread notices when the grid is gone: it
+    stops the running phase like a signal would, and ends the worker once no phase runs."""
     os.setsid()
+    StopSignals.second_signal_stops = False
 
     def outside_training(signum: int, frame: FrameType | None) -> None:
-        if os.getppid() != grid_pid:
-            os._exit(128 + signum)
         if _in_phase:
             raise _interrupted_before_training(signum)
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, outside_training)
-    if sys.platform.startswith("linux"):
-        with contextlib.suppress(OSError, AttributeError):
-            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # 1 = PR_SET_PDEATHSIG
-    if os.getppid() != grid_pid:  # the grid died before the above took effect
-        os._exit(1)
+    threading.Thread(target=_watch_grid, args=(grid_pid,), name="grid-watchdog", daemon=True).start()
+
+
+def _watch_grid(grid_pid: int, period_s: float = 1.0) -> None:
+    while os.getppid() == grid_pid:
+        time.sleep(period_s)
+    if _in_phase:  # the run checkpoints and stops; `_execute_in_worker` then exits
+        os.kill(os.getpid(), signal.SIGTERM)
+        while _in_phase:
+            time.sleep(period_s)
+    os._exit(1)
 
 
 def _execute_flagged(phase: Phase) -> Outcome:

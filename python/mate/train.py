@@ -630,7 +630,12 @@ _Signals = TypeVar("_Signals", bound="StopSignals")
 class StopSignals:
     """While active (main thread only), SIGINT and SIGTERM are recorded instead of raising, so
     the loop can finish its update, checkpoint and stop cleanly; a second signal stops at once
-    (KeyboardInterrupt). `first` is called on the first one (the grid forwards it to its workers)."""
+    (KeyboardInterrupt, unless `second_signal_stops` is off). `first` is called on the first one
+    (the grid forwards it to its workers)."""
+
+    second_signal_stops = True
+    """A second signal raises KeyboardInterrupt (an impatient user); `mate grid` workers turn this
+    off, where a second signal never comes from a user and must not cut a checkpoint short."""
 
     def __init__(self) -> None:
         self.signal: str | None = None
@@ -640,7 +645,9 @@ class StopSignals:
 
     def _handle(self, signum: int, frame: Any) -> None:
         if self.signal is not None:
-            raise KeyboardInterrupt
+            if self.second_signal_stops:
+                raise KeyboardInterrupt
+            return
         self.signum, self.signal = signum, signal.Signals(signum).name
         self.first(signum)
 

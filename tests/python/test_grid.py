@@ -355,10 +355,11 @@ def test_a_killed_grid_leaves_no_worker_training_on(tmp_path):
     out = tmp_path / "g"
     proc, runs, workers = _start_long_grid(out)
     proc.send_signal(signal.SIGKILL)
-    proc.communicate(timeout=30)
+    proc.wait(timeout=30)  # (not communicate: the orphaned workers hold its pipes until they exit)
     deadline = time.monotonic() + 120
     while any(_alive(w) for w in workers) and time.monotonic() < deadline:
         time.sleep(0.5)
     assert not any(_alive(w) for w in workers), "pool workers outlived the killed grid"
     for run in runs:  # each orphaned run got SIGTERM from the kernel and checkpointed
         assert (run / "checkpoint.pt").is_file()
+    proc.communicate(timeout=30)
