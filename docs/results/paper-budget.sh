@@ -83,10 +83,12 @@ case "${1:-}" in
   report)
     for domain in lbf bpush mpe rware; do
       curves="docs/results/curves/$domain.csv"
-      if [ -f "$curves" ]; then
-        "$MATE" report "$curves" "docs/results/curves/$domain-diagnostics.csv" --out "docs/results/paper-budget/$domain" \
-          --compare docs/results/paper-table1.csv --bootstrap-samples 100000 --title "$domain at the paper's budgets (runs so far)" >/dev/null
+      [ -f "$curves" ] || continue
+      if "$MATE" report "$curves" "docs/results/curves/$domain-diagnostics.csv" --out "docs/results/paper-budget/$domain" \
+        --compare docs/results/paper-table1.csv --bootstrap-samples 100000 --title "$domain at the paper's budgets (runs so far)" >/dev/null; then
         echo "wrote docs/results/paper-budget/$domain"
+      else
+        echo "no report for $domain yet (see the error above)"
       fi
     done ;;
   *)
