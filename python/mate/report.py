@@ -468,6 +468,8 @@ class Curve:
     iqm: np.ndarray
     low: np.ndarray
     high: np.ndarray
+    running: bool = False
+    """Drawn from unfinished runs only, up to where they are (`running_curve`)."""
 
 
 def run_curve(run: Run, source: str, bins: int) -> tuple[np.ndarray, np.ndarray]:
@@ -501,6 +503,32 @@ def group_curve(group: Group, source: str, bins: int, n_resamples: int, seed: in
         lo, hi = stratified_bootstrap_ci([ys[ok]], n_resamples=n_resamples, seed=seed)
         low[ok], high[ok] = lo, hi
     return Curve(x, ys, mid, low, high)
+
+
+def running_curve(group: Group, bins: int, n_resamples: int, seed: int = 0) -> Curve | None:
+    """The training-episode curve of a group none of whose runs has finished, from its unfinished
+    runs: each run's windows after its last logged episode are left empty (not carried forward),
+    so the curve stops where the runs are. None where no run has logged an episode yet."""
+    runs = [r for r in group.unfinished if len(r.episodes)]
+    if not runs:
+        return None
+    xs, ys = [], []
+    for r in runs:
+        x, y = bin_curve(r.episodes[:, 0], r.episodes[:, 1], r.total_steps, bins)
+        edges = np.linspace(0.0, float(r.total_steps), bins + 1)
+        y = np.where(edges[:-1] < r.episodes[:, 0].max(), y, np.nan)
+        xs.append(x)
+        ys.append(y)
+    x = np.mean(xs, axis=0)
+    per_seed = np.stack(ys, axis=1)
+    ok = ~np.isnan(per_seed).any(axis=1)
+    mid = np.full(len(x), np.nan)
+    low, high = mid.copy(), mid.copy()
+    if ok.any():
+        mid[ok] = iqm(per_seed[ok], axis=1)
+        lo, hi = stratified_bootstrap_ci([per_seed[ok]], n_resamples=n_resamples, seed=seed)
+        low[ok], high[ok] = lo, hi
+    return Curve(x, per_seed, mid, low, high, running=True)
 
 
 @dataclass
@@ -646,7 +674,10 @@ def training_table(groups: Sequence[Group], profile: str, source: str, bins: int
                 row.append("–")
                 continue
             if not g.runs:
-                row.append(f"running (0/{len(g.unfinished)} seeds finished)")
+                rc = running_curve(g, bins, n_resamples) if source == "train" else None
+                done = np.nonzero(~np.isnan(rc.iqm))[0] if rc is not None else []
+                so_far = f"{rc.iqm[done[-1]]:.2f} at {format_steps(int(round(rc.x[done[-1]])))}, " if rc is not None and len(done) else ""
+                row.append(f"running ({so_far}0/{len(g.unfinished)} seeds finished)")
                 continue
             finals = final_returns(g, source, bins)
             centre = float(iqm(finals))
@@ -751,8 +782,12 @@ def comparison_table(
     return "\n".join(lines)
 
 
-def plot_curves(panels: list[tuple[str, dict[str, Curve]]], path: Path, ylabel: str, ncols: int = 3) -> list[Path]:
-    """One subplot per panel (title, method -> curve); returns the PNG and PDF paths."""
+def plot_curves(
+    panels: list[tuple[str, dict[str, Curve]]], path: Path, ylabel: str, ncols: int = 3, labels: dict[str, str] | None = None
+) -> list[Path]:
+    """One subplot per panel (title, method -> curve); returns the PNG and PDF paths. `labels`
+    overrides METHOD_LABELS; curves of running groups are dashed."""
+    names = {**METHOD_LABELS, **(labels or {})}
     import matplotlib
 
     matplotlib.use("Agg")
@@ -766,7 +801,8 @@ def plot_curves(panels: list[tuple[str, dict[str, Curve]]], path: Path, ylabel: 
     for ax, (title, curves) in zip(list(axes.flat)[: len(panels)], panels, strict=True):
         for method, c in curves.items():
             colour = METHOD_COLOURS.get(method)
-            ax.plot(c.x, c.iqm, label=METHOD_LABELS.get(method, method), color=colour, lw=1.5)
+            label = names.get(method, method) + (" (running)" if c.running else "")
+            ax.plot(c.x, c.iqm, label=label, color=colour, lw=1.5, ls="--" if c.running else "-")
             ax.fill_between(c.x, c.low, c.high, color=colour, alpha=0.2, lw=0)
         ax.set_title(title, fontsize=9)
         ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _pos: format_steps(int(v)) if v >= 0 else ""))
@@ -776,7 +812,7 @@ def plot_curves(panels: list[tuple[str, dict[str, Curve]]], path: Path, ylabel: 
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
     handles, labels = axes.flat[0].get_legend_handles_labels()
-    per_row = max(1, min(len(labels), 2 * ncols + 1))
+    per_row = max(1, min(len(labels), 2 * ncols))  # a one-panel figure fits two labels per row
     legend_rows = math.ceil(len(labels) / per_row) if labels else 0
     fig.legend(handles, labels, loc="lower center", ncol=per_row, frameon=False, fontsize=8)
     fig.tight_layout(rect=(0, 0.07 * legend_rows / nrows, 1, 1))
@@ -817,12 +853,13 @@ def write_report(
     runs = find_runs(paths)
     groups = group_runs(runs, strict=strict)
     reportable = [g for g in groups if g.runs]
-    if not reportable:
-        raise ReportError(f"none of the {len(runs)} runs has finished (no summary.json); nothing to report")
+    started = source == "train" and any(len(r.episodes) for g in groups for r in g.unfinished)
+    if not reportable and not started:
+        raise ReportError(f"none of the {len(runs)} runs has finished (no summary.json) or logged an episode; nothing to report")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     table = table_cells(reportable, source, bins, ddof)
-    profiles = sorted({g.profile for g in reportable})
+    profiles = sorted({g.profile for g in groups})
     methods = [m for m in METHODS if any(g.method == m for g in reportable)]
     ylabel = "return (sum over agents)"
     lines = [f"# {title}", ""]
@@ -831,7 +868,8 @@ def write_report(
         f"the final return of a seed is {'its last of ' + str(bins) + ' windows' if source == 'train' else 'its last evaluation'}. "
         f"Cells: IQM ± standard deviation across seeds (ddof {ddof}); bold: the highest IQM and every IQM within one standard deviation "
         "of it, judged at the printed precision. "
-        f"Curves: IQM across seeds with stratified-bootstrap 95 % CIs ({n_resamples:,} resamples)."
+        f"Curves: IQM across seeds with stratified-bootstrap 95 % CIs ({n_resamples:,} resamples); dashed: a method none of whose "
+        "runs has finished yet, drawn as far as its runs are."
     )
     results: dict[str, Any] = {"source": source, "bins": bins, "ddof": ddof, "groups": []}
     curve_rows: list[list[Any]] = []
@@ -862,12 +900,18 @@ def write_report(
             ]
         for phase in ("test", "train"):
             panels: list[tuple[str, dict[str, Curve]]] = []
+            running = [g for g in groups if not g.runs and source == "train"]
             keys = sorted(
-                {(g.train_task, g.test_task) for g in reportable if g.profile == profile and g.phase == phase},
+                {(g.train_task, g.test_task) for g in [*reportable, *running] if g.profile == profile and g.phase == phase},
                 key=lambda k: _row_order(("", k[0], k[1] or "")),
             )
             for tt, te in keys:
                 curves: dict[str, Curve] = {}
+                for g in running:
+                    if (g.profile, g.phase, g.train_task, g.test_task) == (profile, phase, tt, te):
+                        rc = running_curve(g, bins, n_resamples)
+                        if rc is not None:
+                            curves[g.method] = rc
                 for g in reportable:
                     if (g.profile, g.phase, g.train_task, g.test_task) == (profile, phase, tt, te):
                         c = group_curve(g, source, bins, n_resamples)
@@ -894,7 +938,8 @@ def write_report(
                 panels.append((panel_title, curves))
             if panels:
                 name = f"{'finetune' if phase == 'test' else 'train'}-{profile}"
-                plot_curves(panels, out / name, ylabel)
+                # in a training phase the fine-tune method is plain MAA2C (the run it later starts from)
+                plot_curves(panels, out / name, ylabel, labels={"fine-tune": "MAA2C (Fine-tune)"} if phase == "train" else None)
                 what = "Fine-tuning" if phase == "test" else "Training"
                 lines += ["", f"### {what} curves", "", f"![{what} curves, profile {profile}]({name}.png) ([PDF]({name}.pdf))"]
     diag_rows = diagnostics_rows(reportable)

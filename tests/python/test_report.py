@@ -391,4 +391,25 @@ def test_the_training_phase_table(tmp_path):
     # every training run ramps linearly to 0.5 at step 1000: 90 % of it (0.45) is first reached at step 900
     assert row.count("0.50 ± 0.00 (900), 2 seeds") == 4, row
     row = next(line for line in table.splitlines() if line.startswith("| lbf-8x8-4p-4f (1k) |"))
-    assert "running (0/1 seeds finished)" in row and row.count("–") == 3
+    assert "running (0.30 at 1k, 0/1 seeds finished)" in row and row.count("–") == 3  # its ramp ends at 0.3
+
+
+def test_running_groups_are_drawn_as_far_as_their_runs_are(tmp_path):
+    from mate.report import running_curve
+
+    root = tmp_path / "grid"
+    for seed in (0, 1):
+        run = root / "train" / "lbf-8x8-2p-2f" / "ind-mate" / f"seed{seed}"
+        _write_run(run, "lbf-8x8-2p-2f", "ind-mate", seed, finished=False, level=0.5 + seed)
+        eps = run / "episodes.csv"
+        eps.write_text("\n".join(eps.read_text().splitlines()[:21]) + "\n")  # episodes up to step 500 of 1000
+    (group,) = group_runs(find_runs([root]))
+    curve = running_curve(group, bins=10, n_resamples=200)
+    assert curve is not None and curve.running and curve.per_seed.shape == (10, 2)
+    assert np.isnan(curve.iqm[5:]).all() and not np.isnan(curve.iqm[:5]).any()  # not carried past step 500
+    assert np.allclose(curve.per_seed[4], [0.5 * 0.4625, 1.5 * 0.4625])  # window (400, 500]: steps 425..500, mean 462.5
+    out = tmp_path / "rep"
+    md = write_report([root], out, n_resamples=200).read_text()  # nothing finished, but the runs have started
+    assert "running (0.50 at 500, 0/2 seeds finished)" in md and (out / "train-paper.png").is_file()  # 100 windows: the last is (490, 500]
+    with pytest.raises(ReportError, match="nothing to report"):
+        write_report([root], tmp_path / "rep2", source="eval-greedy")
