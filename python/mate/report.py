@@ -53,6 +53,8 @@ SOURCES = ("train", "eval-greedy", "eval-stochastic")
 PRECISION = 2
 """Decimals of the table cells; ties and the best method are judged at this precision."""
 METHOD_LABELS = {"scratch": "Scratch", "fine-tune": "Fine-tune", "ind-mate": "Ind-MATE", "cen-mate": "Cen-MATE", "mix-mate": "Mix-MATE"}
+TRAINING_LABELS = {"fine-tune": "MAA2C (Fine-tune)"}
+"""Labels in the training phase, where the fine-tune method is plain MAA2C (the run it later starts from)."""
 METHOD_COLOURS = {"scratch": "#7f7f7f", "fine-tune": "#1f77b4", "ind-mate": "#2ca02c", "cen-mate": "#d62728", "mix-mate": "#9467bd"}
 # Settings that legitimately differ between the seeds of one group.
 _PER_RUN = ("seed", "init_from", "eval_interval", "save_interval", "log_interval", "tensorboard", "torch_threads")
@@ -287,7 +289,8 @@ def read_curves_file(path: str | Path) -> list[Run]:
     back its values (and x = the window centre, where a run folder gives the mean logging step).
     N_train is `step · 100 / k` of the run's last row; a run with all 100 rows counts as finished,
     one with fewer as unfinished (a grid still running). Only `--source train` can be reported:
-    the file holds no evaluations and no diagnostics.
+    the file holds no evaluations (diagnostics come from the file `mate curves --diagnostics`
+    writes, `read_diagnostics_file`).
     """
     path = Path(path)
     try:
@@ -495,14 +498,19 @@ def group_curve(group: Group, source: str, bins: int, n_resamples: int, seed: in
             raise ReportError(f"the runs of {group.method} on {group.task} share no evaluation step")
         x = np.array(common, dtype=np.float64)
         ys = np.stack([np.array([dict(zip(c[0].tolist(), c[1].tolist(), strict=True))[s] for s in common]) for c in curves], axis=1)
-    ok = ~np.isnan(ys).any(axis=1)
+    return _iqm_curve(x, ys, n_resamples, seed)
+
+
+def _iqm_curve(x: np.ndarray, per_seed: np.ndarray, n_resamples: int, seed: int, running: bool = False) -> Curve:
+    """IQM across seeds and its bootstrap CI at every point where no seed is missing."""
+    ok = ~np.isnan(per_seed).any(axis=1)
     mid = np.full(len(x), np.nan)
     low, high = mid.copy(), mid.copy()
     if ok.any():
-        mid[ok] = iqm(ys[ok], axis=1)
-        lo, hi = stratified_bootstrap_ci([ys[ok]], n_resamples=n_resamples, seed=seed)
+        mid[ok] = iqm(per_seed[ok], axis=1)
+        lo, hi = stratified_bootstrap_ci([per_seed[ok]], n_resamples=n_resamples, seed=seed)
         low[ok], high[ok] = lo, hi
-    return Curve(x, ys, mid, low, high)
+    return Curve(x, per_seed, mid, low, high, running)
 
 
 def running_curve(group: Group, bins: int, n_resamples: int, seed: int = 0) -> Curve | None:
@@ -519,16 +527,7 @@ def running_curve(group: Group, bins: int, n_resamples: int, seed: int = 0) -> C
         y = np.where(edges[:-1] < r.episodes[:, 0].max(), y, np.nan)
         xs.append(x)
         ys.append(y)
-    x = np.mean(xs, axis=0)
-    per_seed = np.stack(ys, axis=1)
-    ok = ~np.isnan(per_seed).any(axis=1)
-    mid = np.full(len(x), np.nan)
-    low, high = mid.copy(), mid.copy()
-    if ok.any():
-        mid[ok] = iqm(per_seed[ok], axis=1)
-        lo, hi = stratified_bootstrap_ci([per_seed[ok]], n_resamples=n_resamples, seed=seed)
-        low[ok], high[ok] = lo, hi
-    return Curve(x, per_seed, mid, low, high, running=True)
+    return _iqm_curve(np.mean(xs, axis=0), np.stack(ys, axis=1), n_resamples, seed, running=True)
 
 
 @dataclass
@@ -659,9 +658,7 @@ def training_table(groups: Sequence[Group], profile: str, source: str, bins: int
     trained = [g for g in groups if g.profile == profile and g.phase == "train"]
     methods = [m for m in METHODS if any(g.method == m for g in trained)]
     lines = [
-        "| training task (N_train) | "
-        + " | ".join("MAA2C (Fine-tune)" if m == "fine-tune" else METHOD_LABELS.get(m, m) for m in methods)
-        + " |",
+        "| training task (N_train) | " + " | ".join(TRAINING_LABELS.get(m, METHOD_LABELS.get(m, m)) for m in methods) + " |",
         "| --- | " + " | ".join("---:" for _ in methods) + " |",
     ]
     for task in sorted({str(g.train_task) for g in trained}, key=lambda t: _row_order(("", t, ""))):
@@ -675,8 +672,10 @@ def training_table(groups: Sequence[Group], profile: str, source: str, bins: int
                 continue
             if not g.runs:
                 rc = running_curve(g, bins, n_resamples) if source == "train" else None
-                done = np.nonzero(~np.isnan(rc.iqm))[0] if rc is not None else []
-                so_far = f"{rc.iqm[done[-1]]:.2f} at {format_steps(int(round(rc.x[done[-1]])))}, " if rc is not None and len(done) else ""
+                so_far = ""
+                if rc is not None and not np.isnan(rc.iqm).all():
+                    last = int(np.nonzero(~np.isnan(rc.iqm))[0][-1])
+                    so_far = f"{rc.iqm[last]:.2f} at {format_steps(int(round(rc.x[last])))}, "
                 row.append(f"running ({so_far}0/{len(g.unfinished)} seeds finished)")
                 continue
             finals = final_returns(g, source, bins)
@@ -783,11 +782,15 @@ def comparison_table(
 
 
 def plot_curves(
-    panels: list[tuple[str, dict[str, Curve]]], path: Path, ylabel: str, ncols: int = 3, labels: dict[str, str] | None = None
+    panels: list[tuple[str, dict[str, Curve]]],
+    path: Path,
+    ylabel: str,
+    ncols: int = 3,
+    label_overrides: dict[str, str] | None = None,
 ) -> list[Path]:
-    """One subplot per panel (title, method -> curve); returns the PNG and PDF paths. `labels`
-    overrides METHOD_LABELS; curves of running groups are dashed."""
-    names = {**METHOD_LABELS, **(labels or {})}
+    """One subplot per panel (title, method -> curve); returns the PNG and PDF paths.
+    `label_overrides` replaces METHOD_LABELS entries; curves of running groups are dashed."""
+    names = {**METHOD_LABELS, **(label_overrides or {})}
     import matplotlib
 
     matplotlib.use("Agg")
@@ -938,8 +941,7 @@ def write_report(
                 panels.append((panel_title, curves))
             if panels:
                 name = f"{'finetune' if phase == 'test' else 'train'}-{profile}"
-                # in a training phase the fine-tune method is plain MAA2C (the run it later starts from)
-                plot_curves(panels, out / name, ylabel, labels={"fine-tune": "MAA2C (Fine-tune)"} if phase == "train" else None)
+                plot_curves(panels, out / name, ylabel, label_overrides=TRAINING_LABELS if phase == "train" else None)
                 what = "Fine-tuning" if phase == "test" else "Training"
                 lines += ["", f"### {what} curves", "", f"![{what} curves, profile {profile}]({name}.png) ([PDF]({name}.pdf))"]
     diag_rows = diagnostics_rows(reportable)
