@@ -1,0 +1,38 @@
+"""The committed results (docs/results/curves/*.csv) stay readable by `mate report` and agree with
+the runs' committed configs (docs/results/runs/), so the README's numbers can always be rebuilt."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from mate.report import find_runs, group_runs
+
+RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results"
+CURVE_FILES = sorted(p for p in (RESULTS / "curves").glob("*.csv") if not p.name.endswith("-diagnostics.csv"))
+
+
+@pytest.mark.parametrize("path", CURVE_FILES, ids=[p.stem for p in CURVE_FILES])
+def test_committed_curve_files_are_reportable_and_match_their_runs(path):
+    diagnostics = path.with_name(f"{path.stem}-diagnostics.csv")
+    runs = find_runs([path, diagnostics] if diagnostics.exists() else [path])
+    assert runs and group_runs(runs)
+    for run in runs:
+        # the run's own committed config says the same task, seed and budget
+        kind = "train" if run.phase == "train" else "test"
+        pair = run.train_task if kind == "train" else f"{run.train_task}--{run.test_task}"
+        grid = "curves" if run.profile == "paper" else "curves-reference"
+        cfg_path = RESULTS / "runs" / grid / kind / str(pair) / run.method / run.path.name / "config.json"
+        assert cfg_path.is_file(), f"{cfg_path} is missing: run `docs/results/paper-budget.sh export`"
+        cfg = json.loads(cfg_path.read_text())
+        assert (cfg["task"], cfg["seed"], cfg["total_steps"], cfg["profile"]) == (
+            run.config["task"],
+            run.seed,
+            run.total_steps,
+            run.profile,
+        )
+        assert run.finished == (cfg_path.parent / "summary.json").is_file()
+        if run.method.endswith("-mate") and run.finished:
+            assert run.diagnostics, f"{run.path}: no embedding diagnostics committed"
