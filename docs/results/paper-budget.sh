@@ -10,8 +10,9 @@
 #   docs/results/paper-budget.sh reference     MAA2C under --profile reference on the same tasks, 5M, 3 seeds
 #   docs/results/paper-budget.sh bpush         Table 1 BPUSH small -> medium, five methods, N_train 5M, N_test 10M
 #   docs/results/paper-budget.sh rware         Table 1 RWARE tiny-2ag -> small-2ag, five methods, 5M / 5M
-#   docs/results/paper-budget.sh all           all four, one seed at a time (seed 0 of every block first), exporting
-#                                              after each seed: the one command to continue the reproduction
+#   docs/results/paper-budget.sh all           all four, one seed at a time (seed 0 of every block first: curves,
+#                                              reference, bpush, rware), exporting after each seed: the one
+#                                              command to continue the reproduction
 #   docs/results/paper-budget.sh export        write docs/results/curves/<domain>.csv (and <domain>-diagnostics.csv)
 #                                              from the runs so far, and copy each run's config.json, summary.json
 #                                              and eval.csv to docs/results/runs/
@@ -58,7 +59,7 @@ case "${1:-}" in
   all)
     # every block, one seed at a time: a whole first seed of everything is on record before the second starts
     for seed in $SEEDS; do
-      for name in curves bpush rware reference; do
+      for name in curves reference bpush rware; do
         block "$name" "$seed"
       done
       "$SELF" export
