@@ -93,5 +93,5 @@ case "${1:-}" in
       fi
     done ;;
   *)
-    sed -n '2,24p' "$SELF"; exit 2 ;;
+    sed -n '2,25p' "$SELF"; exit 2 ;;
 esac
