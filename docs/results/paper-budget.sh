@@ -12,7 +12,8 @@
 #   docs/results/paper-budget.sh rware         Table 1 RWARE tiny-2ag -> small-2ag, five methods, 5M / 5M
 #   docs/results/paper-budget.sh all           all four, one seed at a time (seed 0 of every block first: curves,
 #                                              reference, bpush, rware), exporting after each seed: the one
-#                                              command to continue the reproduction
+#                                              command to continue the reproduction (a grid that fails or is
+#                                              stopped stops it; run it again to continue)
 #   docs/results/paper-budget.sh export        write docs/results/curves/<domain>.csv (and <domain>-diagnostics.csv)
 #                                              from the runs so far, and copy each run's config.json, summary.json
 #                                              and eval.csv to docs/results/runs/
@@ -93,5 +94,5 @@ case "${1:-}" in
       fi
     done ;;
   *)
-    sed -n '2,25p' "$SELF"; exit 2 ;;
+    sed -n '2,26p' "$SELF"; exit 2 ;;
 esac
