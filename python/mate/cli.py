@@ -42,13 +42,13 @@ def _random_gif(task: str, seed: int, steps: int, out: Path, variant: int | None
     env = envs.make(task, seed=seed, render_mode="rgb_array", variant=variant)
     rng = np.random.default_rng(seed)
     env.reset()
-    frames = [env.render()]
+    frames = [np.asarray(env.render(), dtype=np.uint8)]  # rgb_array mode: an (H, W, 3) picture
     returns = np.zeros(env.info.n_agents)
     for _ in range(steps):
         actions = {a: int(rng.integers(env.info.n_actions)) for a in env.agents}
         _, rewards, term, trunc, _ = env.step(actions)
         returns += [rewards[a] for a in env.possible_agents]
-        frames.append(env.render())
+        frames.append(np.asarray(env.render(), dtype=np.uint8))
         if not env.agents:
             break
     out.parent.mkdir(parents=True, exist_ok=True)
