@@ -151,6 +151,12 @@ def _add_common(p: argparse.ArgumentParser, *, task_default: str | None = "lbf-8
     h.add_argument("--num-envs", type=ct.count(1, ct.MAX_ENVS), default=None, help="parallel training envs (default 10)")
     h.add_argument("--n-steps", type=ct.count(1, 10_000), default=None, help="rollout length / n of n-step returns (default 5)")
     h.add_argument("--gamma", type=ct.probability, default=None, help="discount (default 0.99)")
+    h.add_argument(
+        "--standardise-rewards",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="per-batch, per-agent z-score of the rewards in the RL loss (default on, as the published runs)",
+    )
     h.add_argument("--mate-lr", type=ct.positive_float, default=None, help="MATE learning rate (default 1e-4)")
     h.add_argument("--latent-dim", type=ct.count(1, 1024), default=None, help="MATE embedding size d (default 3)")
     r = p.add_argument_group("logging")
@@ -196,6 +202,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         "num_envs",
         "n_steps",
         "gamma",
+        "standardise_rewards",
         "mate_lr",
         "latent_dim",
         "eval_interval",

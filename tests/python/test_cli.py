@@ -196,6 +196,16 @@ def test_good_numbers_parse() -> None:
     assert (args.steps, args.gamma, args.lr, args.seed, args.num_envs, args.eval_episodes) == (2_500_000, 1.0, 3e-4, 2**63 - 1, 65536, 0)
 
 
+def test_reward_standardisation_switch_reaches_the_config() -> None:
+    from mate.train_cli import _overrides
+
+    parser = cli.build_parser()
+    assert "standardise_rewards" not in _overrides(parser.parse_args(["train"]))  # the family's published value
+    for flag, value in (("--standardise-rewards", True), ("--no-standardise-rewards", False)):
+        for command in ("train", "grid"):
+            assert _overrides(parser.parse_args([command, flag]))["standardise_rewards"] is value
+
+
 # ---------------------------------------------------------------------------------------------
 # expected failures: one line, no traceback (unless --debug)
 
