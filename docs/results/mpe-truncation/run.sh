@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# MAA2C on mpe-navigation-pen1, seed 0, 400k steps, under five settings: the default (paper)
-# profile; without reward standardisation; time-limit truncations not bootstrapped; the released
-# return-mask offset; the reference profile. Then the mean training-episode return (sum over agents)
-# per 50k window of each run. About 12 minutes on one core. Finished runs are left alone.
+# MAA2C on mpe-navigation-pen1, 400k steps, under five settings: the default (paper) profile;
+# without reward standardisation; time-limit truncations not bootstrapped; the released return-mask
+# offset; the reference profile (seed 0; the default and no-bootstrap also seeds 1 and 2). Then the
+# mean training-episode return (sum over agents) per 50k window of each run. About 20 minutes on
+# one core. Finished runs are left alone.
 # Usage: docs/results/mpe-truncation/run.sh [OUT]   (default out/mpe-truncation)
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
@@ -15,24 +16,28 @@ declare -A SETTINGS=(
   [mask-offset-0]="--returns-mask-offset 0"
   [reference]="--profile reference"
 )
-for name in default no-standardise no-bootstrap-truncation mask-offset-0 reference; do
-  dir="$OUT/$name"
+RUNS=(default:0 no-standardise:0 no-bootstrap-truncation:0 mask-offset-0:0 reference:0
+  default:1 default:2 no-bootstrap-truncation:1 no-bootstrap-truncation:2)
+for run in "${RUNS[@]}"; do
+  name=${run%:*} seed=${run#*:}
+  dir="$OUT/$name-s$seed"
   if [ ! -f "$dir/summary.json" ]; then
     rm -rf "$dir"
     # shellcheck disable=SC2086  # the settings are separate words
-    "$MATE" train --task mpe-navigation-pen1 --algorithm maa2c --steps 400k --seed 0 ${SETTINGS[$name]} \
+    "$MATE" train --task mpe-navigation-pen1 --algorithm maa2c --steps 400k --seed "$seed" ${SETTINGS[$name]} \
       --eval-interval 0 --no-tensorboard --no-progress --run-dir "$dir"
   fi
 done
-.venv/bin/python - "$OUT" <<'PY'
+.venv/bin/python - "$OUT" "${RUNS[@]}" <<'PY'
 import csv, sys
 from pathlib import Path
 out = Path(sys.argv[1])
-print("| setting | " + " | ".join(f"{50 * k}–{50 * (k + 1)}k" for k in range(8)) + " |")
-print("|---|" + "---:|" * 8)
-for name in ("default", "no-standardise", "no-bootstrap-truncation", "mask-offset-0", "reference"):
+print("| setting | seed | " + " | ".join(f"{50 * k}–{50 * (k + 1)}k" for k in range(8)) + " |")
+print("|---|---:|" + "---:|" * 8)
+for run in sys.argv[2:]:
+    name, seed = run.split(":")
     windows = [[] for _ in range(8)]
-    for row in csv.DictReader(open(out / name / "episodes.csv")):
+    for row in csv.DictReader(open(out / f"{name}-s{seed}" / "episodes.csv")):
         windows[min((int(row["step"]) - 1) // 50_000, 7)].append(float(row["return"]))
-    print(f"| {name} | " + " | ".join(f"{sum(w) / len(w):.1f}" for w in windows) + " |")
+    print(f"| {name} | {seed} | " + " | ".join(f"{sum(w) / len(w):.1f}" for w in windows) + " |")
 PY
