@@ -117,21 +117,26 @@ def run_curve(run_dir: str | Path, points: int = POINTS) -> list[dict[str, Any]]
     return rows
 
 
-def write_curves(runs: Iterable[str | Path], out: str | Path, points: int = POINTS) -> int:
-    """Write the curves of `runs` to `out` (atomically); returns the number of rows."""
+def _write_rows(rows: list[dict[str, Any]], columns: tuple[str, ...], out: str | Path) -> int:
+    """Sort `rows` by `columns` (the value column last, unused) and write them atomically as CSV;
+    numbers of the value column with 6 significant digits, None as empty. Returns the row count."""
     from mate.rundir import atomic_write_text
 
-    rows = [r for run in runs for r in run_curve(run, points)]
-    rows.sort(key=lambda r: (r["phase"], r["train_task"], r["test_task"], r["method"], r["profile"], r["seed"], r["step"]))
+    *keys, value = columns
+    rows = sorted(rows, key=lambda r: tuple(r[k] for k in keys))
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(COLUMNS)
+    w.writerow(columns)
     for r in rows:
-        ret = "" if r["return"] is None else f"{r['return']:.6g}"
-        w.writerow([r["phase"], r["train_task"], r["test_task"], r["method"], r["profile"], r["seed"], r["step"], ret])
+        w.writerow([*(r[k] for k in keys), "" if r[value] is None else f"{r[value]:.6g}"])
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out, buf.getvalue())
     return len(rows)
+
+
+def write_curves(runs: Iterable[str | Path], out: str | Path, points: int = POINTS) -> int:
+    """Write the curves of `runs` to `out` (atomically); returns the number of rows."""
+    return _write_rows([r for run in runs for r in run_curve(run, points)], COLUMNS, out)
 
 
 def run_diagnostics(run_dir: str | Path) -> list[dict[str, Any]]:
@@ -154,15 +159,4 @@ def run_diagnostics(run_dir: str | Path) -> list[dict[str, Any]]:
 
 def write_diagnostics(runs: Iterable[str | Path], out: str | Path) -> int:
     """Write the diagnostics of `runs` to `out` (atomically); returns the number of rows."""
-    from mate.rundir import atomic_write_text
-
-    rows = [r for run in runs for r in run_diagnostics(run)]
-    rows.sort(key=lambda r: (r["phase"], r["train_task"], r["test_task"], r["method"], r["profile"], r["seed"], r["step"], r["key"]))
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(DIAGNOSTICS_COLUMNS)
-    for r in rows:
-        w.writerow([*(r[c] for c in DIAGNOSTICS_COLUMNS[:-1]), f"{r['value']:.6g}"])
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out, buf.getvalue())
-    return len(rows)
+    return _write_rows([r for run in runs for r in run_diagnostics(run)], DIAGNOSTICS_COLUMNS, out)
