@@ -375,6 +375,21 @@ FAMILY_PRESETS: dict[str, dict[str, Any]] = {
 }
 """MAA2C settings that differ between task families in the published runs."""
 
+FAMILY_PROFILE_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "paper": {"mpe": {"bootstrap_truncation": False}},
+}
+"""Profile settings that a profile sets differently for one task family, before any explicit
+override. `paper` on MPE: every episode ends by truncation at step 25 and nothing in the
+observation marks time; bootstrapping those truncations together with the per-batch reward
+standardisation makes MAA2C worse than the no-op policy in 3 of 3 seeds (−245 against −175 at
+350–400k steps), while treating the time limit as terminal, as the released code does, beats it
+in 3 of 3 (−156). On BPUSH the bootstrap makes no difference (docs/results/mpe-truncation)."""
+
+
+def family_profile_settings(task: str, profile: str) -> dict[str, Any]:
+    """The settings `profile` uses on `task`'s family in place of its own (see FAMILY_PROFILE_PRESETS)."""
+    return dict(FAMILY_PROFILE_PRESETS.get(profile, {}).get(task.split("-", 1)[0], {}))
+
 
 def task_family(task: str) -> str:
     family = task.split("-", 1)[0]
@@ -409,7 +424,7 @@ def make_config(
         total_steps=parse_steps(total_steps),
         seed=seed,
         profile=profile,
-        profile_settings=make_profile(profile, **(profile_overrides or {})),
+        profile_settings=_task_profile(task, profile, profile_overrides or {}),
         maa2c=maa2c,
         mate=mate,
     )
@@ -433,6 +448,15 @@ def make_config(
             raise TrainingError(f"unknown setting {key!r}")
     cfg.validate()
     return cfg
+
+
+def _task_profile(task: str, profile: str, overrides: dict[str, Any]) -> ProfileConfig:
+    """The profile's settings, then its family settings for `task`, then the explicit overrides
+    (None: not given)."""
+    if profile not in PROFILE_PRESETS:
+        make_profile(profile)  # the unknown-profile error
+    given = {key: value for key, value in overrides.items() if value is not None}
+    return make_profile(profile, **{**family_profile_settings(task, profile), **given})
 
 
 # ---------------------------------------------------------------------------------------------

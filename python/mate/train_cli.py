@@ -22,6 +22,7 @@ from mate import cli_types as ct
 from mate.config import (
     ALGORITHMS,
     FAMILY_PRESETS,
+    FAMILY_PROFILE_PRESETS,
     METHODS,
     PROFILE_PRESETS,
     PROFILES,
@@ -70,7 +71,7 @@ def _add_common(p: argparse.ArgumentParser, *, task_default: str | None = "lbf-8
         "--bootstrap-truncation",
         action=argparse.BooleanOptionalAction,
         default=None,
-        help="bootstrap time-limit truncations from final_obs (paper) instead of treating them as terminal",
+        help="bootstrap time-limit truncations from final_obs (paper profile, except on MPE: see `mate presets`) instead of treating them as terminal",
     )
     g.add_argument(
         "--adam-eps",
@@ -360,6 +361,7 @@ def cmd_presets(args: argparse.Namespace) -> int:
         out = {
             "profiles": {name: dataclasses.asdict(make_profile(name)) for name in PROFILE_PRESETS},
             "families": FAMILY_PRESETS,
+            "family_profiles": FAMILY_PROFILE_PRESETS,
             "algorithms": list(ALGORITHMS),
             "methods": list(METHODS),
             "table1": [
@@ -380,6 +382,9 @@ def cmd_presets(args: argparse.Namespace) -> int:
     for name in PROFILE_PRESETS:
         prof = dataclasses.asdict(make_profile(name))
         print(f"  {name}: " + ", ".join(f"{k}={v}" for k, v in prof.items()))
+    for name, families in FAMILY_PROFILE_PRESETS.items():
+        for fam, vals in families.items():
+            print(f"  {name} on {fam} tasks: " + ", ".join(f"{k}={v}" for k, v in vals.items()))
     print("task families (MAA2C lr, entropy):")
     for fam, vals in FAMILY_PRESETS.items():
         print(f"  {fam}: lr={vals['lr']:g} entropy_coef={vals['entropy_coef']:g}")

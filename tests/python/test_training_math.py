@@ -6,6 +6,7 @@ exactly these functions with autograd.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -21,7 +22,7 @@ import torch  # noqa: E402
 from mate.algo.maa2c import a2c_loss, gumbel_noise, n_step_returns, soft_update, standardise_rewards  # noqa: E402
 from mate.algo.mate import gaussian_kl, make_mate, mate_loss, squared_errors  # noqa: E402
 from mate.algo.networks import Critics, MixingNetwork, RecurrentMlp, StackedGRUCell, StackedLinear  # noqa: E402
-from mate.config import MateConfig, TrainingError, find_row, make_config, make_profile, parse_steps  # noqa: E402
+from mate.config import ALGORITHMS, MateConfig, TrainingError, find_row, make_config, make_profile, parse_steps  # noqa: E402
 
 torch.set_num_threads(1)
 F64 = torch.float64
@@ -351,6 +352,23 @@ def test_parse_steps_and_presets():
     assert find_row("bpush-small-pen-2ag").test["scratch"].entropy_coef == 1e-4
     with pytest.raises(TrainingError, match="valid rows"):
         find_row("nope")
+
+
+def test_the_paper_profile_treats_mpe_time_limits_as_terminal_unless_told_otherwise():
+    # measured: bootstrapping MPE's step-25 truncations under per-batch reward standardisation
+    # learns a policy worse than the no-op (docs/results/mpe-truncation); other families bootstrap
+    for task in ("lbf-8x8-2p-2f", "bpush-small-2ag", "rware-tiny-2ag"):
+        assert make_config(task).profile_settings.bootstrap_truncation is True
+    for algorithm in ALGORITHMS:
+        assert make_config("mpe-navigation-pen1", algorithm).profile_settings.bootstrap_truncation is False
+    assert make_config("mpe-navigation-pen50", profile="reference").profile_settings.bootstrap_truncation is False
+    told = make_config("mpe-navigation-pen5", profile_overrides={"bootstrap_truncation": True, "adam_eps": None})
+    assert told.profile_settings.bootstrap_truncation is True and told.profile_settings.adam_eps == 1e-8
+    # every other setting of the profile stays as it is on other families
+    mpe, lbf = make_config("mpe-navigation-pen1").profile_settings, make_config("lbf-8x8-2p-2f").profile_settings
+    assert {**dataclasses.asdict(mpe), "bootstrap_truncation": True} == dataclasses.asdict(lbf)
+    with pytest.raises(TrainingError, match="valid profiles"):
+        make_config("mpe-navigation-pen1", profile="fancy")
 
 
 def test_gumbel_max_sampling_frequencies_match_the_policy():
