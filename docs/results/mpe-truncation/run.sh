@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# MAA2C on mpe-navigation-pen1, 400k steps, under five settings: the default (paper) profile;
-# without reward standardisation; time-limit truncations not bootstrapped; the released return-mask
-# offset; the reference profile (seed 0; the default and no-bootstrap also seeds 1 and 2). Then the
+# MAA2C on mpe-navigation-pen1, 400k steps, under five settings: the paper profile with time-limit
+# truncations bootstrapped (its default on MPE until 2026-12-20); the same without reward
+# standardisation; truncations not bootstrapped (the default since); the released return-mask
+# offset; the reference profile (seed 0; the first and third also seeds 1 and 2). Then the
 # mean training-episode return (sum over agents) per 50k window of each run. About 20 minutes on
 # one core. Finished runs are left alone.
 # Usage: docs/results/mpe-truncation/run.sh [OUT]   (default out/mpe-truncation)
@@ -10,14 +11,14 @@ cd "$(dirname "$0")/../../.."
 OUT=${1:-out/mpe-truncation}
 MATE=${MATE:-.venv/bin/mate}
 declare -A SETTINGS=(
-  [default]=""
-  [no-standardise]="--no-standardise-rewards"
+  [bootstrap-truncation]="--bootstrap-truncation"
+  [no-standardise]="--no-standardise-rewards --bootstrap-truncation"
   [no-bootstrap-truncation]="--no-bootstrap-truncation"
-  [mask-offset-0]="--returns-mask-offset 0"
+  [mask-offset-0]="--returns-mask-offset 0 --bootstrap-truncation"
   [reference]="--profile reference"
 )
-RUNS=(default:0 no-standardise:0 no-bootstrap-truncation:0 mask-offset-0:0 reference:0
-  default:1 default:2 no-bootstrap-truncation:1 no-bootstrap-truncation:2)
+RUNS=(bootstrap-truncation:0 no-standardise:0 no-bootstrap-truncation:0 mask-offset-0:0 reference:0
+  bootstrap-truncation:1 bootstrap-truncation:2 no-bootstrap-truncation:1 no-bootstrap-truncation:2)
 for run in "${RUNS[@]}"; do
   name=${run%:*} seed=${run#*:}
   dir="$OUT/$name-s$seed"
