@@ -823,10 +823,15 @@ def plot_curves(
     out = [path.with_suffix(".png"), path.with_suffix(".pdf")]
     for p in out:
         data = io.BytesIO()
-        fig.savefig(data, format=p.suffix[1:], dpi=130)
+        fig.savefig(data, format=p.suffix[1:], dpi=130, metadata=stable_figure_metadata(p.suffix[1:]))
         atomic_write_bytes(p, data.getbuffer())
     plt.close(fig)
     return out
+
+
+def stable_figure_metadata(fmt: str) -> dict[str, Any]:
+    """Figure metadata that keeps a rebuilt figure byte-identical: a PDF carries no creation date."""
+    return {"CreationDate": None} if fmt == "pdf" else {}
 
 
 def write_report(

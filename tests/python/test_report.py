@@ -93,6 +93,18 @@ def test_table_values_bold_and_files(tmp_path):
     assert len(curves) == 1 + 100 * (2 * 5 + 4)  # 2 rows x 5 methods + 4 training groups, 100 windows each
 
 
+def test_rebuilt_figures_are_byte_identical_whenever_they_are_made(tmp_path, monkeypatch):
+    # the committed reports are rebuilt from the committed curves: an unchanged input must not
+    # change the figures (a PDF would otherwise carry its creation time)
+    root = make_grid(tmp_path / "grid", seeds=(0,))
+    made = []
+    for k, epoch in enumerate(("1000000000", "1800000000")):
+        monkeypatch.setenv("SOURCE_DATE_EPOCH", epoch)
+        write_report([root], tmp_path / f"rep{k}", n_resamples=50)
+        made.append({p.name: p.read_bytes() for p in (tmp_path / f"rep{k}").glob("*-paper.*")})
+    assert len(made[0]) == 4 and made[0] == made[1]
+
+
 def test_eval_source_and_comparison(tmp_path):
     root = make_grid(tmp_path / "grid", seeds=(0, 1))
     paper = tmp_path / "paper.csv"
