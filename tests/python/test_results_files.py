@@ -22,10 +22,15 @@ def test_committed_curve_files_are_reportable_and_match_their_runs(path):
     for run in runs:
         # the run's own committed config says the same task, seed and budget
         kind = "train" if run.phase == "train" else "test"
-        pair = run.train_task if kind == "train" else f"{run.train_task}--{run.test_task}"
+        # a scratch run has no training task: the grid files it under the row of its testing task
+        pair = run.train_task if kind == "train" else f"{run.train_task or '*'}--{run.test_task}"
         grid = "curves" if run.profile == "paper" else "curves-reference"
-        cfg_path = RESULTS / "runs" / grid / kind / str(pair) / run.method / run.path.name / "config.json"
-        assert cfg_path.is_file(), f"{cfg_path} is missing: run `docs/results/paper-budget.sh export`"
+        where = RESULTS / "runs" / grid / kind
+        found = sorted(where.glob(f"{pair}/{run.method}/{run.path.name}/config.json"))
+        assert len(found) == 1, (
+            f"{where}/{pair}/{run.method}/{run.path.name}/config.json: {len(found)} found, 1 expected; run `docs/results/paper-budget.sh export`"
+        )
+        cfg_path = found[0]
         cfg = json.loads(cfg_path.read_text())
         assert (cfg["task"], cfg["seed"], cfg["total_steps"], cfg["profile"]) == (
             run.config["task"],
