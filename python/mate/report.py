@@ -742,7 +742,8 @@ def comparison_table(
 ) -> str:
     """Ours beside the published IQMs, our best method(s) and the paper's bold ones, and whether
     they agree: every method with our best printed IQM is bold in the paper. Rows where all our
-    methods tie (all bold at the printed precision) have no winner and are not counted."""
+    methods tie (all bold at the printed precision) have no winner and are not counted; nor are
+    rows where a method the paper reports has no finished run of ours yet (no best can be named)."""
     lines = [
         "| testing task | "
         + " | ".join(f"{METHOD_LABELS.get(m, m)} ours / paper" for m in methods)
@@ -762,13 +763,16 @@ def comparison_table(
         best = best_set({m: v for m, (v, _) in ours.items()})
         bold = {m for m, ref in pub.items() if ref.bold}
         tied = len(ours) > 1 and bold_set(ours) == set(ours)  # every method within one std: no winner
-        ok = None if tied or not best or not bold else best <= bold
+        missing = [m for m in methods if m in pub and m not in ours]
+        ok = None if tied or missing or not best or not bold else best <= bold
         if ok is not None:
             rows += 1
             agree_count += bool(ok)
         best_text = ", ".join(METHOD_LABELS.get(m, m) for m in methods if m in best) or "–"
+        if missing:
+            best_text = f"incomplete ({len(ours)} of {len(ours) + len(missing)} methods)"
         row += [
-            "all tied" if tied else best_text,
+            "all tied" if tied and not missing else best_text,
             ", ".join(METHOD_LABELS.get(m, m) for m in methods if m in bold) or "–",
             {True: "yes", False: "no", None: "–"}[ok],
         ]
@@ -776,7 +780,7 @@ def comparison_table(
     lines += [
         "",
         f"Our best method is bold in the paper in {agree_count} of {rows} rows (judged at the printed precision; "
-        "rows where all our methods tie are not counted; the paper's bold marks as published).",
+        "rows where all our methods tie or some have no finished run are not counted; the paper's bold marks as published).",
     ]
     return "\n".join(lines)
 

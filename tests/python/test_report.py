@@ -251,6 +251,21 @@ def test_a_row_that_ties_at_printed_precision_is_not_counted(tmp_path):
     assert text.count("| all tied |") == 2 and "in 0 of 0 rows" in text, text
 
 
+def test_a_row_with_methods_not_yet_finished_names_no_best_and_is_not_counted(tmp_path):
+    root = make_grid(tmp_path / "grid", seeds=(0,))
+    groups = [g for g in group_runs(find_runs([root])) if g.runs]
+    table = table_cells(groups, "train", 100)
+    key = ("paper", "lbf-8x8-2p-2f", "lbf-10x10-2p-2f-coop")
+    row = ("lbf-8x8-2p-2f", "lbf-10x10-2p-2f-coop")
+    table = {key: table[key]}
+    paper = {row: {m: PaperCell(0.5, 0.0, m in ("fine-tune", "mix-mate")) for m in LEVEL}}
+    full = comparison_table(table, paper, "paper", list(LEVEL))  # ours: Fine-tune and Mix-MATE at 0.80
+    assert "| Fine-tune, Mix-MATE | Fine-tune, Mix-MATE | yes |" in full and "in 1 of 1 rows" in full, full
+    # only Scratch finished: it is the best of what ran, not the row's best
+    partial = comparison_table({key: {"scratch": table[key]["scratch"]}}, paper, "paper", list(LEVEL))
+    assert "| incomplete (1 of 5 methods) | Fine-tune, Mix-MATE | – |" in partial and "in 0 of 0 rows" in partial, partial
+
+
 def test_std_is_ddof_0_by_default_and_ddof_1_on_request(tmp_path):
     root = make_grid(tmp_path / "grid", seeds=(0, 1, 2))
     groups = [g for g in group_runs(find_runs([root])) if g.runs]
