@@ -72,14 +72,24 @@ case "${1:-}" in
         [ -d "$d" ] && runs+=("$d")
       done
       if [ ${#runs[@]} -gt 0 ]; then
-        "$MATE" curves "${runs[@]}" --out "docs/results/curves/$domain.csv" --diagnostics "docs/results/curves/$domain-diagnostics.csv"
+        # --merge: what the files record of runs not here (a new machine) or not as far along (a rerun) stays
+        "$MATE" curves "${runs[@]}" --merge --out "docs/results/curves/$domain.csv" \
+          --diagnostics "docs/results/curves/$domain-diagnostics.csv"
       fi
     done
-    # each run's small files (settings, summary, evaluations), in the grid's layout; no checkpoints or episode logs
+    # each run's small files (settings, summary, evaluations), in the grid's layout; no checkpoints or episode logs.
+    # A run's files are copied once it has finished, or while nothing of it is on record: an unfinished
+    # rerun never overwrites the record of a finished run
     for grid_dir in curves curves-reference; do
       [ -d "$OUT/$grid_dir" ] || continue
-      (cd "$OUT" && find "$grid_dir" -mindepth 4 \( -name config.json -o -name summary.json -o -name eval.csv \)) |
-        while read -r f; do install -D -m 644 "$OUT/$f" "docs/results/runs/$f"; done
+      (cd "$OUT" && find "$grid_dir" -mindepth 4 -name config.json) | while read -r f; do
+        run=$(dirname "$f")
+        if [ -f "$OUT/$run/summary.json" ] || [ ! -f "docs/results/runs/$run/summary.json" ]; then
+          for name in config.json summary.json eval.csv; do
+            if [ -f "$OUT/$run/$name" ]; then install -D -m 644 "$OUT/$run/$name" "docs/results/runs/$run/$name"; fi
+          done
+        fi
+      done
     done
     echo "copied the runs' config.json, summary.json and eval.csv to docs/results/runs/" ;;
   report)

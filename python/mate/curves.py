@@ -15,6 +15,12 @@ rebuilt at any time, also while it is still running (unfinished runs give their 
 beside them: columns `phase,train_task,test_task,method,profile,seed,step,key,value`, every row
 of each MATE run's `diagnostics.csv` (KL per latent dimension, active units, the variant probe;
 docs/training.md, "Embedding diagnostics"). `mate report` reads both files.
+
+`merge=True` (`mate curves --merge`) keeps what the file at `out` already records: the rows of
+every run there that is not among the runs read now stay as they are, and of a run that is in
+both, the record that reaches the later step wins (the run folder on a tie). So the committed
+curves of a reproduction survive a new machine whose run folders are gone, and a rerun replaces
+its recorded curve only once it has got as far.
 """
 
 from __future__ import annotations
@@ -117,6 +123,54 @@ def run_curve(run_dir: str | Path, points: int = POINTS) -> list[dict[str, Any]]
     return rows
 
 
+_IDENTITY = COLUMNS[:6]
+
+
+def _read_recorded(path: Path, columns: tuple[str, ...]) -> list[dict[str, Any]]:
+    """The rows of a file this module wrote before (none if there is no file)."""
+    if not path.is_file():
+        return []
+    *keys, value = columns
+    rows = []
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        if tuple(reader.fieldnames or ()) != columns:
+            raise TrainingError(
+                f"{path}: cannot merge into it: its columns are {reader.fieldnames}, not {list(columns)}; "
+                "pass another --out or leave out --merge to overwrite it"
+            )
+        for line, row in enumerate(reader, start=2):
+            try:
+                parsed: dict[str, Any] = {k: row[k] for k in keys}
+                parsed["seed"], parsed["step"] = int(row["seed"]), int(row["step"])
+                parsed[value] = float(row[value]) if row[value] != "" else None
+            except (TypeError, ValueError) as err:
+                raise TrainingError(f"{path}, line {line}: bad row {row} ({err}); fix or remove the file") from err
+            rows.append(parsed)
+    return rows
+
+
+def _merged(recorded: list[dict[str, Any]], fresh: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per run (the identity columns), the record that reaches the later step; fresh on a tie."""
+
+    def by_run(rows: list[dict[str, Any]]) -> dict[tuple[Any, ...], list[dict[str, Any]]]:
+        groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+        for r in rows:
+            groups.setdefault(tuple(r[k] for k in _IDENTITY), []).append(r)
+        return groups
+
+    old, new = by_run(recorded), by_run(fresh)
+    out = []
+    for run in old.keys() | new.keys():
+        if run not in new:
+            out += old[run]
+        elif run not in old or max(r["step"] for r in new[run]) >= max(r["step"] for r in old[run]):
+            out += new[run]
+        else:
+            out += old[run]
+    return out
+
+
 def _write_rows(rows: list[dict[str, Any]], columns: tuple[str, ...], out: str | Path) -> int:
     """Sort `rows` by `columns` (the value column last, unused) and write them atomically as CSV;
     numbers of the value column with 6 significant digits, None as empty. Returns the row count."""
@@ -134,9 +188,13 @@ def _write_rows(rows: list[dict[str, Any]], columns: tuple[str, ...], out: str |
     return len(rows)
 
 
-def write_curves(runs: Iterable[str | Path], out: str | Path, points: int = POINTS) -> int:
-    """Write the curves of `runs` to `out` (atomically); returns the number of rows."""
-    return _write_rows([r for run in runs for r in run_curve(run, points)], COLUMNS, out)
+def write_curves(runs: Iterable[str | Path], out: str | Path, points: int = POINTS, merge: bool = False) -> int:
+    """Write the curves of `runs` to `out` (atomically; `merge`: keeping what `out` records of
+    other runs, see the module doc); returns the number of rows."""
+    rows = [r for run in runs for r in run_curve(run, points)]
+    if merge:
+        rows = _merged(_read_recorded(Path(out), COLUMNS), rows)
+    return _write_rows(rows, COLUMNS, out)
 
 
 def run_diagnostics(run_dir: str | Path) -> list[dict[str, Any]]:
@@ -157,6 +215,10 @@ def run_diagnostics(run_dir: str | Path) -> list[dict[str, Any]]:
     return rows
 
 
-def write_diagnostics(runs: Iterable[str | Path], out: str | Path) -> int:
-    """Write the diagnostics of `runs` to `out` (atomically); returns the number of rows."""
-    return _write_rows([r for run in runs for r in run_diagnostics(run)], DIAGNOSTICS_COLUMNS, out)
+def write_diagnostics(runs: Iterable[str | Path], out: str | Path, merge: bool = False) -> int:
+    """Write the diagnostics of `runs` to `out` (atomically; `merge` as in `write_curves`);
+    returns the number of rows."""
+    rows = [r for run in runs for r in run_diagnostics(run)]
+    if merge:
+        rows = _merged(_read_recorded(Path(out), DIAGNOSTICS_COLUMNS), rows)
+    return _write_rows(rows, DIAGNOSTICS_COLUMNS, out)

@@ -37,12 +37,12 @@ def cmd_curves(args: argparse.Namespace) -> int:
     from mate.curves import find_runs, write_curves
 
     runs = find_runs(args.runs)
-    n = write_curves(runs, args.out, points=args.points)
+    n = write_curves(runs, args.out, points=args.points, merge=args.merge)
     print(f"wrote {args.out}: {n} rows from {len(runs)} runs")
     if args.diagnostics is not None:
         from mate.curves import write_diagnostics
 
-        n = write_diagnostics(runs, args.diagnostics)
+        n = write_diagnostics(runs, args.diagnostics, merge=args.merge)
         print(f"wrote {args.diagnostics}: {n} rows of embedding diagnostics")
     return 0
 
@@ -62,6 +62,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--diagnostics",
         metavar="CSV",
         help="also write the MATE runs' embedding diagnostics (every logged KL per dim, active units, probe) to this file",
+    )
+    c.add_argument(
+        "--merge",
+        action="store_true",
+        help="keep what the files already record: runs not read now stay, and a run in both keeps the record "
+        "that reaches the later step (for committed curves whose run folders are gone)",
     )
     c.set_defaults(func=cmd_curves)
     r = subparsers.add_parser(

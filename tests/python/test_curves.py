@@ -100,3 +100,47 @@ def test_cli_curves(tmp_path, capsys):
     (tmp_path / "runs" / "a" / "diagnostics.csv").write_text("step,key,value\n100,mate/active_units,lots\n")
     assert main(["curves", str(tmp_path / "runs"), "--out", str(out), "--diagnostics", str(diag)]) == 2
     assert "bad row" in capsys.readouterr().err
+
+
+def test_merge_keeps_recorded_runs_whose_folders_are_gone_and_replaces_a_rerun_only_once_it_is_as_far(tmp_path):
+    from mate.curves import write_diagnostics
+
+    out, diag = tmp_path / "curves.csv", tmp_path / "diag.csv"
+    a = _run(tmp_path / "old" / "a", 1000, [(10, 1.0), (1000, 3.0)], seed=0)
+    b = _run(tmp_path / "old" / "b", 1000, [(10, 2.0), (500, 4.0)], seed=1)
+    (a / "diagnostics.csv").write_text("step,key,value\n500,mate/active_units,2\n1000,mate/active_units,3\n")
+    write_curves([a, b], out)
+    write_diagnostics([a, b], diag)
+    recorded, recorded_diag = out.read_text(), diag.read_text()
+    # a new machine: seed 0 is rerun and has reached step 20 only; seed 1's folder is gone
+    rerun = _run(tmp_path / "new" / "a", 1000, [(10, 1.5), (20, 2.5)], seed=0)
+    (rerun / "diagnostics.csv").write_text("step,key,value\n20,mate/active_units,1\n")
+    assert write_curves([rerun], out, merge=True) == 100 + 50
+    assert write_diagnostics([rerun], diag, merge=True) == 2
+    assert out.read_text() == recorded and diag.read_text() == recorded_diag  # byte for byte
+    # without --merge the record is what the folders hold now
+    assert write_curves([rerun], tmp_path / "plain.csv") == 2
+    # the rerun gets as far as the record: it replaces seed 0's rows, seed 1's stay
+    with open(rerun / "episodes.csv", "a", newline="") as f:
+        csv.writer(f).writerow([1000, 0, 0, 10, 9.0])
+    (rerun / "diagnostics.csv").write_text("step,key,value\n1000,mate/active_units,4\n")
+    assert write_curves([rerun], out, merge=True) == 100 + 50
+    assert write_diagnostics([rerun], diag, merge=True) == 1
+    rows = list(csv.DictReader(open(out)))
+    seed0 = [r for r in rows if r["seed"] == "0"]
+    assert seed0[0]["return"] == "1.5" and seed0[-1]["return"] == "9" and len(seed0) == 100
+    assert [r["return"] for r in rows if r["seed"] == "1"][-1] == "4"
+    assert diag.read_text().splitlines()[1:] == ["training,lbf-8x8-2p-2f,,ind-mate,paper,0,1000,mate/active_units,4"]
+
+
+def test_merge_into_a_file_of_other_columns_or_bad_rows_is_a_clear_error_and_leaves_it(tmp_path):
+    run = _run(tmp_path / "r", 100, [(1, 1.0)])
+    out = tmp_path / "curves.csv"
+    out.write_text("step,return\n1,2\n")
+    with pytest.raises(TrainingError, match="cannot merge into it"):
+        write_curves([run], out, merge=True)
+    assert out.read_text() == "step,return\n1,2\n"
+    out.write_text(",".join(COLUMNS) + "\ntraining,lbf-8x8-2p-2f,,ind-mate,paper,zero,1,2\n")
+    with pytest.raises(TrainingError, match="line 2: bad row"):
+        write_curves([run], out, merge=True)
+    assert "zero" in out.read_text()
