@@ -21,6 +21,8 @@
 #                                              from the committed curve files alone (no run folders needed)
 # WORKERS (default: CPU count) sets the parallel runs; OUT (default runs/paper) the output root; SEEDS
 # (default "0 1 2") the seeds.
+# Every grid passes --on-record docs/results/runs/<grid>: runs finished on record (committed by `export`) are
+# not run again on a new machine, except training runs whose checkpoints a fine-tuning phase still needs.
 # curves, bpush and rware share one grid folder ($OUT/curves): the Table-1 rows' training phases are
 # the curves' training runs (same task, method, seed, budget and settings), so each runs once; the
 # rows bring their own N_test (grid.json records it per row).
@@ -35,22 +37,26 @@ COMMON=(--workers "$WORKERS" --no-tensorboard --no-progress --eval-interval 500k
 # the grid runs seed-major and in this row order: each domain's first seed before the second LBF task
 ROWS=(lbf-8x8-2p-2f/lbf-10x10-2p-2f-coop bpush-small-2ag/bpush-medium-2ag mpe-navigation-pen1/mpe-navigation-pen5
   rware-tiny-2ag/rware-small-2ag lbf-8x8-4p-4f/lbf-10x10-4p-2f-coop)
+RECORD=docs/results/runs  # what `export` commits of each finished run, in the grids' layout
+record() {  # record GRID_DIR: the --on-record option of a grid into $OUT/GRID_DIR (none while nothing is on record)
+  if [ -d "$RECORD/$1" ]; then echo "--on-record $RECORD/$1"; fi
+}
 block() {  # block NAME SEED...
   local name=$1; shift
   local seeds=(--seed-list "$@")
   case "$name" in
     curves)
       "$MATE" grid --rows "${ROWS[@]}" --methods fine-tune ind-mate cen-mate mix-mate --phases train --train-steps 5M \
-        --out "$OUT/curves" "${seeds[@]}" "${COMMON[@]}" ;;
+        --out "$OUT/curves" $(record curves) "${seeds[@]}" "${COMMON[@]}" ;;
     reference)
       "$MATE" grid --rows "${ROWS[@]}" --methods fine-tune --phases train --train-steps 5M --profile reference \
-        --out "$OUT/curves-reference" "${seeds[@]}" "${COMMON[@]}" ;;
+        --out "$OUT/curves-reference" $(record curves-reference) "${seeds[@]}" "${COMMON[@]}" ;;
     bpush)
       "$MATE" grid --rows bpush-small-2ag/bpush-medium-2ag --train-steps 5M --test-steps 10M --out "$OUT/curves" \
-        "${seeds[@]}" "${COMMON[@]}" ;;
+        $(record curves) "${seeds[@]}" "${COMMON[@]}" ;;
     rware)
       "$MATE" grid --rows rware-tiny-2ag/rware-small-2ag --train-steps 5M --test-steps 5M --out "$OUT/curves" \
-        "${seeds[@]}" "${COMMON[@]}" ;;
+        $(record curves) "${seeds[@]}" "${COMMON[@]}" ;;
   esac
 }
 case "${1:-}" in
@@ -104,5 +110,5 @@ case "${1:-}" in
       fi
     done ;;
   *)
-    sed -n '2,26p' "$SELF"; exit 2 ;;
+    sed -n '2,28p' "$SELF"; exit 2 ;;
 esac

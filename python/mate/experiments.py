@@ -60,14 +60,16 @@ _REUSE_IGNORED = (
 )
 
 
-def _check_reusable(cfg: TrainConfig, run_dir: Path) -> None:
-    """A finished run is reused only when it was run with the settings asked for now."""
+def check_reusable(cfg: TrainConfig, run_dir: Path, ignore: tuple[str, ...] = ()) -> None:
+    """A finished run is reused only when it was run with the settings asked for now (apart from
+    `ignore`)."""
     path = run_dir / "config.json"
     if not path.exists():
         raise TrainingError(f"{run_dir} holds summary.json but no config.json; remove the folder to rerun it")
     old = TrainConfig.from_dict(json.loads(path.read_text())).to_dict()
     new = cfg.to_dict()
-    diffs = [k for k in sorted(set(old) | set(new)) if k not in _REUSE_IGNORED and old.get(k) != new.get(k)]
+    skip = _REUSE_IGNORED + ignore
+    diffs = [k for k in sorted(set(old) | set(new)) if k not in skip and old.get(k) != new.get(k)]
     summary = json.loads((run_dir / "summary.json").read_text())
     if summary.get("global_step", cfg.total_steps) < cfg.total_steps:
         diffs.append(f"total_steps (finished at {summary.get('global_step')}, asked for {cfg.total_steps})")
@@ -80,7 +82,7 @@ def _check_reusable(cfg: TrainConfig, run_dir: Path) -> None:
 
 def _run_phase(cfg: TrainConfig, run_dir: Path, env_module: Any | None, progress: bool) -> PhaseResult:
     if (run_dir / "summary.json").exists():
-        _check_reusable(cfg, run_dir)
+        check_reusable(cfg, run_dir)
         return PhaseResult(run_dir, True, None)
     # resuming continues a checkpointed phase and starts one that never checkpointed afresh
     return PhaseResult(run_dir, False, train(cfg, run_dir, resume=run_dir.is_dir(), env_module=env_module, progress=progress))
@@ -94,13 +96,16 @@ def fine_tune_config(
     seed: int = 0,
     profile: str | None = None,
     profile_overrides: dict[str, Any] | None = None,
+    source_config: TrainConfig | None = None,
     **overrides: Any,
 ) -> TrainConfig:
     """Config of a fine-tuning run on `task` from a finished training run (same algorithm; MATE
-    modules frozen)."""
-    from mate.checkpoint import load_checkpoint
+    modules frozen). The source's settings come from its checkpoint, or are `source_config`."""
+    if source_config is None:
+        from mate.checkpoint import load_checkpoint
 
-    src = TrainConfig.from_dict(load_checkpoint(source_run)["config"])
+        source_config = TrainConfig.from_dict(load_checkpoint(source_run)["config"])
+    src = source_config
     cfg = make_config(
         task,
         src.algorithm,
@@ -157,8 +162,9 @@ class Phase:
     def label(self) -> str:
         return str(self.run_dir.relative_to(self.out))
 
-    def config(self) -> TrainConfig:
-        """The run's config; a fine-tuning phase reads its source run, which must be finished."""
+    def config(self, source_config: TrainConfig | None = None) -> TrainConfig:
+        """The run's config; a fine-tuning phase reads its source run, which must be finished
+        (or takes the source's settings as `source_config`)."""
         row = self.table_row
         training = self.kind == "train"
         spec = (row.train if training else row.test)[self.method]
@@ -175,7 +181,7 @@ class Phase:
         source = self.depends_on
         if source is None:  # a training phase, or scratch
             return make_config(task, method_algorithm(self.method), **common, **settings)
-        return fine_tune_config(source.run_dir, task, **common, **settings)
+        return fine_tune_config(source.run_dir, task, **common, source_config=source_config, **settings)
 
     def is_finished(self) -> bool:
         return (self.run_dir / "summary.json").exists()

@@ -51,8 +51,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from mate.config import METHODS, TABLE1_ROWS, TrainingError, find_row
-from mate.experiments import Phase, plan_phases
+from mate.config import METHODS, TABLE1_ROWS, TrainConfig, TrainingError, find_row
+from mate.experiments import Phase, check_reusable, plan_phases
 from mate.rundir import RunLock, atomic_write_text, clean_stale_temps
 from mate.train import StopSignals, TrainingInterrupted
 
@@ -185,6 +185,45 @@ def record_spec(spec: GridSpec) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     record = {**mine, "test_budgets": budgets, "rows": rows, "methods": methods, "seeds": seeds}
     atomic_write_text(path, json.dumps(record, indent=2) + "\n")
+
+
+def split_on_record(phases: Sequence[Phase], record: str | Path) -> tuple[list[Phase], list[Phase]]:
+    """`phases` split into (to run, finished on record). `record` holds finished runs' `config.json`
+    and `summary.json` in the grid's layout (`docs/results/runs/<grid>/`, what a reproduction
+    commits) but no checkpoints. A phase not finished here is finished on record when the record
+    holds its summary.json and its settings are the ones asked for now (the source path of a
+    fine-tuning run aside: the layout names its source). A training phase on record still runs
+    when a testing phase that runs needs its checkpoint; a testing phase whose source's settings
+    are neither here nor on record runs too. Settings that differ are a `TrainingError`."""
+    record = Path(record)
+    if not record.is_dir():
+        raise TrainingError(f"--on-record {record}: no such folder (it holds finished runs in the grid's layout)")
+
+    def recorded(p: Phase) -> Path | None:
+        d = record / p.label
+        return d if not p.is_finished() and (d / "summary.json").is_file() else None
+
+    def source_config(p: Phase) -> TrainConfig | None:
+        src = p.depends_on
+        if src is None:
+            return None
+        for d in (src.run_dir, record / src.label):
+            if (d / "summary.json").is_file() and (d / "config.json").is_file():
+                return TrainConfig.from_dict(json.loads((d / "config.json").read_text()))
+        return None
+
+    on_record = {p.run_dir: p for p in phases if recorded(p) is not None}
+    for p in list(on_record.values()):
+        if p.depends_on is not None and source_config(p) is None:
+            del on_record[p.run_dir]
+    needed = {p.depends_on.run_dir for p in phases if p.depends_on is not None and p.run_dir not in on_record and not p.is_finished()}
+    for run_dir in needed:
+        on_record.pop(run_dir, None)
+    for p in on_record.values():
+        d = recorded(p)
+        assert d is not None
+        check_reusable(p.config(source_config=source_config(p)), d, ignore=("init_from",))  # its error names `d`
+    return [p for p in phases if p.run_dir not in on_record], list(on_record.values())
 
 
 def _recorded_test_budgets(recorded: dict[str, Any]) -> dict[str, int]:

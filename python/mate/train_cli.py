@@ -316,13 +316,18 @@ def cmd_grid(args: argparse.Namespace) -> int:
         only=args.phases,
     )
     phases = spec.phases()
+    planned, recorded = len(phases), []
+    if args.on_record is not None:
+        phases, recorded = grid.split_on_record(phases, args.on_record)
     states = grid.status_table(phases)
     todo = sum(state != "finished" for _, state in states)
+    on_record = f", {len(recorded)} finished on record in {args.on_record}" if args.on_record is not None else ""
     print(
-        f"grid: {len(spec.rows)} rows x {len(spec.methods)} methods x {len(spec.seeds)} seeds = {len(phases)} phases, {todo} to run, into {spec.out}"
+        f"grid: {len(spec.rows)} rows x {len(spec.methods)} methods x {len(spec.seeds)} seeds = {planned} phases, "
+        f"{todo} to run{on_record}, into {spec.out}"
     )
     if args.dry_run:
-        for label, state in states:
+        for label, state in [*states, *((p.label, "on record") for p in recorded)]:
             print(f"  {state:<12} {label}")
         return 0
     if args.ray is not None:
@@ -471,6 +476,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         choices=("all", "train"),
         default="all",
         help="all phases (default), or only the training phases: the training-phase curves of fine-tune and the MATE variants",
+    )
+    g.add_argument(
+        "--on-record",
+        metavar="DIR",
+        default=None,
+        help="a folder of finished runs' config.json and summary.json in the grid's layout (e.g. docs/results/runs/curves): "
+        "phases finished there are not run again, unless a phase that runs needs their checkpoint",
     )
     g.add_argument("--dry-run", action="store_true", help="list the phases and their state, run nothing")
     _add_common(g, seed=False)

@@ -363,3 +363,74 @@ def test_a_killed_grid_leaves_no_worker_training_on(tmp_path):
     for run in runs:  # each orphaned run got SIGTERM from the kernel and checkpointed
         assert (run / "checkpoint.pt").is_file()
     proc.communicate(timeout=30)
+
+
+def _record(grid_dir: Path, record: Path, labels) -> None:
+    """What a reproduction commits of each finished run: config.json and summary.json, no checkpoint."""
+    for label in labels:
+        (record / label).mkdir(parents=True)
+        for name in ("config.json", "summary.json"):
+            (record / label / name).write_text((grid_dir / label / name).read_text())
+
+
+def test_phases_finished_on_record_are_not_run_again_unless_a_phase_that_runs_needs_their_checkpoint(tmp_path, capsys):
+    spec = _spec(tmp_path / "a")
+    assert grid.run_local(spec.phases(), workers=1).ok
+    labels = [p.label for p in spec.phases()]
+    assert sorted(labels) == sorted(
+        ["train/lbf-8x8-2p-2f/fine-tune/seed0", "train/lbf-8x8-2p-2f/mix-mate/seed0"]
+        + [f"test/lbf-8x8-2p-2f--lbf-10x10-2p-2f-coop/{m}/seed0" for m in ("scratch", "fine-tune", "mix-mate")]
+    )
+    full = tmp_path / "record-full"
+    _record(tmp_path / "a", full, labels)
+    # a new machine: an empty grid folder; everything is on record, nothing runs
+    fresh = _spec(tmp_path / "b")
+    to_run, on_record = grid.split_on_record(fresh.phases(), full)
+    assert to_run == [] and sorted(p.label for p in on_record) == sorted(labels)
+    # only the training phases and scratch are on record: the fine-tuning phases run, so their
+    # training phases run again too (their checkpoints are not on record); scratch does not
+    partial = tmp_path / "record-partial"
+    _record(tmp_path / "a", partial, [lbl for lbl in labels if lbl.startswith("train/") or "/scratch/" in lbl])
+    to_run, on_record = grid.split_on_record(fresh.phases(), partial)
+    assert [p.label for p in on_record] == ["test/lbf-8x8-2p-2f--lbf-10x10-2p-2f-coop/scratch/seed0"]
+    assert sorted(p.label for p in to_run) == sorted(lbl for lbl in labels if "/scratch/" not in lbl)
+    # a training-only grid needs no checkpoint: its training phases are on record
+    curves = dataclasses.replace(fresh, only="train")
+    assert grid.split_on_record(curves.phases(), partial)[0] == []
+    # a finished local run is this grid's own: the record does not replace it
+    assert grid.split_on_record(spec.phases(), full) == (spec.phases(), [])
+    # the CLI: counts and the dry-run list
+    args = ["grid", "--rows", ROW, "--methods", "scratch", "fine-tune", "mix-mate", "--seed-list", "0", "--train-steps", "600"]
+    args += [
+        "--test-steps",
+        "600",
+        "--eval-episodes",
+        "2",
+        "--log-interval",
+        "1000000000",
+        "--no-tensorboard",
+        "--out",
+        str(tmp_path / "c"),
+    ]
+    assert main([*args, "--on-record", str(partial), "--dry-run"]) == 0
+    text = capsys.readouterr().out
+    assert "5 phases, 4 to run, 1 finished on record in" in text and "on record    test/lbf-8x8-2p-2f--lbf-10x10-2p-2f-coop/scratch" in text
+    assert main([*args, "--on-record", str(full)]) == 0
+    assert "0 phases: 0 done" in capsys.readouterr().out and not list((tmp_path / "c").rglob("episodes.csv"))
+    assert main([*args, "--on-record", str(tmp_path / "missing"), "--dry-run"]) == 2
+    assert "no such folder" in capsys.readouterr().err
+
+
+def test_a_record_with_other_settings_is_a_clear_error(tmp_path):
+    spec = _spec(tmp_path / "a", methods=("fine-tune",))
+    assert grid.run_local(spec.phases(), workers=1).ok
+    record = tmp_path / "record"
+    _record(tmp_path / "a", record, [p.label for p in spec.phases()])
+    other = dataclasses.replace(spec, out=str(tmp_path / "b"), overrides=(*TINY, ("lr", 0.1)))
+    with pytest.raises(
+        TrainingError, match=r"record/train/lbf-8x8-2p-2f/fine-tune/seed0 holds a finished run with other settings .*'lr': 0.1"
+    ):
+        grid.split_on_record(other.phases(), record)
+    longer = dataclasses.replace(spec, out=str(tmp_path / "b"), train_steps=1200)
+    with pytest.raises(TrainingError, match="finished at 600, asked for 1200"):
+        grid.split_on_record(longer.phases(), record)
