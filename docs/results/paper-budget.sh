@@ -84,7 +84,7 @@ case "${1:-}" in
       fi
     done
     # each run's small files (settings, summary, evaluations), in the grid's layout; no checkpoints or episode logs.
-    # A run's files are copied once it has finished, or while nothing of it is on record: an unfinished
+    # A run's files are copied once it has finished, or while no finished run of it is on record: an unfinished
     # rerun never overwrites the record of a finished run
     for grid_dir in curves curves-reference; do
       [ -d "$OUT/$grid_dir" ] || continue
