@@ -105,11 +105,10 @@ def fine_tune_config(
         from mate.checkpoint import load_checkpoint
 
         source_config = TrainConfig.from_dict(load_checkpoint(source_run)["config"])
-    src = source_config
     cfg = make_config(
         task,
-        src.algorithm,
-        profile=profile or src.profile,
+        source_config.algorithm,
+        profile=profile or source_config.profile,
         profile_overrides=profile_overrides,
         total_steps=total_steps,
         seed=seed,
@@ -117,7 +116,7 @@ def fine_tune_config(
         **overrides,
     )
     if cfg.uses_mate:
-        cfg.mate = src.mate
+        cfg.mate = source_config.mate
         cfg.mate.frozen = True
     return cfg
 

@@ -199,10 +199,6 @@ def split_on_record(phases: Sequence[Phase], record: str | Path) -> tuple[list[P
     if not record.is_dir():
         raise TrainingError(f"--on-record {record}: no such folder (it holds finished runs in the grid's layout)")
 
-    def recorded(p: Phase) -> Path | None:
-        d = record / p.label
-        return d if not p.is_finished() and (d / "summary.json").is_file() else None
-
     def source_config(p: Phase) -> TrainConfig | None:
         src = p.depends_on
         if src is None:
@@ -212,18 +208,17 @@ def split_on_record(phases: Sequence[Phase], record: str | Path) -> tuple[list[P
                 return TrainConfig.from_dict(json.loads((d / "config.json").read_text()))
         return None
 
-    on_record = {p.run_dir: p for p in phases if recorded(p) is not None}
-    for p in list(on_record.values()):
-        if p.depends_on is not None and source_config(p) is None:
-            del on_record[p.run_dir]
+    on_record = {  # run_dir -> (phase, its recorded folder)
+        p.run_dir: (p, record / p.label)
+        for p in phases
+        if not p.is_finished() and (record / p.label / "summary.json").is_file() and (p.depends_on is None or source_config(p) is not None)
+    }
     needed = {p.depends_on.run_dir for p in phases if p.depends_on is not None and p.run_dir not in on_record and not p.is_finished()}
     for run_dir in needed:
         on_record.pop(run_dir, None)
-    for p in on_record.values():
-        d = recorded(p)
-        assert d is not None
+    for p, d in on_record.values():
         check_reusable(p.config(source_config=source_config(p)), d, ignore=("init_from",))  # its error names `d`
-    return [p for p in phases if p.run_dir not in on_record], list(on_record.values())
+    return [p for p in phases if p.run_dir not in on_record], [p for p, _ in on_record.values()]
 
 
 def _recorded_test_budgets(recorded: dict[str, Any]) -> dict[str, int]:
