@@ -39,5 +39,7 @@ def test_committed_curve_files_are_reportable_and_match_their_runs(path):
             run.profile,
         )
         assert run.finished == (cfg_path.parent / "summary.json").is_file()
-        if run.method.endswith("-mate") and run.finished:
+        # a MATE run that trains its modules logs their KL diagnostics at every log step; a frozen
+        # testing phase logs only the variant probe, and only on tasks with several variants
+        if run.method.endswith("-mate") and run.finished and not cfg["mate"]["frozen"]:
             assert run.diagnostics, f"{run.path}: no embedding diagnostics committed"
