@@ -1,0 +1,71 @@
+#!/usr/bin/env bash
+# Why fine-tuning transfers on bpush-small-2ag -> bpush-medium-2ag here and less so in the paper:
+# the fine-tune baseline's testing phase (fine-tuning seed 0 unless named) under changes to the default (`paper` profile:
+# target critics restored, Adam started fresh, entropy 1e-4 as published for the BPUSH fine-tune runs):
+#   released-loading              target critics left random and the MAA2C Adam state restored, as the
+#                                 released code does (2M steps)
+#   entropy-0.01                  the entropy coefficient of the MATE runs (0.01) instead of 1e-4 (2M)
+#   released-loading-entropy-0.01 both, as the released code fine-tunes the MATE runs (1M)
+#   random-targets                only the target critics left random (1M)
+#   restored-adam                 only the Adam state restored (1M)
+#   released-loading-s1/-s2, default-s1/-s2   the first and the default again with fine-tuning seeds 1
+#                                 and 2 (same source), to see how often the collapse comes (1M each)
+# The source is the MAA2C training run of the `bpush` block (runs/paper/curves/... when it exists,
+# else trained here: 5M steps, 12-25 minutes on one core; it matches the record bit for bit).
+# Then 100k-step windows of each probe beside the default's testing phase from ../curves/bpush.csv.
+# About 5-8 minutes per 1M steps on one core. Finished runs are left alone.
+# Usage: docs/results/bpush-finetune-loading/run.sh [OUT]   (default out/bpush-finetune-loading)
+set -euo pipefail
+HERE="$(cd "$(dirname "$0")" && pwd)"
+cd "$HERE/../../.."
+OUT=${1:-out/bpush-finetune-loading}
+MATE=${MATE:-.venv/bin/mate}
+SRC=runs/paper/curves/train/bpush-small-2ag/fine-tune/seed0
+if [ ! -f "$SRC/summary.json" ]; then
+  "$MATE" grid --rows bpush-small-2ag/bpush-medium-2ag --methods fine-tune --phases train --train-steps 5M \
+    --out "$OUT/source" --seed-list 0 --workers 1 --no-tensorboard --no-progress --eval-interval 500k --log-interval 50k
+  SRC="$OUT/source/train/bpush-small-2ag/fine-tune/seed0"
+fi
+RELEASED="--no-finetune-load-targets --finetune-load-optimiser"
+declare -A SETTINGS=(
+  [released-loading]="--entropy-coef 1e-4 $RELEASED"
+  [entropy-0.01]="--entropy-coef 0.01"
+  [released-loading-entropy-0.01]="--entropy-coef 0.01 $RELEASED"
+  [random-targets]="--entropy-coef 1e-4 --no-finetune-load-targets"
+  [restored-adam]="--entropy-coef 1e-4 --finetune-load-optimiser"
+  [default]="--entropy-coef 1e-4"
+)
+# name:setting:steps:seed
+RUNS=(released-loading:released-loading:2M:0 entropy-0.01:entropy-0.01:2M:0
+  released-loading-entropy-0.01:released-loading-entropy-0.01:1M:0 random-targets:random-targets:1M:0
+  restored-adam:restored-adam:1M:0 released-loading-s1:released-loading:1M:1 default-s1:default:1M:1
+  released-loading-s2:released-loading:1M:2 default-s2:default:1M:2)
+NAMES=()
+for run in "${RUNS[@]}"; do
+  IFS=: read -r name setting steps seed <<<"$run"
+  NAMES+=("$name")
+  dir="$OUT/$name"
+  if [ ! -f "$dir/summary.json" ]; then
+    rm -rf "$dir"
+    # shellcheck disable=SC2086  # the settings are separate words
+    "$MATE" fine-tune --from "$SRC" --task bpush-medium-2ag --steps "$steps" --seed "$seed" ${SETTINGS[$setting]} \
+      --eval-interval 500k --log-interval 50k --no-tensorboard --no-progress --run-dir "$dir"
+  fi
+  "$MATE" curves "$dir" --points "${steps%M}0" --out "$OUT/$name.csv" >/dev/null  # 100k-step windows (committed in curves/)
+done
+.venv/bin/python - "$OUT" "$HERE/../curves/bpush.csv" "${NAMES[@]}" <<'PY'
+import csv, sys
+from pathlib import Path
+out, record = Path(sys.argv[1]), sys.argv[2]
+def windows(path, **match):
+    rows = [r for r in csv.DictReader(open(path)) if all(r[k] == v for k, v in match.items())]
+    return {int(r["step"]): float(r["return"]) for r in rows}
+runs = {"default (on record)": windows(record, phase="finetuning", method="fine-tune", seed="0", test_task="bpush-medium-2ag")}
+for name in sys.argv[3:]:
+    runs[name] = windows(out / f"{name}.csv")
+steps = [100_000 * k for k in range(1, 21)]
+print("| run | " + " | ".join(f"{s // 1000}k" for s in steps) + " |")
+print("|---|" + "---:|" * len(steps))
+for name, w in runs.items():
+    print(f"| {name} | " + " | ".join(f"{w[s]:.2f}" if s in w else "" for s in steps) + " |")
+PY
