@@ -10,9 +10,13 @@
 #   restored-adam                 only the Adam state restored (1M)
 #   released-loading-s1/-s2, default-s1/-s2   the first and the default again with fine-tuning seeds 1
 #                                 and 2 (same source), to see how often the collapse comes (1M each)
-# The source is the MAA2C training run of the `bpush` block (runs/paper/curves/... when it exists,
-# else trained here: 5M steps, 12-25 minutes on one core; it matches the record bit for bit).
-# Then 100k-step windows of each probe beside the default's testing phase from ../curves/bpush.csv.
+#   src1-entropy-0.01, src1-default-s3   from the seed-1 source, whose Table-1 fine-tune run (seed 1,
+#                                 entropy 1e-4) breaks down after 4M steps: the same run with entropy 0.01,
+#                                 and the default with fine-tuning seed 3 (10M each)
+# The source is the MAA2C training run of the `bpush` block, seed 0 unless named (runs/paper/curves/...
+# when it exists, else trained here: 5M steps, 12-25 minutes on one core; it matches the record bit for
+# bit). Then 100k-step windows of each probe beside the default's testing phase from ../curves/bpush.csv
+# (the 10M probes: 1M-step windows, beside the Table-1 run of their source's seed).
 # About 5-8 minutes per 1M steps on one core. Finished runs are left alone.
 # Usage: docs/results/bpush-finetune-loading/run.sh [OUT]   (default out/bpush-finetune-loading)
 set -euo pipefail
@@ -20,12 +24,16 @@ HERE="$(cd "$(dirname "$0")" && pwd)"
 cd "$HERE/../../.."
 OUT=${1:-out/bpush-finetune-loading}
 MATE=${MATE:-.venv/bin/mate}
-SRC=runs/paper/curves/train/bpush-small-2ag/fine-tune/seed0
-if [ ! -f "$SRC/summary.json" ]; then
-  "$MATE" grid --rows bpush-small-2ag/bpush-medium-2ag --methods fine-tune --phases train --train-steps 5M \
-    --out "$OUT/source" --seed-list 0 --workers 1 --no-tensorboard --no-progress --eval-interval 500k --log-interval 50k
-  SRC="$OUT/source/train/bpush-small-2ag/fine-tune/seed0"
-fi
+source_run() {  # source_run SEED: the MAA2C training run of the `bpush` block at SEED (trained here if missing)
+  local src=runs/paper/curves/train/bpush-small-2ag/fine-tune/seed$1
+  if [ ! -f "$src/summary.json" ]; then
+    src="$OUT/source/train/bpush-small-2ag/fine-tune/seed$1"
+    [ -f "$src/summary.json" ] || "$MATE" grid --rows bpush-small-2ag/bpush-medium-2ag --methods fine-tune --phases train \
+      --train-steps 5M --out "$OUT/source" --seed-list "$1" --workers 1 --no-tensorboard --no-progress \
+      --eval-interval 500k --log-interval 50k >&2
+  fi
+  echo "$src"
+}
 RELEASED="--no-finetune-load-targets --finetune-load-optimiser"
 declare -A SETTINGS=(
   [released-loading]="--entropy-coef 1e-4 $RELEASED"
@@ -35,20 +43,21 @@ declare -A SETTINGS=(
   [restored-adam]="--entropy-coef 1e-4 --finetune-load-optimiser"
   [default]="--entropy-coef 1e-4"
 )
-# name:setting:steps:seed
+# name:setting:steps:seed[:source seed, default 0]
 RUNS=(released-loading:released-loading:2M:0 entropy-0.01:entropy-0.01:2M:0
   released-loading-entropy-0.01:released-loading-entropy-0.01:1M:0 random-targets:random-targets:1M:0
   restored-adam:restored-adam:1M:0 released-loading-s1:released-loading:1M:1 default-s1:default:1M:1
-  released-loading-s2:released-loading:1M:2 default-s2:default:1M:2)
+  released-loading-s2:released-loading:1M:2 default-s2:default:1M:2
+  src1-entropy-0.01:entropy-0.01:10M:1:1 src1-default-s3:default:10M:3:1)
 NAMES=()
 for run in "${RUNS[@]}"; do
-  IFS=: read -r name setting steps seed <<<"$run"
+  IFS=: read -r name setting steps seed src <<<"$run"
   NAMES+=("$name")
   dir="$OUT/$name"
   if [ ! -f "$dir/summary.json" ]; then
     rm -rf "$dir"
     # shellcheck disable=SC2086  # the settings are separate words
-    "$MATE" fine-tune --from "$SRC" --task bpush-medium-2ag --steps "$steps" --seed "$seed" ${SETTINGS[$setting]} \
+    "$MATE" fine-tune --from "$(source_run "${src:-0}")" --task bpush-medium-2ag --steps "$steps" --seed "$seed" ${SETTINGS[$setting]} \
       --eval-interval 500k --log-interval 50k --no-tensorboard --no-progress --run-dir "$dir"
   fi
   "$MATE" curves "$dir" --points "${steps%M}0" --out "$OUT/$name.csv" >/dev/null  # 100k-step windows (committed in curves/)
@@ -60,12 +69,17 @@ out, record = Path(sys.argv[1]), sys.argv[2]
 def windows(path, **match):
     rows = [r for r in csv.DictReader(open(path)) if all(r[k] == v for k, v in match.items())]
     return {int(r["step"]): float(r["return"]) for r in rows}
-runs = {"default (on record)": windows(record, phase="finetuning", method="fine-tune", seed="0", test_task="bpush-medium-2ag")}
+def table(runs, steps, label):
+    print("| run | " + " | ".join(label(s) for s in steps) + " |")
+    print("|---|" + "---:|" * len(steps))
+    for name, w in runs.items():
+        print(f"| {name} | " + " | ".join(f"{w[s]:.2f}" if s in w else "" for s in steps) + " |")
+on_record = lambda seed: windows(record, phase="finetuning", method="fine-tune", seed=seed, test_task="bpush-medium-2ag")
+short, long = {"default (on record)": on_record("0")}, {"Table-1 fine-tune, seed 1 (on record)": on_record("1")}
 for name in sys.argv[3:]:
-    runs[name] = windows(out / f"{name}.csv")
-steps = [100_000 * k for k in range(1, 21)]
-print("| run | " + " | ".join(f"{s // 1000}k" for s in steps) + " |")
-print("|---|" + "---:|" * len(steps))
-for name, w in runs.items():
-    print(f"| {name} | " + " | ".join(f"{w[s]:.2f}" if s in w else "" for s in steps) + " |")
+    w = windows(out / f"{name}.csv")
+    (long if max(w, default=0) > 2_000_000 else short)[name] = w
+table(short, [100_000 * k for k in range(1, 21)], lambda s: f"{s // 1000}k")
+print()
+table(long, [1_000_000 * k for k in range(1, 11)], lambda s: f"{s // 1_000_000}M")
 PY
