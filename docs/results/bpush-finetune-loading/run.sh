@@ -10,9 +10,10 @@
 #   restored-adam                 only the Adam state restored (1M)
 #   released-loading-s1/-s2, default-s1/-s2   the first and the default again with fine-tuning seeds 1
 #                                 and 2 (same source), to see how often the collapse comes (1M each)
-#   src1-entropy-0.01, src1-default-s3   from the seed-1 source, whose Table-1 fine-tune run (seed 1,
-#                                 entropy 1e-4) breaks down after 4M steps: the same run with entropy 0.01,
-#                                 and the default with fine-tuning seed 3 (10M each)
+#   src1-entropy-0.01, src1-default-s3, src1-entropy-0.01-s3   from the seed-1 source, whose Table-1
+#                                 fine-tune run (seed 1, entropy 1e-4) breaks down after 4M steps: the same
+#                                 run with entropy 0.01, and fine-tuning seed 3 with 1e-4 and with 0.01 (10M each)
+#   src2-default-s3               the seed-2 source (its Table-1 run holds) with fine-tuning seed 3 (10M)
 # The source is the MAA2C training run of the `bpush` block, seed 0 unless named (runs/paper/curves/...
 # when it exists, else trained here: 5M steps, 12-25 minutes on one core; it matches the record bit for
 # bit). Then 100k-step windows of each probe beside the default's testing phase from ../curves/bpush.csv
@@ -48,7 +49,8 @@ RUNS=(released-loading:released-loading:2M:0 entropy-0.01:entropy-0.01:2M:0
   released-loading-entropy-0.01:released-loading-entropy-0.01:1M:0 random-targets:random-targets:1M:0
   restored-adam:restored-adam:1M:0 released-loading-s1:released-loading:1M:1 default-s1:default:1M:1
   released-loading-s2:released-loading:1M:2 default-s2:default:1M:2
-  src1-entropy-0.01:entropy-0.01:10M:1:1 src1-default-s3:default:10M:3:1)
+  src1-entropy-0.01:entropy-0.01:10M:1:1 src1-default-s3:default:10M:3:1 src1-entropy-0.01-s3:entropy-0.01:10M:3:1
+  src2-default-s3:default:10M:3:2)
 NAMES=()
 for run in "${RUNS[@]}"; do
   IFS=: read -r name setting steps seed src <<<"$run"
@@ -75,7 +77,8 @@ def table(runs, steps, label):
     for name, w in runs.items():
         print(f"| {name} | " + " | ".join(f"{w[s]:.2f}" if s in w else "" for s in steps) + " |")
 on_record = lambda seed: windows(record, phase="finetuning", method="fine-tune", seed=seed, test_task="bpush-medium-2ag")
-short, long = {"default (on record)": on_record("0")}, {"Table-1 fine-tune, seed 1 (on record)": on_record("1")}
+short = {"default (on record)": on_record("0")}
+long = {f"Table-1 fine-tune, seed {seed} (on record)": on_record(seed) for seed in ("1", "2")}
 for name in sys.argv[3:]:
     w = windows(out / f"{name}.csv")
     (long if max(w, default=0) > 2_000_000 else short)[name] = w
