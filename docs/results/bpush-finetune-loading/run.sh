@@ -17,7 +17,8 @@
 # The source is the MAA2C training run of the `bpush` block, seed 0 unless named (runs/paper/curves/...
 # when it exists, else trained here: 5M steps, 12-25 minutes on one core; it matches the record bit for
 # bit). Then 100k-step windows of each probe beside the default's testing phase from ../curves/bpush.csv
-# (the 10M probes: 1M-step windows, beside the Table-1 run of their source's seed).
+# (the 10M probes: 1M-step windows, beside the Table-1 run of their source's seed, and their policy entropy
+# per 1M-step window from each run's metrics.csv where the run folder is on this machine).
 # About 5-8 minutes per 1M steps on one core. Finished runs are left alone.
 # Usage: docs/results/bpush-finetune-loading/run.sh [OUT]   (default out/bpush-finetune-loading)
 set -euo pipefail
@@ -85,4 +86,20 @@ for name in sys.argv[3:]:
 table(short, [100_000 * k for k in range(1, 21)], lambda s: f"{s // 1000}k")
 print()
 table(long, [1_000_000 * k for k in range(1, 11)], lambda s: f"{s // 1_000_000}M")
+def entropy(run_dir):  # mean of the agents' logged policy entropy in each 1M-step window (metrics.csv, not committed)
+    path = Path(run_dir) / "metrics.csv"
+    if not path.exists():
+        return None
+    sums = {}
+    for r in csv.DictReader(open(path)):
+        if r["key"].endswith("/entropy"):
+            end = ((int(float(r["step"])) - 1) // 1_000_000 + 1) * 1_000_000
+            total, n = sums.get(end, (0.0, 0))
+            sums[end] = (total + float(r["value"]), n + 1)
+    return {end: total / n for end, (total, n) in sums.items()}
+table_runs = Path("runs/paper/curves/test/bpush-small-2ag--bpush-medium-2ag/fine-tune")
+entropies = {f"Table-1 fine-tune, seed {seed}": entropy(table_runs / f"seed{seed}") for seed in ("1", "2")}
+entropies.update({name: entropy(out / name) for name in long if not name.startswith("Table-1")})
+print("\npolicy entropy, mean of the agents in the 1M-step window ending at each column (nats):")
+table({k: v for k, v in entropies.items() if v is not None}, [1_000_000 * k for k in range(1, 11)], lambda s: f"{s // 1_000_000}M")
 PY
