@@ -19,6 +19,14 @@ __all__ = [
     "LifecycleError",
     "MateIOError",
     "AnalysisError",
+    "UsageError",
+    "MissingExtraError",
+    "TrainingError",
+    "NonFiniteLossError",
+    "TrainingInterrupted",
+    "CheckpointEncodeError",
+    "ExportError",
+    "ReportError",
 ]
 
 
@@ -88,4 +96,27 @@ class MissingExtraError(MateError, ImportError):
         self.module = module
 
 
-__all__ += ["UsageError", "MissingExtraError"]
+
+
+class TrainingError(MateError, ValueError):
+    """A user-facing training error: bad option, unknown name, mismatched sizes, bad checkpoint."""
+
+
+class NonFiniteLossError(TrainingError):
+    """A loss became NaN or Inf; the run stopped and the last good checkpoint was kept."""
+
+
+class TrainingInterrupted(TrainingError):
+    """SIGINT or SIGTERM arrived; a checkpoint was written and the run can be resumed."""
+
+
+class CheckpointEncodeError(TrainingError, TypeError):
+    """A payload value that a checkpoint cannot hold (not a tensor, array or plain data)."""
+
+
+class ExportError(TrainingError):
+    """Export failed: bad run folder, unsupported network layout, or a model failed its checks."""
+
+
+class ReportError(MateError):
+    """Run folders that cannot be reported (none found, malformed, or inconsistent)."""

@@ -22,9 +22,10 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("onnxruntime")
 envs = pytest.importorskip("mate.envs")
 
-from mate.config import make_config  # noqa: E402
-from mate.export import TorchTeam, export_run, load_team  # noqa: E402
-from mate.train import evaluate, train  # noqa: E402
+from mate.config.train import make_config  # noqa: E402
+from mate.export.onnx import TorchTeam, export_run, load_team  # noqa: E402
+from mate.training.evaluation import evaluate  # noqa: E402
+from mate.training.loop import train  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 EPISODES, SEED = 8, 5
@@ -113,7 +114,8 @@ def test_every_opset_end_runs_in_rust_and_models_describe_the_bundle(tmp_path, m
     """Bundles at both ends of `mate export --opset` load and evaluate in Rust with either backend,
     with the same returns; `mate-rt inspect` shows each model's description, whose manifest hash
     (computed by Python) equals the one Rust computes from manifest.json (it checks it on load)."""
-    from mate.export import EXPORT_OPSETS, manifest_sha256
+    from mate.export.bundle import EXPORT_OPSETS
+    from mate.export.onnx import manifest_sha256
 
     torch.set_num_threads(1)
     run = tmp_path / "run"

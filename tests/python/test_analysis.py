@@ -19,7 +19,8 @@ pytest.importorskip("sklearn")
 pytest.importorskip("PIL")
 envs = pytest.importorskip("mate.envs")
 
-from mate import analysis, analysis_cli  # noqa: E402
+from mate.analysis import embeddings as analysis  # noqa: E402
+from mate.cli import analysis as analysis_cli  # noqa: E402
 from mate.errors import AnalysisError, MateError  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
@@ -432,7 +433,7 @@ def test_mixing_figure_input_errors(two_variant_csv: Path, tmp_path: Path):
 
 
 def parser() -> argparse.ArgumentParser:
-    from mate.cli import build_parser
+    from mate.cli.main import build_parser
 
     p = build_parser()
     sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
@@ -443,7 +444,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def run_cli(argv: list[str]) -> int:
-    from mate.cli import build_parser, main
+    from mate.cli.main import build_parser, main
 
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     if "tsne" in sub.choices:

@@ -19,19 +19,22 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("safetensors")
 
-from mate import checkpoint as ck  # noqa: E402
-from mate.checkpoint import (  # noqa: E402
+from mate.config.train import TrainConfig  # noqa: E402
+from mate.errors import (  # noqa: E402
+    CheckpointEncodeError,
+    MateIOError,  # noqa: E402
+    TrainingError,  # noqa: E402
+)
+from mate.training import checkpoint as ck  # noqa: E402
+from mate.training.checkpoint import (  # noqa: E402
     CHECKPOINT_NAME,
     FORMAT_VERSION,
-    CheckpointEncodeError,
     decode_checkpoint,
     encode_checkpoint,
     load_checkpoint,
     resolve_checkpoint,
     save_checkpoint,
 )
-from mate.config import TrainConfig, TrainingError  # noqa: E402
-from mate.errors import MateIOError  # noqa: E402
 
 
 def _raw(t: Any) -> bytes:

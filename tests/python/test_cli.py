@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from mate import cli
-from mate.cli import main
+from mate.cli.main import main
 
 REPO = Path(__file__).resolve().parents[2]
 HEAVY = ("torch", "scipy", "matplotlib", "sklearn", "onnx", "onnxruntime", "ray", "tensorboard", "safetensors", "tqdm", "PIL")
@@ -34,7 +34,7 @@ def _commands() -> list[str]:
 def test_help_and_tasks_import_neither_torch_nor_scipy() -> None:
     code = """
         import contextlib, io, json, sys
-        from mate.cli import main, build_parser
+        from mate.cli.main import main, build_parser
         commands = sorted(build_parser()._subparsers._group_actions[0].choices)
         out = io.StringIO()
         for argv in [["--help"], *[[c, "--help"] for c in commands], ["tasks"], ["tasks", "--json"]]:
@@ -64,7 +64,7 @@ def test_cli_answers_in_under_half_a_second(argv: list[str]) -> None:
     code = """
         import contextlib, io, sys, time
         t0 = time.perf_counter()
-        from mate.cli import main
+        from mate.cli.main import main
         with contextlib.redirect_stdout(io.StringIO()):
             try:
                 main(sys.argv[1:])
@@ -90,7 +90,10 @@ def test_every_command_has_help(capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_constants_repeated_for_the_parser_agree_with_their_sources() -> None:
     pytest.importorskip("torch")
-    from mate import export, export_cli, report, report_cli
+    from mate.cli import export as export_cli
+    from mate.cli import report as report_cli
+    from mate.export import onnx as export
+    from mate.report import tables as report
 
     assert export_cli.DEFAULT_OPSET == export.DEFAULT_OPSET
     assert export_cli.MIN_OPSET <= export.DEFAULT_OPSET <= export_cli.MAX_OPSET
@@ -197,7 +200,7 @@ def test_good_numbers_parse() -> None:
 
 
 def test_reward_standardisation_switch_reaches_the_config() -> None:
-    from mate.train_cli import _overrides
+    from mate.cli.train import _overrides
 
     parser = cli.build_parser()
     assert "standardise_rewards" not in _overrides(parser.parse_args(["train"]))  # the family's published value
@@ -230,7 +233,7 @@ def test_missing_extra_in_a_fresh_interpreter_without_torch() -> None:
         """
         import sys
         sys.modules["torch"] = None  # as if torch were not installed
-        from mate.cli import main
+        from mate.cli.main import main
         sys.exit(main(sys.argv[1:]))
         """,
         "train",

@@ -14,8 +14,8 @@ fake_env.ensure_mate_importable()
 
 import pytest  # noqa: E402
 
-from mate.config import TrainingError  # noqa: E402
-from mate.curves import COLUMNS, find_runs, run_curve, write_curves  # noqa: E402
+from mate.errors import TrainingError  # noqa: E402
+from mate.report.curves import COLUMNS, find_runs, run_curve, write_curves  # noqa: E402
 
 
 def _run(folder: Path, total: int, episodes: list[tuple[int, float]], **cfg) -> Path:
@@ -79,7 +79,7 @@ def test_bad_folders_are_clear_errors(tmp_path):
 
 
 def test_cli_curves(tmp_path, capsys):
-    from mate.cli import main
+    from mate.cli.main import main
 
     _run(tmp_path / "runs" / "a", 200, [(2, 1.0), (200, 2.0)])
     out = tmp_path / "curves.csv"
@@ -103,7 +103,7 @@ def test_cli_curves(tmp_path, capsys):
 
 
 def test_merge_keeps_recorded_runs_whose_folders_are_gone_and_replaces_a_rerun_only_once_it_is_as_far(tmp_path):
-    from mate.curves import write_diagnostics
+    from mate.report.curves import write_diagnostics
 
     out, diag = tmp_path / "curves.csv", tmp_path / "diag.csv"
     a = _run(tmp_path / "old" / "a", 1000, [(10, 1.0), (1000, 3.0)], seed=0)

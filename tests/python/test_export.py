@@ -21,23 +21,11 @@ ort = pytest.importorskip("onnxruntime")
 torch = pytest.importorskip("torch")
 
 from mate.algo.networks import RecurrentActors  # noqa: E402
-from mate.config import make_config  # noqa: E402
-from mate.export import (  # noqa: E402
-    EXPORT_OPSETS,
-    MANIFEST_NAME,
-    METADATA_KEYS,
-    ExportError,
-    OnnxTeam,
-    TorchTeam,
-    agent_slice,
-    export_run,
-    load_manifest,
-    load_team,
-    manifest_sha256,
-    parity_rollout,
-    sha256_file,
-)
-from mate.train import train  # noqa: E402
+from mate.config.train import make_config  # noqa: E402
+from mate.errors import ExportError  # noqa: E402
+from mate.export.bundle import EXPORT_OPSETS, MANIFEST_NAME, METADATA_KEYS, load_manifest, sha256_file  # noqa: E402
+from mate.export.onnx import OnnxTeam, TorchTeam, agent_slice, export_run, load_team, manifest_sha256, parity_rollout  # noqa: E402
+from mate.training.loop import train  # noqa: E402
 
 torch.set_num_threads(1)
 TOL = 1e-5
@@ -78,8 +66,8 @@ def test_parity_over_1000_steps_with_recurrent_state(runs, algorithm, profile):
 def test_parity_on_a_real_task(tmp_path):
     """An untrained Mix-MATE team on MPE (episodes of 25 steps: 40 episode ends per env)."""
     envs = pytest.importorskip("mate.envs")
-    from mate.export import export_team
-    from mate.train import build_models
+    from mate.export.onnx import export_team
+    from mate.training.loop import build_models
 
     torch.manual_seed(0)
     cfg = make_config("mpe-navigation-pen1", "mix-mate")
@@ -134,7 +122,7 @@ def test_single_checked_files_with_dynamic_batch(runs, algorithm, profile):
 
 
 def test_export_cli_and_errors(runs, tmp_path, capsys):
-    from mate import export_cli
+    from mate.cli import export as export_cli
 
     run, _ = runs[("ind-mate", "paper")]
     parser = argparse.ArgumentParser(prog="mate")
@@ -181,7 +169,7 @@ def test_policies_and_encoders_export_as_flat_gemm_graphs(runs, algorithm, profi
 def test_modules_that_need_the_agent_axis_export_the_3d_way(tmp_path):
     """A stacked module that does not run on 2-D tensors falls back to the traced agent axis of
     one, and still matches torch."""
-    from mate.export import PolicyModel, _export_one
+    from mate.export.onnx import PolicyModel, _export_one
 
     class Needs3d(RecurrentActors):
         def forward(self, x, h):

@@ -9,11 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from mate import grid
-from mate.cli import main
-from mate.config import TrainingError, find_row
-from mate.experiments import Phase
-from mate.train import train
+from mate.cli.main import main
+from mate.config.table1 import find_row
+from mate.errors import TrainingError
+from mate.experiments import grid
+from mate.experiments.protocol import Phase
+from mate.training.loop import train
 
 ROW = "lbf-8x8-2p-2f/lbf-10x10-2p-2f-coop"
 TINY = (("eval_episodes", 2), ("log_interval", 10**9), ("tensorboard", False))
@@ -268,8 +269,8 @@ def test_a_killed_grid_makes_progress_when_run_again(tmp_path):
 
 
 def test_training_phases_only():
-    from mate.config import TrainingError
-    from mate.grid import GridSpec
+    from mate.errors import TrainingError
+    from mate.experiments.grid import GridSpec
 
     rows = ("bpush-small-2ag/bpush-medium-2ag", "bpush-small-2ag/bpush-large-2ag")
     spec = GridSpec(rows=rows, methods=("scratch", "fine-tune", "mix-mate"), seeds=(0, 1), only="train")

@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mate.cli import main
-from mate.config import METHODS, make_config
-from mate.report import (
+from mate.cli.main import main
+from mate.config.registry import METHODS
+from mate.config.train import make_config
+from mate.errors import ReportError
+from mate.report.tables import (
     PaperCell,
-    ReportError,
     best_set,
     bold_set,
     comparison_table,
@@ -284,7 +285,7 @@ def test_std_is_ddof_0_by_default_and_ddof_1_on_request(tmp_path):
 
 
 def test_report_files_are_written_atomically(tmp_path, monkeypatch):
-    from mate import report as rep
+    from mate.report import tables as rep
 
     root = make_grid(tmp_path / "grid", seeds=(0,))
     out = tmp_path / "rep"
@@ -333,7 +334,7 @@ def test_embedding_diagnostics_are_reported_per_group(tmp_path):
 
 
 def test_a_curve_file_reports_like_the_run_folders_it_came_from(tmp_path):
-    from mate import curves
+    from mate.report import curves
 
     root = make_grid(tmp_path / "grid")
     mix = root / "train" / "lbf-8x8-2p-2f" / "mix-mate"
@@ -422,7 +423,7 @@ def test_the_training_phase_table(tmp_path):
 
 
 def test_running_groups_are_drawn_as_far_as_their_runs_are(tmp_path):
-    from mate.report import running_curve
+    from mate.report.tables import running_curve
 
     root = tmp_path / "grid"
     for seed in (0, 1):

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from mate.report import find_runs, group_runs
+from mate.report.tables import find_runs, group_runs
 
 RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results"
 CURVE_FILES = sorted(p for p in (RESULTS / "curves").glob("*.csv") if not p.name.endswith("-diagnostics.csv"))

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import pytest
 
-from mate import rundir
-from mate.config import TrainingError
-from mate.errors import MateError, MateIOError
-from mate.rundir import RunLock, atomic_write_bytes, atomic_write_text, check_logs, clean_stale_temps, log_record, truncate_logs
+from mate.errors import MateError, MateIOError, TrainingError
+from mate.files import RunLock, atomic_write_bytes, atomic_write_text, clean_stale_temps
+from mate.training import rundir
+from mate.training.rundir import check_logs, log_record, truncate_logs
 
 # ---------------------------------------------------------------------------------------------
 # RunLock
@@ -40,7 +40,7 @@ def test_lock_of_another_process_blocks_until_it_dies_even_by_sigkill(tmp_path: 
     code = textwrap.dedent(
         f"""
         import sys, time
-        from mate.rundir import RunLock
+        from mate.files import RunLock
         lock = RunLock({str(folder)!r}).acquire()
         print("locked", flush=True)
         time.sleep(60)
@@ -168,7 +168,7 @@ def test_killed_atomic_write_leaves_a_temp_that_clean_stale_temps_removes(tmp_pa
     code = textwrap.dedent(
         f"""
         import os
-        from mate import rundir
+        from mate.training import rundir
         real = os.fsync
         def hang(fd):
             print("writing", flush=True)

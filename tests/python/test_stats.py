@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mate.stats import bin_curve, iqm, seed_std, stratified_bootstrap_ci
+from mate.report.stats import bin_curve, iqm, seed_std, stratified_bootstrap_ci
 
 
 def test_iqm_of_fixed_arrays():

@@ -14,10 +14,12 @@ fake_env.ensure_mate_importable()
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
+from mate.algo.buffer import Rollout  # noqa: E402
 from mate.algo.maa2c import Maa2c  # noqa: E402
 from mate.algo.mate import CenMate, make_mate  # noqa: E402
-from mate.algo.rollout import EmbeddingRollout, Rollout, RolloutCollector  # noqa: E402
-from mate.config import Maa2cConfig, MateConfig, make_profile  # noqa: E402
+from mate.algo.rollout import EmbeddingRollout, RolloutCollector  # noqa: E402
+from mate.config.profile import make_profile  # noqa: E402
+from mate.config.train import Maa2cConfig, MateConfig  # noqa: E402
 
 torch.set_num_threads(1)
 N, D, K, E, T = 2, 6, 5, 4, 5

@@ -18,8 +18,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from mate.config import make_config  # noqa: E402
-from mate.train import train  # noqa: E402
+from mate.config.train import make_config  # noqa: E402
+from mate.training.loop import train  # noqa: E402
 
 torch.set_num_threads(1)
 

@@ -22,7 +22,12 @@ import torch  # noqa: E402
 from mate.algo.maa2c import a2c_loss, gumbel_noise, n_step_returns, soft_update, standardise_rewards  # noqa: E402
 from mate.algo.mate import gaussian_kl, make_mate, mate_loss, squared_errors  # noqa: E402
 from mate.algo.networks import Critics, MixingNetwork, RecurrentMlp, StackedGRUCell, StackedLinear  # noqa: E402
-from mate.config import ALGORITHMS, MateConfig, TrainingError, find_row, make_config, make_profile, parse_steps  # noqa: E402
+from mate.config.profile import make_profile  # noqa: E402
+from mate.config.registry import ALGORITHMS  # noqa: E402
+from mate.config.steps import parse_steps  # noqa: E402
+from mate.config.table1 import find_row  # noqa: E402
+from mate.config.train import MateConfig, make_config  # noqa: E402
+from mate.errors import TrainingError  # noqa: E402
 
 torch.set_num_threads(1)
 F64 = torch.float64
@@ -211,7 +216,7 @@ def test_mix_objective_is_the_weighted_sum_of_component_losses():
 def test_mix_mate_loss_is_the_paper_bound_computed_from_its_modules():
     """Mix-MATE's loss (paper profile) equals Σ_k w_k [c_o ‖ô_k − o'‖² + c_r ‖r̂_k − r‖² + β KL_k]
     computed step by step from its encoders, decoder and (single-layer) mixer."""
-    from mate.algo.rollout import Rollout
+    from mate.algo.buffer import Rollout
 
     torch.manual_seed(0)
     n, d, k, t, e = 2, 3, 4, 3, 2

@@ -14,10 +14,11 @@ fake_env.ensure_mate_importable()
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from mate.checkpoint import load_checkpoint  # noqa: E402
-from mate.config import TrainingError, make_config  # noqa: E402
-from mate.experiments import fine_tune_config  # noqa: E402
-from mate.train import train  # noqa: E402
+from mate.config.train import make_config  # noqa: E402
+from mate.errors import TrainingError  # noqa: E402
+from mate.experiments.protocol import fine_tune_config  # noqa: E402
+from mate.training.checkpoint import load_checkpoint  # noqa: E402
+from mate.training.loop import train  # noqa: E402
 
 torch.set_num_threads(1)
 ENVS = fake_env.FakeEnvs
@@ -83,7 +84,8 @@ def test_finetune_freezes_mate_and_trains_agents(tmp_path):
 
 
 def test_finetune_loads_targets_per_profile(tmp_path):
-    from mate.train import build_models, load_source
+    from mate.training.loop import build_models
+    from mate.training.resume import load_source
 
     src = train(_cfg("maa2c", steps=300), tmp_path / "src", env_module=ENVS)
     state = load_checkpoint(src.run_dir)["agent"]
@@ -138,7 +140,7 @@ def test_nan_loss_stops_with_message_and_keeps_checkpoint(tmp_path):
 
     mc.save_checkpoint(tmp_path / "r" / "checkpoint.pt", ckpt)
     good = (tmp_path / "r" / "checkpoint.pt").read_bytes()
-    from mate.algo.maa2c import NonFiniteLossError
+    from mate.errors import NonFiniteLossError
 
     with pytest.raises(NonFiniteLossError, match="last good checkpoint"):
         train(cfg, tmp_path / "r", resume=True, env_module=ENVS)
@@ -186,7 +188,7 @@ def test_sigint_saves_a_checkpoint_and_the_run_resumes_exactly(tmp_path):
     import os
     import signal
 
-    from mate.train import TrainingInterrupted
+    from mate.errors import TrainingInterrupted
 
     cfg = _cfg("mix-mate", steps=800, save_interval=10**6, save_seconds=0, eval_interval=400)
     full = train(cfg, tmp_path / "full", env_module=ENVS)

@@ -21,8 +21,9 @@ fake_env.ensure_mate_importable()
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from mate.checkpoint import load_checkpoint  # noqa: E402
-from mate.config import ALGORITHMS, METHODS, TABLE1_ROWS  # noqa: E402
+from mate.config.registry import ALGORITHMS, METHODS  # noqa: E402
+from mate.config.table1 import TABLE1_ROWS  # noqa: E402
+from mate.training.checkpoint import load_checkpoint  # noqa: E402
 
 torch.set_num_threads(1)
 

@@ -1,3 +1,3 @@
 """The method: networks (`networks`), MAA2C and its A2C loss (`maa2c`), MATE and its loss (`mate`),
-acting and the rollout buffer (`rollout`), embedding diagnostics (`diagnostics`). The training
-loop that drives them is `mate.train`."""
+the rollout buffer (`buffer`), acting (`rollout`), embedding diagnostics (`diagnostics`). The
+training loop that drives them is :mod:`mate.training`."""

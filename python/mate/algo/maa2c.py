@@ -15,14 +15,12 @@ from torch import nn
 from torch.nn import functional as F
 
 from mate.algo.networks import Critics, RecurrentActors
-from mate.config import Maa2cConfig, ProfileConfig, TrainingError
+from mate.config.profile import ProfileConfig
+from mate.config.train import Maa2cConfig
+from mate.errors import NonFiniteLossError
 
 if TYPE_CHECKING:
-    from mate.algo.rollout import Rollout
-
-
-class NonFiniteLossError(TrainingError):
-    """A loss became NaN or Inf; the run stopped and the last good checkpoint was kept."""
+    from mate.algo.buffer import Rollout
 
 
 # ---------------------------------------------------------------------------------------------

@@ -31,12 +31,14 @@ from typing import TYPE_CHECKING, Any
 import torch
 from torch import nn
 
-from mate.algo.maa2c import NonFiniteLossError, make_adam
+from mate.algo.maa2c import make_adam
 from mate.algo.networks import MixingNetwork, TaskDecoder, VaeEncoders
-from mate.config import MateConfig, ProfileConfig, TrainingError
+from mate.config.profile import ProfileConfig
+from mate.config.train import MateConfig
+from mate.errors import NonFiniteLossError, TrainingError
 
 if TYPE_CHECKING:
-    from mate.algo.rollout import Rollout
+    from mate.algo.buffer import Rollout
 
 # ---------------------------------------------------------------------------------------------
 # the maths

@@ -1,66 +1,20 @@
-"""Acting: the n-step rollout buffer, the task embedding used at every acting step, and the
-collector that fills a rollout from a vector of environments.
-
-Buffer convention: `obs[t]` is the input of step t, `obs[T]` the bootstrap observation; `actions[t]`,
-`rewards[t]`, `terminated[t]`, `truncated[t]` belong to step t; `next_obs[t]` is the true next
-observation (`final_obs` where step t ended the episode, the reset observation is in `obs[t+1]`).
-"""
+"""Acting: the task embedding used at every acting step, and the collector that fills a rollout
+buffer (:mod:`mate.algo.buffer`) from a vector of environments."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
+from mate.algo.buffer import Rollout
 from mate.algo.maa2c import Maa2c, gumbel_noise
 from mate.algo.mate import CenMate, TaskEmbedding
 
 if TYPE_CHECKING:
-    from mate.config import ProfileConfig
-
-
-@dataclass
-class Rollout:
-    """Preallocated buffers of one n-step rollout (T steps × E envs × N agents)."""
-
-    obs: torch.Tensor  # (T+1, E, N, D)
-    next_obs: torch.Tensor  # (T, E, N, D)
-    emb: torch.Tensor  # (T, E, N, 2d) embedding used at step t
-    final_emb: torch.Tensor  # (T, E, N, 2d) embedding of the trajectory including step t (paper)
-    actions: torch.Tensor  # (T, E, N) long
-    rewards: torch.Tensor  # (T, E, N) raw rewards
-    terminated: torch.Tensor  # (T, E) bool
-    truncated: torch.Tensor  # (T, E) bool
-    actor_hidden: torch.Tensor  # (N, T, E, H) actor state fed into step t
-    encoder_hidden: torch.Tensor  # (encoders, T, E, He) encoder state before transition t
-    prev_done: torch.Tensor  # (E,) bool: the step before this rollout ended an episode
-
-    @classmethod
-    def allocate(cls, t: int, e: int, n: int, d: int, emb_dim: int, h: int, n_enc: int, he: int) -> Rollout:
-        return cls(
-            obs=torch.zeros(t + 1, e, n, d),
-            next_obs=torch.zeros(t, e, n, d),
-            emb=torch.zeros(t, e, n, emb_dim),
-            final_emb=torch.zeros(t, e, n, emb_dim),
-            actions=torch.zeros(t, e, n, dtype=torch.long),
-            rewards=torch.zeros(t, e, n),
-            terminated=torch.zeros(t, e, dtype=torch.bool),
-            truncated=torch.zeros(t, e, dtype=torch.bool),
-            actor_hidden=torch.zeros(n, t, e, h),
-            encoder_hidden=torch.zeros(n_enc, t, e, he),
-            prev_done=torch.ones(e, dtype=torch.bool),
-        )
-
-    @property
-    def done(self) -> torch.Tensor:
-        return self.terminated | self.truncated
-
-    def episode_starts(self) -> torch.Tensor:
-        """(T, E) bool: step t is the first of an episode (the step before it ended one)."""
-        return torch.cat([self.prev_done[None], self.done[:-1]], dim=0)
+    from mate.config.profile import ProfileConfig
 
 
 class EmbeddingRollout:
@@ -224,3 +178,6 @@ class RolloutCollector:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.obs, self.actor_hidden, self.prev_done = state["obs"], state["actor_hidden"], state["prev_done"]
         self.embed.load_state_dict(state["embedding"])
+
+
+__all__ = ["EmbeddingRollout", "Rollout", "RolloutCollector"]

@@ -122,6 +122,13 @@ fn list_tasks(py: Python<'_>) -> PyResult<Bound<'_, PyList>> {
 }
 
 /// One task's dict; raises UnknownTaskError listing the valid ids.
+/// The team-bundle contract (`models/contract.json`, compiled in): the file the Rust runtime
+/// reads too, so Python's exporter and reader restate none of it.
+#[pyfunction]
+fn bundle_contract() -> &'static str {
+    include_str!("../../../models/contract.json")
+}
+
 #[pyfunction]
 fn task_info<'py>(py: Python<'py>, task_id: &str) -> PyResult<Bound<'py, PyDict>> {
     task_dict(py, &*lookup(task_id)?)
@@ -607,6 +614,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyVecEnv>()?;
     m.add_function(wrap_pyfunction!(list_tasks, m)?)?;
     m.add_function(wrap_pyfunction!(task_info, m)?)?;
+    m.add_function(wrap_pyfunction!(bundle_contract, m)?)?;
     m.add_function(wrap_pyfunction!(register_task_file, m)?)?;
     m.add_function(wrap_pyfunction!(register_tasks, m)?)?;
     m.add_function(wrap_pyfunction!(save_gif, m)?)?;

@@ -19,7 +19,6 @@ SIGPIPE would. ``mate --debug ...`` shows the Python traceback instead.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import sys
@@ -27,8 +26,9 @@ import time
 from pathlib import Path
 from typing import NoReturn
 
-from mate import cli_types as ct
-from mate.errors import MateError, MissingExtraError
+from mate._extras import extra_of, installed, missing_extra
+from mate.cli import types as ct
+from mate.errors import MateError
 
 DEFAULT_TASK = "rware-tiny-2ag"
 
@@ -125,14 +125,6 @@ def cmd_render(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------------
 # optional dependencies
 
-EXTRA_MODULES: dict[str, tuple[str, ...]] = {
-    "train": ("torch", "safetensors", "tensorboard", "tqdm"),
-    "export": ("torch", "safetensors", "onnx", "onnxruntime"),
-    "analysis": ("scipy", "matplotlib", "sklearn", "PIL", "pyarrow", "ray"),
-}
-"""The import names behind each extra of pyproject.toml (tests/python/test_packaging.py checks
-that the two agree)."""
-
 COMMAND_NEEDS: dict[str, tuple[str, tuple[str, ...]]] = {
     "train": ("train", ("torch", "safetensors")),
     "fine-tune": ("train", ("torch", "safetensors")),
@@ -149,17 +141,6 @@ COMMAND_NEEDS: dict[str, tuple[str, tuple[str, ...]]] = {
 with the base install."""
 
 
-def missing_extra(module: str, extra: str, command: str | None = None) -> MissingExtraError:
-    """The error for a missing optional dependency: names the extra to install."""
-    who = f"`mate {command}` needs" if command else "this needs"
-    return MissingExtraError(
-        f"{who} the '{extra}' extra ({module} is not installed): pip install 'mate-rl[{extra}]' "
-        f"(in a source checkout: pip install -r requirements/{extra}.txt)",
-        extra=extra,
-        module=module,
-    )
-
-
 def check_extra(command: str) -> None:
     """Raise `MissingExtraError` when a module that `command` needs is not installed (found
     without importing it)."""
@@ -168,23 +149,8 @@ def check_extra(command: str) -> None:
         return
     extra, modules = need
     for module in modules:
-        if not _installed(module):
+        if not installed(module):
             raise missing_extra(module, extra, command)
-
-
-def _installed(module: str) -> bool:
-    try:
-        return importlib.util.find_spec(module) is not None
-    except (ValueError, ImportError):  # sys.modules[module] is None: blocked on purpose
-        return False
-
-
-def _extra_of(module: str | None) -> str | None:
-    top = (module or "").split(".", 1)[0]
-    for extra, modules in EXTRA_MODULES.items():
-        if top in modules:
-            return extra
-    return None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -200,7 +166,10 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The `mate` parser; imports only the `*_cli` modules (no torch, no scipy)."""
-    from mate import analysis_cli, export_cli, report_cli, train_cli
+    from mate.cli import analysis as analysis_cli
+    from mate.cli import export as export_cli
+    from mate.cli import report as report_cli
+    from mate.cli import train as train_cli
 
     p = _Parser(prog="mate", description="MATE-RL: multi-agent task embeddings for teamwork adaptation.")
     p.add_argument(
@@ -303,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
         print("mate: interrupted", file=sys.stderr)
         return 130
     except ModuleNotFoundError as err:
-        extra = _extra_of(err.name)
+        extra = extra_of(err.name)
         if debug or extra is None:
             raise
         print(f"mate: error: {missing_extra(str(err.name), extra, args.command)}", file=sys.stderr)

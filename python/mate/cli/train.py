@@ -18,24 +18,16 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mate import cli_types as ct
-from mate.config import (
-    ALGORITHMS,
-    FAMILY_PRESETS,
-    FAMILY_PROFILE_PRESETS,
-    METHODS,
-    PROFILE_PRESETS,
-    PROFILES,
-    TABLE1_ROWS,
-    Maa2cConfig,
-    ProfileConfig,
-    format_steps,
-    make_config,
-    make_profile,
-)
+from mate.cli import options
+from mate.cli import types as ct
+from mate.config.fields import field_specs
+from mate.config.profile import PROFILE_PRESETS, make_profile
+from mate.config.registry import ALGORITHMS, METHODS
+from mate.config.steps import format_steps
+from mate.config.table1 import TABLE1_ROWS
+from mate.config.train import FAMILY_PRESETS, FAMILY_PROFILE_PRESETS, Maa2cConfig, TrainConfig, make_config
 from mate.errors import UsageError
 
-PROFILE_FIELDS = [f.name for f in dataclasses.fields(ProfileConfig)]
 
 
 def _check_budget(args: argparse.Namespace, **budgets: int | None) -> None:
@@ -50,174 +42,17 @@ def _check_budget(args: argparse.Namespace, **budgets: int | None) -> None:
             )
 
 
-def _add_common(p: argparse.ArgumentParser, *, task_default: str | None = "lbf-8x8-2p-2f", seed: bool = True) -> None:
+def _add_common(p: argparse.ArgumentParser, *, seed: bool = True) -> None:
+    """The options every training command shares: one per config field (:mod:`mate.cli.options`)."""
     if seed:
-        p.add_argument("--seed", type=ct.seed, default=0, help="seed of torch, numpy, random and the envs (default 0)")
-    p.add_argument(
-        "--profile",
-        choices=PROFILES,
-        default=None,
-        help="behaviour profile: 'paper' (the method as described, default) or 'reference' (the released code)",
-    )
-    g = p.add_argument_group("profile settings (each overrides the chosen profile)")
-    g.add_argument(
-        "--returns-mask-offset",
-        type=int,
-        choices=(0, 1),
-        default=None,
-        help="1: returns cut by the step's own done flag; 0: the released code's off-by-one",
-    )
-    g.add_argument(
-        "--bootstrap-truncation",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="bootstrap time-limit truncations from final_obs (paper profile, except on MPE: see `mate presets`) instead of treating them as terminal",
-    )
-    g.add_argument(
-        "--adam-eps",
-        type=ct.positive_float,
-        default=None,
-        help="Adam epsilon of both optimisers (default 1e-8, as the published runs; the paper's text says 1e-3)",
-    )
-    g.add_argument(
-        "--encoder-state",
-        choices=("carried", "reference"),
-        default=None,
-        help="MATE encoder GRU state carried through the episode, or as released",
-    )
-    g.add_argument(
-        "--embedding-alignment",
-        choices=("previous_transition", "reference"),
-        default=None,
-        help="embedding at t from the trajectory up to t-1, or the released alignment",
-    )
-    g.add_argument("--kl-reduction", choices=("mean", "sum"), default=None, help="KL averaged over samples (paper) or summed")
-    g.add_argument(
-        "--recon-reduction",
-        choices=("sum", "mean"),
-        default=None,
-        help="MATE reconstruction error per sample: squared norm (paper eq. 3) or mean over output elements (released)",
-    )
-    g.add_argument(
-        "--encoder-bptt",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="back-propagate the MATE loss through the encoder GRU over each rollout segment (paper) or not (released)",
-    )
-    g.add_argument(
-        "--actor-bptt",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="back-propagate the A2C loss through the actor GRU over each segment (default off, as released)",
-    )
-    g.add_argument(
-        "--mixture-kl",
-        choices=("weighted", "per_agent"),
-        default=None,
-        help="Mix-MATE KL: mixture-weighted agents' KLs (the paper's bound) or their plain mean (released)",
-    )
-    g.add_argument(
-        "--mixer-architecture",
-        choices=("linear", "mlp"),
-        default=None,
-        help="Mix-MATE mixer: one linear layer + softmax (paper) or a 64-unit hidden layer (released)",
-    )
-    g.add_argument(
-        "--mixer-training",
-        choices=("expected_loss", "none"),
-        default=None,
-        help="Mix-MATE mixer trained through the expected reconstruction loss, or untrained",
-    )
-    g.add_argument(
-        "--mate-terminal-transitions",
-        choices=("include", "drop"),
-        default=None,
-        help="use episode-ending transitions as decoder targets (with final_obs) or drop them",
-    )
-    g.add_argument(
-        "--finetune-load-targets",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="fine-tuning restores the target critics (paper) or leaves them random (reference)",
-    )
-    g.add_argument(
-        "--finetune-load-optimiser",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="fine-tuning restores the MAA2C Adam state (reference) or starts it fresh (paper)",
-    )
-    h = p.add_argument_group("hyperparameters (defaults: the task family's published values)")
-    h.add_argument("--lr", type=ct.positive_float, default=None, help="MAA2C learning rate (RWARE 5e-4, others 3e-4)")
-    h.add_argument("--entropy-coef", type=ct.float_range(0.0, 100.0), default=None, help="entropy coefficient (default 0.01)")
-    h.add_argument("--num-envs", type=ct.count(1, ct.MAX_ENVS), default=None, help="parallel training envs (default 10)")
-    h.add_argument("--n-steps", type=ct.count(1, 10_000), default=None, help="rollout length / n of n-step returns (default 5)")
-    h.add_argument("--gamma", type=ct.probability, default=None, help="discount (default 0.99)")
-    h.add_argument(
-        "--standardise-rewards",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="per-batch, per-agent z-score of the rewards in the RL loss (default on, as the published runs)",
-    )
-    h.add_argument("--mate-lr", type=ct.positive_float, default=None, help="MATE learning rate (default 1e-4)")
-    h.add_argument("--latent-dim", type=ct.count(1, 1024), default=None, help="MATE embedding size d (default 3)")
-    r = p.add_argument_group("logging")
-    r.add_argument("--eval-interval", type=ct.steps(0), default=None, help="evaluate every N env steps (default: only at the end)")
-    r.add_argument(
-        "--eval-episodes",
-        type=ct.count(0, ct.MAX_ENVS),
-        default=None,
-        help="episodes per evaluation, stochastic and greedy each (default 8)",
-    )
-    r.add_argument("--save-interval", type=ct.steps(0), default=None, help="checkpoint every N env steps (default 1M; 0: off)")
-    r.add_argument(
-        "--save-seconds",
-        type=ct.float_range(0.0, 1e9),
-        default=None,
-        help="also checkpoint every S seconds of wall time (default 300; 0: off)",
-    )
-    r.add_argument(
-        "--probe-episodes",
-        type=ct.count(0, ct.MAX_ENVS),
-        default=None,
-        help="episodes of the embeddings' linear variant probe at each evaluation (default 32; 0: off)",
-    )
-    r.add_argument("--log-interval", type=ct.steps(0), default=None, help="write losses every N env steps (default 10k)")
-    r.add_argument(
-        "--compile",
-        action="store_true",
-        default=None,
-        help="torch.compile the losses (about 40 s each at start-up; MATE updates about 2.4x faster: for long runs)",
-    )
-    r.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard event files")
-    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+        seed_spec = next(s for s in field_specs(TrainConfig) if s.name == "seed")
+        options.field_option(p, seed_spec, default=0)
+    options.add_config_options(p)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _profile_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    return {k: getattr(args, k) for k in PROFILE_FIELDS if getattr(args, k, None) is not None}
-
-
-def _overrides(args: argparse.Namespace) -> dict[str, Any]:
-    keys = [
-        "lr",
-        "entropy_coef",
-        "num_envs",
-        "n_steps",
-        "gamma",
-        "standardise_rewards",
-        "mate_lr",
-        "latent_dim",
-        "eval_interval",
-        "eval_episodes",
-        "save_interval",
-        "save_seconds",
-        "probe_episodes",
-        "log_interval",
-        "compile",
-    ]
-    out = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
-    if getattr(args, "no_tensorboard", False):
-        out["tensorboard"] = False
-    return out
+_profile_overrides = options.profile_overrides
+_overrides = options.config_overrides
 
 
 def _print_result(result: Any) -> None:
@@ -231,7 +66,7 @@ def _print_result(result: Any) -> None:
 def cmd_train(args: argparse.Namespace) -> int:
     if not args.resume:
         _check_budget(args, steps=args.steps)
-    from mate.train import train
+    from mate.training.loop import train
 
     if args.resume:
         run_dir = Path(args.resume)
@@ -245,7 +80,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             args.algorithm,
             profile=args.profile or "paper",
             profile_overrides=_profile_overrides(args),
-            total_steps=args.steps or 100_000,
+            total_steps=args.steps or TrainConfig.total_steps,
             seed=args.seed,
             **_overrides(args),
         )
@@ -257,8 +92,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_fine_tune(args: argparse.Namespace) -> int:
     _check_budget(args, steps=args.steps)
-    from mate.experiments import fine_tune_config
-    from mate.train import train
+    from mate.experiments.protocol import fine_tune_config
+    from mate.training.loop import train
 
     cfg = fine_tune_config(
         args.source,
@@ -277,7 +112,7 @@ def cmd_fine_tune(args: argparse.Namespace) -> int:
 
 def cmd_table1(args: argparse.Namespace) -> int:
     _check_budget(args, train_steps=args.train_steps, test_steps=args.test_steps)
-    from mate.experiments import run_table1
+    from mate.experiments.protocol import run_table1
 
     phases = run_table1(
         args.row,
@@ -301,7 +136,7 @@ def cmd_table1(args: argparse.Namespace) -> int:
 
 def cmd_grid(args: argparse.Namespace) -> int:
     _check_budget(args, train_steps=args.train_steps, test_steps=args.test_steps)
-    from mate import grid
+    from mate.experiments import grid
 
     spec = grid.GridSpec(
         rows=tuple(grid.select_rows(args.rows)),
@@ -404,7 +239,7 @@ def cmd_presets(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from mate.experiments import benchmark
+    from mate.experiments.bench import benchmark
 
     rows = benchmark(tuple(args.tasks), args.steps, tuple(args.algorithms), args.num_envs, args.out)
     print(f"{'task':<18} {'algorithm':<9} {'envs':>4} {'steps':>8} {'wall s':>8} {'steps/s':>9} {'overhead':>9}")
@@ -419,9 +254,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the training subcommands to the `mate` CLI's subparsers."""
     t = subparsers.add_parser("train", help="train MAA2C (optionally with Ind/Cen/Mix-MATE) on a task")
-    t.add_argument("--task", default="lbf-8x8-2p-2f", help="task id (see `mate tasks`; default lbf-8x8-2p-2f)")
-    t.add_argument("--algorithm", choices=ALGORITHMS, default="maa2c", help="maa2c (no MATE) or a MATE variant (default maa2c)")
-    t.add_argument("--steps", type=ct.steps(1), default=None, help="env steps summed over envs, e.g. 100k, 5M (default 100k)")
+    spec = {s.name: s for s in field_specs(TrainConfig)}
+    options.field_option(t, spec["task"], default=TrainConfig.task)
+    options.field_option(t, spec["algorithm"], default=TrainConfig.algorithm)
+    options.field_option(t, spec["total_steps"])
     t.add_argument("--run-dir", default=None, help="run folder (default runs/<task>-<algorithm>-<profile>-s<seed>)")
     t.add_argument(
         "--resume",

@@ -9,15 +9,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from mate import cli_types as ct
-from mate.onnx_contract import DEFAULT_OPSET, EXPORT_OPSETS
+from mate.cli import types as ct
+from mate.export.bundle import DEFAULT_OPSET, EXPORT_OPSETS
 
 MIN_OPSET, MAX_OPSET = EXPORT_OPSETS.start, EXPORT_OPSETS.stop - 1
 """Opsets `mate export` accepts (`mate.onnx_contract.EXPORT_OPSETS`, torch-free)."""
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from mate.export import export_run
+    from mate.export.onnx import export_run
 
     bundle = export_run(args.run_dir, args.out, opset=args.opset, overwrite=args.force)
     man = bundle.manifest

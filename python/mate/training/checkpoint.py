@@ -46,18 +46,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from mate.config import TrainConfig, TrainingError
-from mate.errors import MateIOError
-from mate.rundir import (
-    LOCK_NAME,
-    RunLock,
-    atomic_write_bytes,
-    atomic_write_text,
-    check_logs,
-    clean_stale_temps,
-    log_record,
-    truncate_logs,
-)
+from mate.config.train import TrainConfig
+from mate.errors import CheckpointEncodeError, MateIOError, TrainingError
+from mate.files import LOCK_NAME, RunLock, atomic_write_bytes, atomic_write_text, clean_stale_temps
+from mate.training.rundir import check_logs, log_record, truncate_logs
 
 __all__ = [
     "CHECKPOINT_NAME",
@@ -91,10 +83,6 @@ _MAX_JSON = 1 << 31
 MAX_CHECKPOINT_BYTES = 1 << 32
 """Largest checkpoint file read (4 GiB; this project's checkpoints are a few MB): checked
 before reading, so a wrong path to a huge file fails at once instead of filling memory."""
-
-
-class CheckpointEncodeError(TrainingError, TypeError):
-    """A payload value that a checkpoint cannot hold (not a tensor, array or plain data)."""
 
 
 # ---------------------------------------------------------------------------------------------

@@ -22,7 +22,7 @@ def _scipy_stats() -> Any:
     try:
         from scipy import stats
     except ModuleNotFoundError as err:
-        from mate.cli import missing_extra
+        from mate._extras import missing_extra
 
         raise missing_extra(str(err.name), "analysis") from None
     return stats

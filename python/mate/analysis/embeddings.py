@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from mate.errors import AnalysisError, MateError
-from mate.report import stable_figure_metadata
+from mate.report.figures import save_figure
 
 __all__ = [
     "REQUIRED_COLUMNS",
@@ -481,8 +481,8 @@ def _save(fig: Any, out_dir: Path, name: str) -> tuple[Path, Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     png, pdf = out_dir / f"{name}.png", out_dir / f"{name}.pdf"
     try:
-        fig.savefig(png, dpi=150, bbox_inches="tight", metadata=stable_figure_metadata("png"))
-        fig.savefig(pdf, bbox_inches="tight", metadata=stable_figure_metadata("pdf"))
+        save_figure(fig, png, dpi=150, bbox_inches="tight")
+        save_figure(fig, pdf, bbox_inches="tight")
     except OSError as err:
         raise AnalysisError(f"cannot write the figure into {out_dir}: {err}") from None
     return png, pdf

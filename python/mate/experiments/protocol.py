@@ -5,11 +5,8 @@ the testing task for N_test steps, loading actors, critics and their target crit
 encoders, decoder and mixer are loaded and frozen. Baselines without MATE: **scratch** trains only
 on the testing task; **fine-tune** is pre-trained on the training task like the MATE methods.
 
-Folder layout under an output root (one training run is shared by every row with that training
-task, method and seed):
-
-    <out>/train/<train_task>/<method>/seed<k>/         training phase
-    <out>/test/<train_task>--<test_task>/<method>/seed<k>/   fine-tuning or scratch phase
+Folder layout under an output root: :mod:`mate.experiments.layout` (one training run is shared by
+every row with that training task, method and seed).
 
 A phase whose folder holds a finished run (`summary.json`) is reused; a phase interrupted after a
 checkpoint is resumed; so re-running a command continues where it stopped.
@@ -23,16 +20,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mate.config import (
-    METHODS,
-    Table1Row,
-    TrainConfig,
-    TrainingError,
-    find_row,
-    make_config,
-    method_algorithm,
-)
-from mate.train import TrainResult, train
+from mate.config.registry import METHODS, method_algorithm
+from mate.config.table1 import Table1Row, find_row
+from mate.config.train import TrainConfig, make_config
+from mate.errors import TrainingError
+from mate.experiments.protocol import layout
+from mate.training.loop import train
+from mate.training.state import TrainResult
 
 
 @dataclass
@@ -102,7 +96,7 @@ def fine_tune_config(
     """Config of a fine-tuning run on `task` from a finished training run (same algorithm; MATE
     modules frozen). The source's settings come from its checkpoint, or are `source_config`."""
     if source_config is None:
-        from mate.checkpoint import load_checkpoint
+        from mate.training.checkpoint import load_checkpoint
 
         source_config = TrainConfig.from_dict(load_checkpoint(source_run)["config"])
     cfg = make_config(
@@ -146,9 +140,8 @@ class Phase:
     @property
     def run_dir(self) -> Path:
         row = self.table_row
-        if self.kind == "train":
-            return Path(self.out) / "train" / row.train_task / self.method / f"seed{self.seed}"
-        return Path(self.out) / "test" / f"{row.train_task}--{row.test_task}" / self.method / f"seed{self.seed}"
+        test_task = None if self.kind == layout.TRAIN else row.test_task
+        return layout.run_dir(self.out, layout.LayoutKey(self.kind, row.train_task, test_task, self.method, self.seed))  # type: ignore[arg-type]
 
     @property
     def depends_on(self) -> Phase | None:
@@ -255,42 +248,3 @@ def run_table1(
         **overrides,
     )
     return {phase.kind: phase.run(env_module, progress) for phase in phases}
-
-
-def benchmark(
-    tasks: tuple[str, ...] = ("rware-tiny-2ag", "rware-tiny-4ag"),
-    steps: int = 100_000,
-    algorithms: tuple[str, ...] = ("maa2c", "ind-mate", "cen-mate", "mix-mate"),
-    num_envs: int = 10,
-    out_dir: str | Path | None = None,
-    env_module: Any | None = None,
-) -> list[dict[str, Any]]:
-    """Wall time and env-steps/s of training at the paper's settings (the runtime appendix table).
-
-    No evaluation, checkpoint only at the end, no TensorBoard. Returns one row per (task, algorithm)
-    with the overhead relative to `maa2c` on the same task.
-    """
-    import tempfile
-
-    rows: list[dict[str, Any]] = []
-    root = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="mate-bench-"))
-    for task in tasks:
-        base = None
-        for algorithm in algorithms:
-            cfg = make_config(
-                task, algorithm, total_steps=steps, num_envs=num_envs, eval_episodes=0, tensorboard=False, log_interval=10**12
-            )
-            res = train(cfg, root / f"{task}-{algorithm}-{num_envs}envs", env_module=env_module)
-            base = res.wall_time if algorithm == "maa2c" else base
-            rows.append(
-                {
-                    "task": task,
-                    "algorithm": algorithm,
-                    "num_envs": num_envs,
-                    "steps": res.global_step,
-                    "wall_s": res.wall_time,
-                    "steps_per_s": res.steps_per_second,
-                    "overhead_pct": None if base is None or algorithm == "maa2c" else 100.0 * (res.wall_time / base - 1.0),
-                }
-            )
-    return rows

@@ -8,14 +8,14 @@ from __future__ import annotations
 
 import argparse
 
-from mate import cli_types as ct
+from mate.cli import types as ct
 
 SOURCES = ("train", "eval-greedy", "eval-stochastic")
 """`mate.report.SOURCES` (tests/python/test_report.py checks that the two agree)."""
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from mate.report import write_report
+    from mate.report.tables import write_report
 
     path = write_report(
         args.runs,
@@ -34,13 +34,13 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_curves(args: argparse.Namespace) -> int:
-    from mate.curves import find_runs, write_curves
+    from mate.report.curves import find_runs, write_curves
 
     runs = find_runs(args.runs)
     n = write_curves(runs, args.out, points=args.points, merge=args.merge)
     print(f"wrote {args.out}: {n} rows from {len(runs)} runs")
     if args.diagnostics is not None:
-        from mate.curves import write_diagnostics
+        from mate.report.curves import write_diagnostics
 
         n = write_diagnostics(runs, args.diagnostics, merge=args.merge)
         print(f"wrote {args.diagnostics}: {n} rows of embedding diagnostics")

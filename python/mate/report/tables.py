@@ -41,13 +41,17 @@ from typing import Any
 
 import numpy as np
 
-from mate.config import METHODS, TABLE1_ROWS, format_steps
-from mate.curves import COLUMNS as CURVE_COLUMNS
-from mate.curves import DIAGNOSTICS_COLUMNS as DIAGNOSTICS_FILE_COLUMNS
-from mate.curves import POINTS as CURVE_POINTS
-from mate.errors import MateError
-from mate.rundir import atomic_write_bytes, atomic_write_text
-from mate.stats import DEFAULT_DDOF, bin_curve, iqm, seed_std, stratified_bootstrap_ci
+from mate.config.registry import METHODS
+from mate.config.steps import format_steps
+from mate.config.table1 import TABLE1_ROWS
+from mate.errors import ReportError, TrainingError
+from mate.experiments.layout import find_run_dirs, identify
+from mate.files import atomic_write_text
+from mate.report.curves import COLUMNS as CURVE_COLUMNS
+from mate.report.curves import DIAGNOSTICS_COLUMNS as DIAGNOSTICS_FILE_COLUMNS
+from mate.report.curves import POINTS as CURVE_POINTS
+from mate.report.figures import save_figure
+from mate.report.stats import DEFAULT_DDOF, bin_curve, iqm, seed_std, stratified_bootstrap_ci
 
 SOURCES = ("train", "eval-greedy", "eval-stochastic")
 PRECISION = 2
@@ -58,10 +62,6 @@ TRAINING_LABELS = {"fine-tune": "MAA2C (Fine-tune)"}
 METHOD_COLOURS = {"scratch": "#7f7f7f", "fine-tune": "#1f77b4", "ind-mate": "#2ca02c", "cen-mate": "#d62728", "mix-mate": "#9467bd"}
 # Settings that legitimately differ between the seeds of one group.
 _PER_RUN = ("seed", "init_from", "eval_interval", "save_interval", "log_interval", "tensorboard", "torch_threads")
-
-
-class ReportError(MateError):
-    """Run folders that cannot be reported (none found, malformed, or inconsistent)."""
 
 
 @dataclass
@@ -119,15 +119,6 @@ def _floats(rows: list[dict[str, str]], cols: Sequence[str], path: Path) -> np.n
     return out
 
 
-def _method_of(config: dict[str, Any]) -> str:
-    algorithm = config.get("algorithm")
-    if algorithm in ("ind-mate", "cen-mate", "mix-mate"):
-        return str(algorithm)
-    if algorithm == "maa2c":
-        return "fine-tune" if config.get("init_from") else "scratch"
-    raise ReportError(f"unknown algorithm {algorithm!r} in a run's config.json")
-
-
 def read_run(path: str | Path) -> Run:
     """Read one run folder."""
     path = Path(path)
@@ -141,31 +132,11 @@ def read_run(path: str | Path) -> Run:
     for key in ("task", "algorithm", "seed", "total_steps"):
         if key not in config:
             raise ReportError(f"{cfg_path} has no {key!r}")
-    method = _method_of(config)
-    parts = path.resolve().parts
-    # the grid's layout: <root>/train/<train_task>/<method>/seed<k> or <root>/test/<train>--<test>/<method>/seed<k>
-    phase, train_task, test_task = None, None, None
-    if len(parts) >= 4 and parts[-4] in ("train", "test") and parts[-2] in METHODS:
-        if parts[-4] == "train":
-            phase, train_task = "train", parts[-3]
-            method = parts[-2]
-        elif "--" in parts[-3]:
-            phase = "test"
-            train_task, test_task = parts[-3].split("--", 1)
-            method = parts[-2]
-        task = test_task if phase == "test" else train_task
-        if phase is not None and task != config["task"]:
-            raise ReportError(f"{path}: the folder says task {task!r} but config.json says {config['task']!r}")
-    if phase is None:
-        if config.get("init_from"):
-            phase, test_task = "test", config["task"]
-            src = Path(config["init_from"])
-            src_cfg = src / "config.json" if src.is_dir() else src.parent / "config.json"
-            train_task = json.loads(src_cfg.read_text())["task"] if src_cfg.exists() else None
-        elif method == "scratch":
-            phase, test_task = "test", config["task"]
-        else:
-            phase, train_task = "train", config["task"]
+    try:
+        who = identify(path, config)
+    except TrainingError as err:
+        raise ReportError(str(err)) from None
+    phase, method, train_task, test_task = who.phase, who.method, who.train_task, who.test_task
     finished = (path / "summary.json").exists()
     eps_path = path / "episodes.csv"
     evals: dict[str, np.ndarray] = {}
@@ -366,7 +337,7 @@ def find_runs(paths: Iterable[str | Path]) -> list[Run]:
                     seen.add(run.path)
                     runs.append(run)
             continue
-        found = [p] if (p / "config.json").exists() else sorted(c.parent for c in p.rglob("config.json"))
+        found = find_run_dirs([p])
         if not found:
             raise ReportError(f"no run folders (with config.json) found under {p}")
         for d in found:
@@ -826,16 +797,9 @@ def plot_curves(
     path.parent.mkdir(parents=True, exist_ok=True)
     out = [path.with_suffix(".png"), path.with_suffix(".pdf")]
     for p in out:
-        data = io.BytesIO()
-        fig.savefig(data, format=p.suffix[1:], dpi=130, metadata=stable_figure_metadata(p.suffix[1:]))
-        atomic_write_bytes(p, data.getbuffer())
+        save_figure(fig, p, dpi=130)
     plt.close(fig)
     return out
-
-
-def stable_figure_metadata(fmt: str) -> dict[str, Any]:
-    """Figure metadata that keeps a rebuilt figure byte-identical: a PDF carries no creation date."""
-    return {"CreationDate": None} if fmt == "pdf" else {}
 
 
 def write_report(

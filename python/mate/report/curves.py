@@ -33,7 +33,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from mate.config import METHODS, TrainingError
+from mate.errors import TrainingError
+from mate.experiments.layout import find_run_dirs, identify
 
 COLUMNS = ("phase", "train_task", "test_task", "method", "profile", "seed", "step", "return")
 DIAGNOSTICS_COLUMNS = (*COLUMNS[:-1], "key", "value")
@@ -42,35 +43,7 @@ POINTS = 100
 
 def find_runs(roots: Iterable[str | Path]) -> list[Path]:
     """Every run folder (one holding config.json and episodes.csv) under the given folders."""
-    found: set[Path] = set()
-    for root in roots:
-        root = Path(root)
-        if not root.exists():
-            raise TrainingError(f"{root}: no such folder")
-        candidates = [root] if (root / "config.json").is_file() else [p.parent for p in root.rglob("config.json")]
-        found.update(p for p in candidates if (p / "episodes.csv").is_file())
-    return sorted(found)
-
-
-def _method(run_dir: Path, cfg: dict[str, Any]) -> str:
-    parts = run_dir.parts
-    if len(parts) >= 2 and parts[-1].startswith("seed") and parts[-2] in METHODS:
-        return parts[-2]
-    return str(cfg["algorithm"])
-
-
-def _source_task(cfg: dict[str, Any], run_dir: Path) -> str:
-    """The fine-tune source's task: from the grid folder name `<train>--<test>`, else from the
-    source run's config.json (`init_from` is a run folder or a checkpoint file)."""
-    pair = run_dir.parent.parent.name if len(run_dir.parts) >= 3 else ""
-    if "--" in pair:
-        return pair.split("--", 1)[0]
-    source = Path(cfg["init_from"])
-    path = source / "config.json" if source.is_dir() else source.parent / "config.json"
-    try:
-        return str(json.loads(path.read_text())["task"])
-    except (OSError, ValueError, KeyError):
-        return ""
+    return find_run_dirs(roots, needs=("episodes.csv",))
 
 
 def _read_config(run_dir: Path) -> dict[str, Any]:
@@ -85,13 +58,17 @@ def _read_config(run_dir: Path) -> dict[str, Any]:
 
 
 def _identity(run_dir: Path, cfg: dict[str, Any]) -> dict[str, Any]:
-    """The columns that name a run: phase, train_task, test_task, method, profile, seed."""
+    """The columns that name a run: phase, train_task, test_task, method, profile, seed.
+
+    The curve files' own phase words: `finetuning` for a run loaded from a source run, else
+    `training` (scratch included, with its task as `train_task`)."""
+    who = identify(run_dir, cfg)
     finetuning = bool(cfg.get("init_from"))
     return {
         "phase": "finetuning" if finetuning else "training",
-        "train_task": _source_task(cfg, run_dir) if finetuning else cfg["task"],
+        "train_task": (who.train_task or "") if finetuning else cfg["task"],
         "test_task": cfg["task"] if finetuning else "",
-        "method": _method(run_dir, cfg),
+        "method": who.method,
         "profile": cfg.get("profile", "paper"),
         "seed": int(cfg.get("seed", 0)),
     }
@@ -174,7 +151,7 @@ def _merged(recorded: list[dict[str, Any]], fresh: list[dict[str, Any]]) -> list
 def _write_rows(rows: list[dict[str, Any]], columns: tuple[str, ...], out: str | Path) -> int:
     """Sort `rows` by `columns` (the value column last, unused) and write them atomically as CSV;
     numbers of the value column with 6 significant digits, None as empty. Returns the row count."""
-    from mate.rundir import atomic_write_text
+    from mate.files import atomic_write_text
 
     *keys, value = columns
     rows = sorted(rows, key=lambda r: tuple(r[k] for k in keys))

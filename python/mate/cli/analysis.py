@@ -11,10 +11,10 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from mate import cli_types as ct
+from mate.cli import types as ct
 
 if TYPE_CHECKING:
-    from mate.analysis import MixingResult, TsneResult
+    from mate.analysis.embeddings import MixingResult, TsneResult
 
 
 def _print_tsne(res: TsneResult) -> None:
@@ -33,7 +33,7 @@ def _print_mixing(res: MixingResult) -> None:
 
 
 def cmd_tsne(args: argparse.Namespace) -> int:
-    from mate.analysis import tsne_figure
+    from mate.analysis.embeddings import tsne_figure
 
     res = tsne_figure(
         args.embed_files,
@@ -51,7 +51,7 @@ def cmd_tsne(args: argparse.Namespace) -> int:
 
 
 def cmd_mixing(args: argparse.Namespace) -> int:
-    from mate.analysis import mixing_figure
+    from mate.analysis.embeddings import mixing_figure
 
     res = mixing_figure(
         args.embed_file,
@@ -69,7 +69,7 @@ def cmd_mixing(args: argparse.Namespace) -> int:
 
 
 def cmd_analyse(args: argparse.Namespace) -> int:
-    from mate.analysis import analyse_bundle
+    from mate.analysis.embeddings import analyse_bundle
 
     res = analyse_bundle(
         args.bundle,

@@ -17,7 +17,8 @@ import re
 from collections.abc import Callable
 from decimal import Decimal
 
-from mate.config import MAX_ENVS, parse_steps
+from mate.config.steps import parse_steps
+from mate.config.train import MAX_ENVS, MAX_SEED, MAX_STEPS
 
 __all__ = [
     "MAX_ENVS",
@@ -31,10 +32,6 @@ __all__ = [
     "steps",
 ]
 
-MAX_SEED = 2**63 - 1
-"""Largest seed (the seeds of torch, numpy and the envs are 64-bit; one bit is kept free)."""
-MAX_STEPS = 10**12
-"""Largest step count an option accepts (a trillion env steps: far beyond any run here)."""
 
 _INT = re.compile(r"[+-]?\d+")
 _SCIENTIFIC = re.compile(r"[+-]?\d+(?:\.\d*)?[eE][+]?\d{1,3}")

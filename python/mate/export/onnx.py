@@ -37,57 +37,42 @@ from __future__ import annotations
 
 import copy
 import datetime
-import hashlib
-import json
 import os
 import shutil
 import tempfile
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 
 from mate.algo.maa2c import Maa2c
 from mate.algo.mate import CenMate, MixMate, TaskEmbedding
-from mate.algo.rollout import EmbeddingRollout
-from mate.checkpoint import load_checkpoint, resolve_checkpoint
-from mate.config import TrainConfig, TrainingError
-from mate.onnx_contract import BUNDLE_FORMAT, DEFAULT_OPSET, EXPORT_OPSETS, MANIFEST_NAME, METADATA_KEYS
-from mate.train import build_models
+from mate.config.train import TrainConfig
+from mate.errors import ExportError
+from mate.export.bundle import (
+    BUNDLE_FORMAT,
+    CHECKSUMS_NAME,
+    DEFAULT_OPSET,
+    EXPORT_OPSETS,
+    FORMAT_NAME,
+    MANIFEST_NAME,
+    TeamBundle,
+    checksums_text,
+    manifest_bytes,
+    role_tensors,
+    sha256_bytes,
+    sha256_file,
+)
+from mate.training.checkpoint import load_checkpoint, resolve_checkpoint
+from mate.training.loop import build_models
 
-__all__ = [
-    "BUNDLE_FORMAT",
-    "DEFAULT_OPSET",
-    "EXPORT_OPSETS",
-    "MANIFEST_NAME",
-    "METADATA_KEYS",
-    "ExportError",
-    "TeamBundle",
-    "TorchTeam",
-    "OnnxTeam",
-    "export_run",
-    "export_team",
-    "load_manifest",
-    "manifest_sha256",
-    "parity_rollout",
-    "sha256_file",
-]
+__all__ = ["check_opset", "export_run", "export_team", "load_team"]
+
 
 EXPORT_BATCH = 3
 """Batch size of the export example: any size above 1 keeps the batch axis symbolic."""
-
-
-class ExportError(TrainingError):
-    """Export failed: bad run folder, unsupported network layout, or a model failed its checks."""
-
-
-# ---------------------------------------------------------------------------------------------
-# per-agent wrappers over the public (stacked) modules
 
 
 def agent_slice(module: nn.Module, index: int, n: int) -> nn.Module:
@@ -217,47 +202,6 @@ class MixerModel(nn.Module):
         return self.mate.mixing_weights(obs)
 
 
-# ---------------------------------------------------------------------------------------------
-# bundle description
-
-
-@dataclass
-class TeamBundle:
-    """A loaded (or just written) bundle: its folder and manifest."""
-
-    path: Path
-    manifest: dict[str, Any]
-
-    def file(self, name: str) -> Path:
-        return self.path / name
-
-    def models(self, role: str) -> list[dict[str, Any]]:
-        return [m for m in self.manifest["models"] if m["role"] == role]
-
-
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def manifest_sha256(manifest: dict[str, Any]) -> str:
-    """The manifest hash every model of the bundle carries (`mate.manifest_sha256`).
-
-    SHA-256 of the manifest's canonical JSON (keys sorted, no spaces, ASCII) with each model
-    entry's `sha256` removed: the model files hold this hash, so their own hashes cannot be part
-    of it. Everything else is (sizes, the acting-loop switches, the model list, provenance with
-    the checkpoint's hash). The Rust runtime computes the same (`mate_runtime::manifest_sha256`).
-    """
-    body = json.loads(json.dumps(manifest))  # plain JSON values, as a reader of the file sees them
-    for entry in body.get("models", []):
-        entry.pop("sha256", None)
-    text = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
-    return hashlib.sha256(text.encode("ascii")).hexdigest()
-
-
 # What each tensor of the contract is, written into the models as doc strings.
 _TENSOR_DOCS = {
     "obs": "the agent's observation",
@@ -271,11 +215,15 @@ _TENSOR_DOCS = {
     "logvar": "posterior log-variance of the task latent",
     "mixing_weights": "Mix-MATE mixing weights over agents (softmax over the agent axis; analysis only)",
 }
+
+
 _JOINT_DOCS = {
     "obs": "every agent's observation",
     "action": "one-hot of every agent's action",
     "reward": "every agent's raw environment reward",
 }
+
+
 _ROLE_DOCS = {
     "policy": "agent {agent}'s recurrent policy: (obs, [task_embedding,] state_in) -> (logits, state_out)",
     "encoder": "agent {agent}'s task encoder on its own transition: (obs, action, reward, state_in) -> (mu, logvar, state_out)",
@@ -401,10 +349,6 @@ def runtime_semantics(cfg: TrainConfig, mate: TaskEmbedding | None) -> dict[str,
     }
 
 
-def _io(name: str, shape: list[int | str]) -> dict[str, Any]:
-    return {"name": name, "shape": shape, "dtype": "float32"}
-
-
 def _export_one(model: nn.Module, args: tuple[torch.Tensor, ...], path: Path, inputs: list[dict], outputs: list[dict], opset: int) -> None:
     names_in = [i["name"] for i in inputs]
     names_out = [o["name"] for o in outputs]
@@ -515,52 +459,27 @@ def _write_bundle(
         entry.update(inputs=inputs, outputs=outputs)
         entries.append(entry)
 
+    sizes = {"n_agents": n, "obs_dim": d, "n_actions": k, "actor_hidden": h, "encoder_hidden": he, "latent_dim": latent, "embedding_dim": emb_dim}
+
+    def export(role: str, agent_index: int | None, file: str, model: nn.Module) -> None:
+        inputs, outputs = role_tensors(role, sizes)
+        args = tuple(rand(*(b if dim == "batch" else dim for dim in t["shape"])) for t in inputs)
+        add(role, agent_index, file, model, args, inputs, outputs)
+
     with torch.no_grad():
         for i in range(n):
-            inputs = [_io("obs", ["batch", d])]
-            args: tuple[torch.Tensor, ...] = (rand(b, d),)
-            if emb_dim:
-                inputs.append(_io("task_embedding", ["batch", emb_dim]))
-                args += (rand(b, emb_dim),)
-            inputs.append(_io("state_in", ["batch", h]))
-            args += (rand(b, h),)
-            outputs = [_io("logits", ["batch", k]), _io("state_out", ["batch", h])]
-            add("policy", i, f"policy_{i}.onnx", PolicyModel(agent.actors, i, n, bool(emb_dim)), args, inputs, outputs)
-        if mate is not None:
-            enc_out = [_io("mu", ["batch", latent]), _io("logvar", ["batch", latent]), _io("state_out", ["batch", he])]
-            if isinstance(mate, CenMate):
-                inputs = [
-                    _io("obs", ["batch", n, d]),
-                    _io("action", ["batch", n, k]),
-                    _io("reward", ["batch", n]),
-                    _io("state_in", ["batch", he]),
-                ]
-                args = (rand(b, n, d), rand(b, n, k), rand(b, n), rand(b, he))
-                add("joint_encoder", None, "encoder.onnx", JointEncoderModel(mate.encoders), args, inputs, enc_out)
-            else:
-                for i in range(n):
-                    inputs = [
-                        _io("obs", ["batch", d]),
-                        _io("action", ["batch", k]),
-                        _io("reward", ["batch", 1]),
-                        _io("state_in", ["batch", he]),
-                    ]
-                    args = (rand(b, d), rand(b, k), rand(b, 1), rand(b, he))
-                    add("encoder", i, f"encoder_{i}.onnx", EncoderModel(mate.encoders, i, n), args, inputs, enc_out)
-            if isinstance(mate, MixMate):
-                add(
-                    "mixer",
-                    None,
-                    "mixer.onnx",
-                    MixerModel(mate),
-                    (rand(b, n, d),),
-                    [_io("obs", ["batch", n, d])],
-                    [_io("mixing_weights", ["batch", n])],
-                )
+            export("policy", i, f"policy_{i}.onnx", PolicyModel(agent.actors, i, n, bool(emb_dim)))
+        if isinstance(mate, CenMate):
+            export("joint_encoder", None, "encoder.onnx", JointEncoderModel(mate.encoders))
+        elif mate is not None:
+            for i in range(n):
+                export("encoder", i, f"encoder_{i}.onnx", EncoderModel(mate.encoders, i, n))
+        if isinstance(mate, MixMate):
+            export("mixer", None, "mixer.onnx", MixerModel(mate))
 
     variant = mate.variant if mate is not None else "none"
     manifest: dict[str, Any] = {
-        "format": "mate-team-bundle",
+        "format": FORMAT_NAME,
         "format_version": BUNDLE_FORMAT,
         "task": cfg.task,
         "algorithm": cfg.algorithm,
@@ -578,12 +497,14 @@ def _write_bundle(
         "models": entries,
         "provenance": provenance,
     }
-    # the models' own hashes are not part of the manifest hash, so they can be taken after it
-    bundle_hash = manifest_sha256(manifest)
+    # format 2: the manifest holds no model hashes, so every model can carry the hash of its bytes;
+    # the models' own hashes go into SHA256SUMS beside it
+    text = manifest_bytes(manifest)
+    bundle_hash = sha256_bytes(text)
     for entry in entries:
         _describe_model(out / entry["file"], entry, manifest, bundle_hash)
-        entry["sha256"] = sha256_file(out / entry["file"])
-    (out / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2, sort_keys=False, allow_nan=False) + "\n")
+    (out / MANIFEST_NAME).write_bytes(text)
+    (out / CHECKSUMS_NAME).write_text(checksums_text({e["file"]: sha256_file(out / e["file"]) for e in entries}), encoding="utf-8")
     return manifest
 
 
@@ -620,170 +541,3 @@ def export_run(run_dir: str | Path, out: str | Path, *, opset: int = DEFAULT_OPS
         "mate": getattr(mate_pkg, "__version__", "unknown"),
     }
     return export_team(agent, mate, cfg, out, provenance=provenance, opset=opset, overwrite=overwrite)
-
-
-def load_manifest(path: str | Path) -> TeamBundle:
-    """Read a bundle's manifest and verify every model file's SHA-256."""
-    path = Path(path)
-    man_path = path / MANIFEST_NAME
-    try:
-        manifest = json.loads(man_path.read_text())
-    except FileNotFoundError as err:
-        raise ExportError(f"{man_path}: no manifest; is {path} a team bundle?") from err
-    except json.JSONDecodeError as err:
-        raise ExportError(f"{man_path}: not valid JSON: {err}") from err
-    for m in manifest.get("models", []):
-        digest = sha256_file(path / m["file"])
-        if digest != m["sha256"]:
-            raise ExportError(f"{path / m['file']}: SHA-256 {digest} does not match the manifest's {m['sha256']}")
-    return TeamBundle(path, manifest)
-
-
-# ---------------------------------------------------------------------------------------------
-# acting: the same loop over torch (the training modules) and over onnxruntime (the bundle)
-
-
-class TorchTeam:
-    """The training modules acting exactly as `mate.train.evaluate` runs them (`Maa2c.actors` and an
-    evaluation-mode `EmbeddingRollout`), batched over envs. The ONNX side is held to this."""
-
-    def __init__(self, agent: Maa2c, mate: TaskEmbedding | None, cfg: TrainConfig, batch: int):
-        self.agent, self.mate, self.cfg, self.batch = agent, mate, cfg, batch
-        self.reset()
-
-    def reset(self) -> None:
-        n, b = self.agent.n_agents, self.batch
-        self.actor_h = self.agent.initial_hidden(b)
-        self.rollout = EmbeddingRollout(self.mate, b, n, self.agent.obs_dim, self.cfg.profile_settings, evaluation=True)
-        self.step = 0
-
-    @torch.no_grad()
-    def logits(self, obs: np.ndarray) -> np.ndarray:
-        """obs  # (B, N, D) → logits  # (B, N, K); advances the actor state."""
-        obs_t = torch.from_numpy(obs)
-        emb, _ = self.rollout.before_act(obs_t, self.step)
-        logits, self.actor_h = self.agent.actors(self.agent.actor_inputs(obs_t, emb), self.actor_h)
-        return logits.transpose(0, 1).numpy()
-
-    @torch.no_grad()
-    def observe(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, done: np.ndarray) -> None:
-        done_t = torch.from_numpy(done.astype(bool))
-        self.rollout.after_step(torch.from_numpy(obs), torch.from_numpy(actions).long(), torch.from_numpy(rewards), done_t)
-        self.actor_h = torch.where(done_t[None, :, None], torch.zeros_like(self.actor_h), self.actor_h)
-        self.step += 1
-
-    def embeddings(self) -> np.ndarray:
-        return self.rollout.state["emb"].numpy().copy()
-
-
-class OnnxTeam:
-    """A bundle acting under onnxruntime in Python: the reference the Rust runtime is held to."""
-
-    def __init__(self, bundle: TeamBundle | str | Path, batch: int):
-        import onnxruntime as ort
-
-        self.bundle = bundle if isinstance(bundle, TeamBundle) else load_manifest(bundle)
-        man = self.bundle.manifest
-        self.batch = batch
-        self.n, self.k = man["n_agents"], man["n_actions"]
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = 1
-        opts.inter_op_num_threads = 1
-
-        def session(entry: dict[str, Any]) -> Any:
-            return ort.InferenceSession(str(self.bundle.file(entry["file"])), opts, providers=["CPUExecutionProvider"])
-
-        self.policies = [session(m) for m in sorted(self.bundle.models("policy"), key=lambda m: m["agent"])]
-        self.encoders = [session(m) for m in sorted(self.bundle.models("encoder"), key=lambda m: m["agent"])]
-        joint = self.bundle.models("joint_encoder")
-        self.joint = session(joint[0]) if joint else None
-        mixer = self.bundle.models("mixer")
-        self.mixer = session(mixer[0]) if mixer else None
-        self.semantics = man["runtime"]
-        self.reset()
-
-    def reset(self) -> None:
-        man, b, n = self.bundle.manifest, self.batch, self.n
-        self.actor_h = np.zeros((n, b, man["actor_hidden"]), np.float32)
-        self.emb = np.zeros((b, n, man["embedding_dim"]), np.float32)
-        n_enc = 1 if self.joint is not None else n
-        self.enc_h = np.zeros((n_enc, b, man["encoder_hidden"]), np.float32)
-
-    def logits(self, obs: np.ndarray) -> np.ndarray:
-        out = np.empty((obs.shape[0], self.n, self.k), np.float32)
-        for i, sess in enumerate(self.policies):
-            feeds = {"obs": obs[:, i], "state_in": self.actor_h[i]}
-            if self.emb.shape[-1]:
-                feeds["task_embedding"] = np.ascontiguousarray(self.emb[:, i])
-            out[:, i], self.actor_h[i] = sess.run(None, feeds)
-        return out
-
-    def observe(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, done: np.ndarray) -> None:
-        done = done.astype(bool)
-        onehot = np.eye(self.k, dtype=np.float32)[actions]
-        carried = self.semantics["encoder_state"] == "carried"
-        h_in = self.enc_h if carried else np.zeros_like(self.enc_h)
-        if self.joint is not None:
-            mu, logvar, h = self.joint.run(None, {"obs": obs, "action": onehot, "reward": rewards, "state_in": h_in[0]})
-            self.emb = np.repeat(np.concatenate([mu, logvar], -1)[:, None], self.n, axis=1)
-            self.enc_h = h[None].copy()
-        elif self.encoders:
-            new_h = np.empty_like(self.enc_h)
-            for i, sess in enumerate(self.encoders):
-                mu, logvar, new_h[i] = sess.run(
-                    None, {"obs": obs[:, i], "action": onehot[:, i], "reward": rewards[:, i : i + 1], "state_in": h_in[i]}
-                )
-                self.emb[:, i] = np.concatenate([mu, logvar], -1)
-            self.enc_h = new_h
-        if self.emb.shape[-1] and self.semantics["embedding_after_done"] == "prior":
-            self.emb[done] = 0.0
-        self.enc_h[:, done] = 0.0
-        self.actor_h[:, done] = 0.0
-
-    def mixing_weights(self, obs: np.ndarray) -> np.ndarray | None:
-        if self.mixer is None:
-            return None
-        return self.mixer.run(None, {"obs": obs})[0]
-
-    def embeddings(self) -> np.ndarray:
-        return self.emb.copy()
-
-
-def parity_rollout(
-    torch_team: TorchTeam,
-    onnx_team: OnnxTeam,
-    env: Any,
-    steps: int,
-    *,
-    seed: int = 0,
-    on_step: Callable[[int, float], None] | None = None,
-) -> dict[str, float]:
-    """Run both teams side by side for `steps` steps on `env` (a `VecEnv`), acting greedily on the
-    torch logits, carrying every recurrent state. Returns the largest absolute differences of
-    logits, embeddings and (Mix) mixing weights, and the fraction of equal greedy actions."""
-    obs = np.array(env.reset(seed=seed), dtype=np.float32)
-    torch_team.reset()
-    onnx_team.reset()
-    worst = {"logits": 0.0, "embedding": 0.0, "mixing_weights": 0.0}
-    same = 0
-    for t in range(steps):
-        lt, lo = torch_team.logits(obs), onnx_team.logits(obs)
-        worst["logits"] = max(worst["logits"], float(np.abs(lt - lo).max()))
-        actions = lt.argmax(-1)
-        same += int((lo.argmax(-1) == actions).sum())
-        if onnx_team.mixer is not None:
-            assert isinstance(torch_team.mate, MixMate)
-            w_t = torch_team.mate.mixing_weights(torch.from_numpy(obs)).detach().numpy()
-            worst["mixing_weights"] = max(worst["mixing_weights"], float(np.abs(w_t - onnx_team.mixing_weights(obs)).max()))
-        next_obs, rewards, term, trunc = env.step(actions.astype(np.int64))
-        done = np.logical_or(term, trunc)
-        rew = np.array(rewards, dtype=np.float32)
-        torch_team.observe(obs, actions, rew, done)
-        onnx_team.observe(obs, actions, rew, done)
-        diff = np.abs(torch_team.embeddings() - onnx_team.embeddings())
-        worst["embedding"] = max(worst["embedding"], float(diff.max(initial=0.0)))
-        obs = np.array(next_obs, dtype=np.float32)
-        if on_step is not None:
-            on_step(t, worst["logits"])
-    worst["same_actions"] = same / (steps * obs.shape[0] * obs.shape[1])
-    return worst

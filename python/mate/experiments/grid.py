@@ -51,10 +51,13 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from mate.config import METHODS, TABLE1_ROWS, TrainConfig, TrainingError, find_row
-from mate.experiments import Phase, check_reusable, plan_phases
-from mate.rundir import RunLock, atomic_write_text, clean_stale_temps
-from mate.train import StopSignals, TrainingInterrupted
+from mate.config.registry import METHODS
+from mate.config.table1 import TABLE1_ROWS, find_row
+from mate.config.train import TrainConfig
+from mate.errors import TrainingError, TrainingInterrupted
+from mate.experiments.protocol import Phase, check_reusable, plan_phases
+from mate.files import RunLock, atomic_write_text, clean_stale_temps
+from mate.training.signals import StopSignals
 
 BLOCKS = ("rware", "mpe", "bpush", "lbf")
 """Row blocks of Table 1, selectable by name (`all` selects every row)."""
@@ -536,7 +539,7 @@ def run_ray(
     try:
         import ray
     except ModuleNotFoundError as err:
-        from mate.cli import missing_extra
+        from mate._extras import missing_extra
 
         raise missing_extra(str(err.name or "ray"), "analysis", "grid --ray") from None
     if cpus_per_run < 1:

@@ -1,6 +1,7 @@
-"""Run-folder safety: an exclusive lock, atomic writes, log records checked on resume, stale temps.
+"""Safe file writing: an exclusive folder lock, atomic writes, stale temporary files.
 
-Nothing here imports torch: the CLI and the grid driver use these helpers too.
+A leaf module (it imports nothing of mate but the errors, and not torch): training, the grid,
+export, reports and figures all write through it.
 
 - :class:`RunLock` holds an exclusive ``flock`` on ``<folder>/.lock`` while a run (or a grid)
   writes there; a second writer gets a :class:`~mate.config.TrainingError` naming the folder and
@@ -11,41 +12,31 @@ Nothing here imports torch: the CLI and the grid driver use these helpers too.
   folder, fsync it, rename it over the target and fsync the folder, so a reader (or a resumed run
   after a crash) sees the old file or the new one, never a mix. They refuse to replace anything
   that is not a regular file (a device node, a FIFO, a symbolic link, a folder).
-- :func:`log_record` / :func:`check_logs` / :func:`truncate_logs`: the sizes and SHA-256 of a run's
-  append-only logs at checkpoint time, checked on resume. A log shorter than recorded, missing, or
-  whose recorded prefix changed is an error naming the file, never a silent repair; a log that is
-  longer (rows written after the checkpoint) is cut back to the recorded size by the caller.
 - :func:`clean_stale_temps` removes the ``*.tmp`` files that killed atomic writes leave behind.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
 import socket
 import stat
 import tempfile
-from collections.abc import Iterable, Mapping
 from pathlib import Path
 from types import TracebackType
-from typing import Any
 
-from mate.config import TrainingError
-from mate.errors import MateIOError
+from mate.errors import MateIOError, TrainingError
 
 __all__ = [
     "LOCK_NAME",
     "TMP_SUFFIX",
+    "describe_os_error",
     "RunLock",
     "atomic_write_bytes",
     "atomic_write_text",
-    "check_logs",
     "check_writable_folder",
     "clean_stale_temps",
-    "log_record",
-    "truncate_logs",
 ]
 
 LOCK_NAME = ".lock"
@@ -56,7 +47,7 @@ _CHUNK = 1 << 20
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 
 
-def _reason(err: OSError) -> str:
+def describe_os_error(err: OSError) -> str:
     return err.strerror or str(err)
 
 
@@ -86,7 +77,7 @@ def check_writable_folder(folder: str | Path, what: str = "run folder") -> Path:
     except NotADirectoryError:
         raise TrainingError(f"{what} {folder}: a part of the path is a file, not a folder") from None
     except OSError as err:
-        raise TrainingError(f"cannot create {what} {folder}: {_reason(err)}") from None
+        raise TrainingError(f"cannot create {what} {folder}: {describe_os_error(err)}") from None
     if not os.access(folder, os.W_OK | os.X_OK):
         raise TrainingError(f"{what} {folder} is not writable; choose a folder you can write to")
     return folder
@@ -133,7 +124,7 @@ class RunLock:
         try:
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW, 0o644)
         except OSError as err:
-            raise TrainingError(f"cannot create the lock file {self.path} of {self.what} {self.folder}: {_reason(err)}") from None
+            raise TrainingError(f"cannot create the lock file {self.path} of {self.what} {self.folder}: {describe_os_error(err)}") from None
         try:
             if not stat.S_ISREG(os.fstat(fd).st_mode):
                 raise TrainingError(f"lock file {self.path} is not a regular file; remove it")
@@ -145,7 +136,7 @@ class RunLock:
                     "wait for it to finish or stop it, or use another folder"
                 ) from None
             except OSError as err:
-                raise TrainingError(f"cannot lock {self.what} {self.folder}: {_reason(err)}") from None
+                raise TrainingError(f"cannot lock {self.what} {self.folder}: {describe_os_error(err)}") from None
             info = json.dumps({"pid": os.getpid(), "host": socket.gethostname()}).encode() + b"\n"
             try:
                 os.ftruncate(fd, 0)
@@ -192,7 +183,7 @@ def _check_replaceable(path: Path) -> None:
     except FileNotFoundError:
         return
     except OSError as err:
-        raise _io_error(f"cannot write {path}: {_reason(err)}", err) from None
+        raise _io_error(f"cannot write {path}: {describe_os_error(err)}", err) from None
     if not stat.S_ISREG(st.st_mode):
         kind = "a folder" if stat.S_ISDIR(st.st_mode) else "a symbolic link" if stat.S_ISLNK(st.st_mode) else "not a regular file"
         raise MateIOError(f"refusing to replace {path}: it is {kind}; choose a path to a regular file")
@@ -231,7 +222,7 @@ def atomic_write_bytes(path: str | Path, data: bytes | bytearray | memoryview, *
     except FileNotFoundError as err:
         raise _io_error(f"cannot write {path}: its folder {path.parent} does not exist", err) from None
     except OSError as err:
-        raise _io_error(f"cannot write {path}: {_reason(err)}", err) from None
+        raise _io_error(f"cannot write {path}: {describe_os_error(err)}", err) from None
     tmp = Path(tmp_name)
     try:
         try:
@@ -245,7 +236,7 @@ def atomic_write_bytes(path: str | Path, data: bytes | bytearray | memoryview, *
         except MateIOError:
             raise
         except OSError as err:
-            raise _io_error(f"cannot write {path}: {_reason(err)}", err) from None
+            raise _io_error(f"cannot write {path}: {describe_os_error(err)}", err) from None
     except BaseException:
         try:
             tmp.unlink()
@@ -274,7 +265,7 @@ def clean_stale_temps(folder: str | Path) -> list[Path]:
     except FileNotFoundError:
         return removed
     except OSError as err:
-        raise _io_error(f"cannot list {folder}: {_reason(err)}", err) from None
+        raise _io_error(f"cannot list {folder}: {describe_os_error(err)}", err) from None
     for entry in entries:
         if entry.name.endswith(TMP_SUFFIX) and entry.is_file(follow_symlinks=False):
             try:
@@ -282,120 +273,6 @@ def clean_stale_temps(folder: str | Path) -> list[Path]:
             except FileNotFoundError:
                 continue
             except OSError as err:
-                raise _io_error(f"cannot remove the stale temporary file {entry.path}: {_reason(err)}", err) from None
+                raise _io_error(f"cannot remove the stale temporary file {entry.path}: {describe_os_error(err)}", err) from None
             removed.append(Path(entry.path))
     return removed
-
-
-# ---------------------------------------------------------------------------------------------
-# log records
-
-
-def _hash_prefix(path: Path, size: int) -> tuple[int, str]:
-    """(file size, SHA-256 of its first `size` bytes); fewer bytes than `size`: hash of all."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        total = os.fstat(f.fileno()).st_size
-        left = size
-        while left > 0:
-            chunk = f.read(min(_CHUNK, left))
-            if not chunk:
-                break
-            h.update(chunk)
-            left -= len(chunk)
-    return total, h.hexdigest()
-
-
-def _log_path(run_dir: Path, name: str) -> Path:
-    if not name or Path(name).name != name or name in (".", ".."):
-        raise TrainingError(f"log name {name!r} is not a plain file name")
-    return run_dir / name
-
-
-def log_record(run_dir: str | Path, names: Iterable[str]) -> dict[str, dict[str, Any]]:
-    """Sizes and SHA-256 of the run's log files, to store in a checkpoint.
-
-    Returns ``{"sizes": {name: bytes}, "sha256": {name: hex}}`` (plain JSON data). Flush the
-    open log files first. A missing log is a `TrainingError`: the run should have created it.
-    """
-    run_dir = Path(run_dir)
-    out: dict[str, dict[str, Any]] = {"sizes": {}, "sha256": {}}
-    for name in names:
-        path = _log_path(run_dir, name)
-        try:
-            if not stat.S_ISREG(os.stat(path).st_mode):
-                raise TrainingError(f"log {path} is not a regular file")
-            size, digest = _hash_prefix(path, 1 << 62)
-        except FileNotFoundError:
-            raise TrainingError(f"log {path} is missing; it was deleted while the run was writing it") from None
-        except OSError as err:
-            raise TrainingError(f"cannot read log {path}: {_reason(err)}") from None
-        out["sizes"][name], out["sha256"][name] = size, digest
-    return out
-
-
-def _names(record: Mapping[str, Any], names: Iterable[str] | None) -> list[str]:
-    if names is not None:
-        return list(names)
-    sizes = record.get("sizes") if isinstance(record, Mapping) else None
-    return list(sizes) if isinstance(sizes, Mapping) else []
-
-
-def _recorded(record: Mapping[str, Any], name: str, where: Path) -> tuple[int, str]:
-    sizes = record.get("sizes") if isinstance(record, Mapping) else None
-    hashes = record.get("sha256") if isinstance(record, Mapping) else None
-    if not isinstance(sizes, Mapping) or not isinstance(hashes, Mapping) or name not in sizes:
-        raise TrainingError(f"the checkpoint of {where} records nothing for log {name}; the checkpoint is not from this run layout")
-    size, digest = sizes.get(name), hashes.get(name)
-    if isinstance(size, bool) or not isinstance(size, int) or size < 0 or not isinstance(digest, str) or not _SHA256.fullmatch(digest):
-        raise TrainingError(f"the checkpoint of {where} holds a malformed record for log {name}: size {size!r}, sha256 {digest!r}")
-    return size, digest
-
-
-def check_logs(run_dir: str | Path, record: Mapping[str, Any], names: Iterable[str] | None = None) -> dict[str, int]:
-    """Check the run's logs against a :func:`log_record` taken at checkpoint time.
-
-    Raises `TrainingError` naming the file when a log is missing, shorter than recorded, or its
-    first `size` bytes hash differently: the run folder was edited or damaged, and resuming
-    would silently lose or corrupt rows. Returns ``{name: bytes beyond the record}`` (0 when the
-    file is exactly as recorded); the caller cuts longer logs back (:func:`truncate_logs`).
-    `names` defaults to every log in the record.
-    """
-    run_dir = Path(run_dir)
-    names = _names(record, names)
-    extra: dict[str, int] = {}
-    for name in names:
-        size, digest = _recorded(record, name, run_dir)
-        path = _log_path(run_dir, name)
-        hint = "restore the folder from a backup, or start a new run in another folder"
-        try:
-            if not stat.S_ISREG(os.stat(path).st_mode):
-                raise TrainingError(f"log {path} is not a regular file; {hint}")
-            total, got = _hash_prefix(path, size)
-        except FileNotFoundError:
-            raise TrainingError(f"log {path} is missing (the checkpoint recorded {size} bytes); {hint}") from None
-        except OSError as err:
-            raise TrainingError(f"cannot read log {path}: {_reason(err)}") from None
-        if total < size:
-            raise TrainingError(f"log {path} is shorter ({total} bytes) than the checkpoint recorded ({size} bytes); {hint}")
-        if got != digest:
-            raise TrainingError(f"log {path} differs from what the checkpoint recorded (its first {size} bytes changed); {hint}")
-        extra[name] = total - size
-    return extra
-
-
-def truncate_logs(run_dir: str | Path, record: Mapping[str, Any], names: Iterable[str] | None = None) -> None:
-    """Cut each log back to its recorded size (after :func:`check_logs` passed) and fsync it."""
-    run_dir = Path(run_dir)
-    for name in _names(record, names):
-        size, _ = _recorded(record, name, run_dir)
-        path = _log_path(run_dir, name)
-        try:
-            with open(path, "r+b") as f:
-                if os.fstat(f.fileno()).st_size < size:
-                    raise TrainingError(f"log {path} is shorter than the checkpoint recorded; run check_logs first")
-                f.truncate(size)
-                f.flush()
-                os.fsync(f.fileno())
-        except OSError as err:
-            raise TrainingError(f"cannot cut log {path} back to {size} bytes: {_reason(err)}") from None

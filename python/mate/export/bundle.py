@@ -1,0 +1,177 @@
+"""The team-bundle contract, and reading and sealing bundles: no torch, no onnx.
+
+The contract's machine-readable half, `models/contract.json` (format name and version, file
+names, metadata keys, opsets, and per model role the input and output tensors), is compiled into
+both the Rust runtime and `mate._core`, and read here through `mate._core.bundle_contract()`:
+the two languages read one file instead of restating it. `models/README.md` is its prose.
+
+Format 2 (written now): `manifest.json` holds no model hashes; beside it `SHA256SUMS` lists every
+model file's SHA-256 (sha256sum's text format), and every model carries the SHA-256 of the
+manifest file's exact bytes (`mate.manifest_sha256`). So the manifest hash is a hash of a file,
+not of a canonical JSON printing that each language would have to re-implement. Format 1
+bundles (model hashes inside the manifest) are still read.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+from mate import _core
+from mate.errors import ExportError
+
+__all__ = [
+    "BUNDLE_FORMAT",
+    "CHECKSUMS_NAME",
+    "DEFAULT_OPSET",
+    "EXPORT_OPSETS",
+    "FORMAT_NAME",
+    "MANIFEST_NAME",
+    "METADATA_KEYS",
+    "READABLE_FORMATS",
+    "TeamBundle",
+    "checksums_text",
+    "contract",
+    "load_manifest",
+    "manifest_bytes",
+    "parse_checksums",
+    "role_tensors",
+    "sha256_bytes",
+    "sha256_file",
+]
+
+
+@cache
+def contract() -> dict[str, Any]:
+    """`models/contract.json`, as compiled into `mate._core`."""
+    return dict(json.loads(_core.bundle_contract()))
+
+
+_C = contract()
+FORMAT_NAME: str = _C["format"]
+BUNDLE_FORMAT: int = _C["format_version"]
+"""The bundle format `mate export` writes; bumped on any incompatible change."""
+READABLE_FORMATS: tuple[int, ...] = tuple(_C["readable_format_versions"])
+MANIFEST_NAME: str = _C["manifest_file"]
+CHECKSUMS_NAME: str = _C["checksums_file"]
+METADATA_KEYS: tuple[str, ...] = tuple(_C["metadata_keys"])
+"""The `metadata_props` keys of every exported model (`mate.agent` only on per-agent models)."""
+DEFAULT_OPSET: int = _C["opsets"]["export_default"]
+EXPORT_OPSETS = range(_C["opsets"]["export"][0], _C["opsets"]["export"][1] + 1)
+"""ONNX opsets `mate export` writes. Below 9 the TorchScript exporter turns the weights into graph
+inputs (which the contract forbids); above 21 the Rust runtime's native backend stops."""
+del _C
+
+_LINE = re.compile(r"([0-9a-f]{64})  ([^/\x00\n]+)")
+
+
+def role_tensors(role: str, sizes: dict[str, int]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The manifest entries (`name`, `shape`, `dtype`) of a model's inputs and outputs.
+
+    `sizes` maps the contract's size names (`n_agents`, `obs_dim`, ... : its `sizes` table) to
+    numbers; a tensor marked `absent_when_zero` is left out when that size is 0 (the policy's
+    `task_embedding` under MAA2C).
+    """
+    c = contract()
+    if role not in c["tensors"]:
+        raise ExportError(f"unknown model role {role!r}; the contract's roles: {', '.join(c['tensors'])}")
+    symbol = {sym: sizes[key] for sym, key in c["sizes"].items() if key in sizes}
+
+    def dims(shape: list[str | int]) -> list[str | int]:
+        return [d if isinstance(d, int) or d == c["batch_dim"] else symbol[d] for d in shape]
+
+    def entries(specs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        out = []
+        for t in specs:
+            if "absent_when_zero" in t and symbol[t["absent_when_zero"]] == 0:
+                continue
+            out.append({"name": t["name"], "shape": dims(t["shape"]), "dtype": c["dtype"]})
+        return out
+
+    spec = c["tensors"][role]
+    return entries(spec["inputs"]), entries(spec["outputs"])
+
+
+def sha256_bytes(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def manifest_bytes(manifest: dict[str, Any]) -> bytes:
+    """The bytes of `manifest.json` (the manifest hash is the SHA-256 of exactly these)."""
+    return (json.dumps(manifest, indent=2, sort_keys=False, allow_nan=False) + "\n").encode("utf-8")
+
+
+def checksums_text(hashes: dict[str, str]) -> str:
+    """`SHA256SUMS`: `<hex>  <file>` per model file, sorted by file name."""
+    return "".join(f"{hashes[name]}  {name}\n" for name in sorted(hashes))
+
+
+def parse_checksums(text: str, where: Path) -> dict[str, str]:
+    """File name -> SHA-256 from a `SHA256SUMS` text; strict (the Rust reader's rules)."""
+    out: dict[str, str] = {}
+    for number, line in enumerate(text.split("\n")[:-1] if text.endswith("\n") else text.split("\n"), start=1):
+        m = _LINE.fullmatch(line)
+        if m is None:
+            raise ExportError(f"{where}: line {number} is not '<64 lowercase hex>  <file name>': {line[:80]!r}")
+        if m.group(2) in out:
+            raise ExportError(f"{where}: line {number} lists {m.group(2)} a second time")
+        out[m.group(2)] = m.group(1)
+    return out
+
+
+@dataclass
+class TeamBundle:
+    """A loaded (or just written) bundle: its folder and manifest."""
+
+    path: Path
+    manifest: dict[str, Any]
+
+    def file(self, name: str) -> Path:
+        return self.path / name
+
+    def models(self, role: str) -> list[dict[str, Any]]:
+        return [m for m in self.manifest["models"] if m["role"] == role]
+
+
+def load_manifest(path: str | Path) -> TeamBundle:
+    """Read a bundle's manifest and verify every model file's SHA-256 (format 1 or 2)."""
+    path = Path(path)
+    man_path = path / MANIFEST_NAME
+    try:
+        manifest = json.loads(man_path.read_bytes())
+    except FileNotFoundError as err:
+        raise ExportError(f"{man_path}: no manifest; is {path} a team bundle?") from err
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ExportError(f"{man_path}: not valid JSON: {err}") from err
+    version = manifest.get("format_version") if isinstance(manifest, dict) else None
+    if version not in READABLE_FORMATS:
+        raise ExportError(f"{man_path}: bundle format {version!r}; this version reads {', '.join(map(str, READABLE_FORMATS))}")
+    files = [m["file"] for m in manifest.get("models", [])]
+    if version == 1:
+        expected = {m["file"]: m["sha256"] for m in manifest["models"]}
+    else:
+        sums = path / CHECKSUMS_NAME
+        try:
+            expected = parse_checksums(sums.read_text(encoding="utf-8"), sums)
+        except FileNotFoundError as err:
+            raise ExportError(f"{sums}: missing; a format-{version} bundle lists its model hashes there") from err
+        if set(expected) != set(files):
+            raise ExportError(f"{sums}: lists {sorted(expected)}, the manifest's models are {sorted(files)}")
+    for name in files:
+        digest = sha256_file(path / name)
+        if digest != expected[name]:
+            raise ExportError(f"{path / name}: SHA-256 {digest} does not match the recorded {expected[name]}")
+    return TeamBundle(path, manifest)

@@ -1,0 +1,235 @@
+"""The training loop: MAA2C with recurrent actors, centralised critics and optional MATE.
+
+`train()` reads top to bottom: set up (run folder, envs, models, restored state), then until the
+step budget is spent: collect a rollout → compute returns → update actors and critics → update
+MATE → log → evaluate → checkpoint. The pieces it calls sit beside it: `RunState` (counters carried
+across updates and checkpoints), `RolloutCollector` (`mate.algo.rollout`), `Evaluator`, `RunLog`.
+The maths lives in `mate.algo` (`maa2c.a2c_loss`, `mate.mate_loss`). Behaviour that differs between
+the paper and the released code is selected by `cfg.profile_settings` (docs/training.md).
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mate.algo.maa2c import Maa2c
+from mate.algo.mate import TaskEmbedding, make_mate
+from mate.algo.rollout import RolloutCollector
+from mate.config.profile import ProfileConfig
+from mate.config.train import TrainConfig
+from mate.errors import NonFiniteLossError, TrainingError, TrainingInterrupted
+from mate.training import checkpoint as ckpt_io
+from mate.training import rundir
+from mate.training.evaluation import Evaluator
+from mate.training.resume import checkpoint_payload, load_source, open_run_dir, read_source, restore
+from mate.training.signals import StopSignals
+from mate.training.state import RunLog, RunState, TrainResult
+
+
+def train(
+    cfg: TrainConfig | None,
+    run_dir: str | Path,
+    *,
+    resume: bool = False,
+    total_steps: int | None = None,
+    env_module: Any | None = None,
+    progress: bool = False,
+    _interrupt_at_step: int | None = None,
+) -> TrainResult:
+    """Train `cfg` into `run_dir`, or continue the run there with `resume=True`.
+
+    Resuming takes the config from the folder's checkpoint (or, when the run was killed before
+    its first checkpoint, from its config.json, starting afresh; `cfg` may then be None), with the
+    step budget raised to `total_steps` or `cfg.total_steps` if larger. A finished run is left as
+    it is and its result returned (`already_finished`)."""
+    if cfg is None and not resume:
+        raise TrainingError("train() needs a config unless it resumes a run folder")
+    if cfg is not None and not resume:
+        cfg.validate()
+        source = preflight(cfg, env_module)  # before anything is written
+    else:
+        source = None
+    run_dir = Path(run_dir)
+    if resume and not run_dir.is_dir():
+        raise TrainingError(f"cannot resume {run_dir}: no such run folder")
+    with rundir.RunLock(run_dir):
+        cfg, saved = open_run_dir(cfg, run_dir, resume, total_steps)
+        if saved is not None and saved["counters"].get("finished") and saved["counters"]["global_step"] >= cfg.total_steps:
+            return TrainResult.finished(run_dir)
+        return _train(cfg, run_dir, saved, source, env_module, progress, _interrupt_at_step)
+
+
+def _train(
+    cfg: TrainConfig, run_dir: Path, saved: dict | None, source: dict | None, env_module: Any, progress: bool, interrupt_at: int | None
+) -> TrainResult:
+    # ---- set-up ------------------------------------------------------------------------------
+    torch.set_num_threads(cfg.torch_threads)
+    envs = _env_module(env_module)
+    info = task_info(envs, cfg.task)
+    seed_everything(cfg.seed)
+    env = envs.VecEnv(cfg.task, cfg.maa2c.num_envs, seed=cfg.seed)
+    agent, mate = build_models(cfg, env.n_agents, env.obs_dim, env.n_actions)
+    if cfg.init_from and saved is None:
+        load_source(agent, mate, cfg, cfg.init_from, source)
+    elif mate is not None and cfg.mate.frozen:
+        mate.freeze()
+    if cfg.compile:
+        compile_losses(agent, mate)
+    collector = RolloutCollector(env, agent, mate, cfg.profile_settings, cfg.maa2c.n_steps, cfg.seed)
+    evaluator = Evaluator(envs, cfg, info.n_variants)
+    state = RunState.start(cfg)
+    if saved is not None:
+        restore(saved, agent, mate, env, collector, state)
+    log = RunLog(run_dir, env.n_agents, cfg.tensorboard, record=saved["logs"] if saved else None)
+
+    def save(finished: bool = False) -> None:
+        state.finished = finished
+        payload = checkpoint_payload(cfg, agent, mate, env, collector, state, log)
+        ckpt_io.save_checkpoint(run_dir / ckpt_io.CHECKPOINT_NAME, payload)
+        state.last_save_time = time.monotonic()
+
+    steps_per_update = cfg.maa2c.n_steps * cfg.maa2c.num_envs
+    bar = _progress_bar(cfg, state) if progress else None
+    stop = StopSignals()
+    start_time, start_step = time.perf_counter(), state.global_step
+    final_eval: dict[str, float] = {}
+    trains_mate = mate is not None and not mate.frozen
+    try:
+        with _denormals_flushed(cfg.flush_denormal), stop:
+            # ---- the loop ----------------------------------------------------------------------
+            while state.global_step + steps_per_update <= cfg.total_steps:
+                batch = collector.collect(on_episode=lambda ep, steps: state.episode_done(ep, steps, log))
+                state.global_step += steps_per_update
+                returns = agent.returns(batch, collector.embed.bootstrap_embedding())
+                rl_metrics = agent.update(batch, returns)
+                mate_metrics = mate.update(batch, mate_valid(batch, cfg.profile_settings)) if trains_mate else {}  # type: ignore[union-attr]
+                state.updates += 1
+
+                if state.global_step >= state.next_log:
+                    state.next_log += max(cfg.log_interval, 1)
+                    log.metrics(state, rl_metrics, mate_metrics, start_step, start_time)
+                if cfg.eval_interval and state.global_step >= state.next_eval:
+                    state.next_eval += cfg.eval_interval
+                    evaluator.run(agent, mate, state, log)
+                if state.checkpoint_due(cfg):
+                    save()
+                if stop.signal is not None:
+                    save()
+                    raise TrainingInterrupted(
+                        f"{stop.signal} at step {state.global_step}: checkpoint saved in {run_dir}; "
+                        f"continue with `mate train --resume --run-dir {run_dir}`"
+                    )
+                if bar is not None:
+                    bar.update(steps_per_update)
+                if interrupt_at is not None and state.global_step >= interrupt_at:
+                    raise KeyboardInterrupt("test interruption")  # a kill: no checkpoint
+            # the final evaluation (unless the last periodic one was at this very step)
+            final_eval = state.last_eval if state.last_eval_step == state.global_step else evaluator.run(agent, mate, state, log)
+            save(finished=True)
+    except (FloatingPointError, NonFiniteLossError) as err:
+        kept = run_dir / ckpt_io.CHECKPOINT_NAME
+        raise NonFiniteLossError(
+            f"training stopped at step {state.global_step}: {err}. The last good checkpoint ({kept if kept.exists() else 'none yet'}) was kept."
+        ) from err
+    finally:
+        if bar is not None:
+            bar.close()
+        log.close()
+    wall = time.perf_counter() - start_time
+    result = TrainResult(
+        run_dir=run_dir,
+        global_step=state.global_step,
+        updates=state.updates,
+        episodes=state.episodes,
+        wall_time=wall,
+        steps_per_second=(state.global_step - start_step) / max(wall, 1e-9),
+        recent_return=float(np.mean(state.recent[-20:])) if state.recent else None,
+        final_eval=final_eval,
+    )
+    rundir.atomic_write_text(run_dir / "summary.json", json.dumps(result.to_json(), indent=2) + "\n")
+    return result
+
+
+def mate_valid(batch: Any, profile: ProfileConfig) -> torch.Tensor:
+    """(T, E) bool: the transitions the MATE loss uses (episode ends dropped as released, or kept
+    with `final_obs` as the decoder target)."""
+    if profile.mate_terminal_transitions == "include":
+        return torch.ones_like(batch.terminated)
+    return batch.done.logical_not()
+
+
+def _env_module(env_module: Any | None) -> Any:
+    if env_module is not None:
+        return env_module
+    import mate.envs as me
+
+    return me
+
+
+def task_info(env_module: Any, task: str) -> Any:
+    tasks = {t.id: t for t in env_module.list_tasks()}
+    if task not in tasks:
+        raise TrainingError(f"unknown task {task!r}; valid tasks: {', '.join(sorted(tasks))}")
+    return tasks[task]
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def build_models(cfg: TrainConfig, n_agents: int, obs_dim: int, n_actions: int) -> tuple[Maa2c, TaskEmbedding | None]:
+    mate = make_mate(cfg.algorithm, n_agents, obs_dim, n_actions, cfg.mate, cfg.profile_settings) if cfg.uses_mate else None
+    agent = Maa2c(n_agents, obs_dim, n_actions, mate.emb_dim if mate is not None else 0, cfg.maa2c, cfg.profile_settings)
+    return agent, mate
+
+
+def compile_losses(agent: Maa2c, mate: TaskEmbedding | None) -> None:
+    """Replace the agents' and MATE's loss methods by their `torch.compile`d versions (the same
+    definitions; `update` calls whatever `loss` is)."""
+    agent.loss = torch.compile(agent.loss)  # type: ignore[method-assign]
+    if mate is not None:
+        mate.loss = torch.compile(mate.loss)  # type: ignore[method-assign]
+
+
+def preflight(cfg: TrainConfig, env_module: Any | None = None) -> dict[str, Any] | None:
+    """The checks a fresh run can make before it writes anything: the task exists and a
+    fine-tune source fits it. Returns the source's checkpoint (None without `init_from`)."""
+    info = task_info(_env_module(env_module), cfg.task)
+    if not cfg.init_from:
+        return None
+    return read_source(cfg, cfg.init_from, {"n_agents": info.n_agents, "obs_dim": info.obs_dim, "n_actions": info.n_actions})
+
+
+
+
+class _denormals_flushed:
+    """Flush denormal floats to zero while training: Adam moments of rarely-active inputs decay
+    into the denormal range, where every op on them is many times slower."""
+
+    def __init__(self, on: bool):
+        self.on = on
+
+    def __enter__(self) -> None:
+        if self.on:
+            torch.set_flush_denormal(True)
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.on:
+            torch.set_flush_denormal(False)
+
+
+def _progress_bar(cfg: TrainConfig, state: RunState) -> Any:
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=cfg.total_steps, initial=state.global_step, unit="step", dynamic_ncols=True)

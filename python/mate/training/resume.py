@@ -1,0 +1,174 @@
+"""Resuming and fine-tuning: a run folder opened for a new or resumed run, the checkpoint
+payload and its restoration (models, optimisers, envs, random streams, counters), and loading a
+source run's weights for fine-tuning.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mate.algo.maa2c import Maa2c
+from mate.algo.mate import TaskEmbedding
+from mate.algo.rollout import RolloutCollector
+from mate.config.train import TrainConfig
+from mate.errors import TrainingError
+from mate.training import checkpoint as ckpt_io
+from mate.training import rundir
+from mate.training.rundir import RUN_ARTEFACTS
+from mate.training.state import RunLog, RunState
+
+
+def open_run_dir(cfg: TrainConfig | None, run_dir: Path, resume: bool, total_steps: int | None = None) -> tuple[TrainConfig, dict | None]:
+    """The config to run and the checkpoint to continue from (None: a fresh run); see `train`.
+
+    A folder whose checkpoint is missing (a run killed before its first checkpoint) but that
+    holds only run artefacts is cleared and started afresh; a non-empty folder is refused unless
+    resuming. Stale temporary files of killed writes are removed."""
+    ckpt_path = run_dir / ckpt_io.CHECKPOINT_NAME
+    if run_dir.exists():
+        rundir.clean_stale_temps(run_dir)
+    budget = max(total_steps or 0, cfg.total_steps if cfg is not None else 0)
+    if ckpt_path.exists():
+        if not resume:
+            raise TrainingError(f"run folder {run_dir} already holds a checkpoint; pass --resume to continue it or choose another folder")
+        saved = ckpt_io.load_checkpoint(ckpt_path)
+        cfg = _config_from(saved["config"], ckpt_path)
+        cfg.total_steps = max(budget, cfg.total_steps)
+        cfg.validate()
+        return cfg, saved
+    if resume and (run_dir / "config.json").exists():
+        try:
+            data = json.loads((run_dir / "config.json").read_text())
+        except (OSError, ValueError) as err:
+            raise TrainingError(f"cannot resume {run_dir}: no checkpoint yet and its config.json is unreadable ({err})") from err
+        cfg = _config_from(data, run_dir / "config.json")
+        cfg.total_steps = max(budget, cfg.total_steps)
+    if cfg is None:
+        raise TrainingError(f"cannot resume {run_dir}: it holds neither a checkpoint nor a config.json")
+    cfg.validate()
+    if run_dir.exists() and any(run_dir.iterdir()):
+        if not resume and (run_dir / "config.json").exists():
+            raise TrainingError(f"run folder {run_dir} already holds a run; pass --resume to continue it or choose another folder")
+        foreign = sorted(p.name for p in run_dir.iterdir() if p.name not in RUN_ARTEFACTS)
+        if foreign:
+            raise TrainingError(
+                f"run folder {run_dir} is not empty and holds no checkpoint ({', '.join(foreign[:5])}); choose another folder"
+            )
+        for p in run_dir.iterdir():  # an interrupted run that never checkpointed: start again
+            if p.name != rundir.LOCK_NAME:
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    rundir.atomic_write_text(run_dir / "config.json", cfg.to_json() + "\n")
+    return cfg, None
+
+
+def _config_from(data: Any, source: Path) -> TrainConfig:
+    try:
+        return TrainConfig.from_dict(data)
+    except (TypeError, ValueError, KeyError, AttributeError) as err:
+        raise TrainingError(f"{source} holds a config this version cannot read ({err})") from err
+
+
+def checkpoint_payload(cfg, agent: Maa2c, mate, env, collector: RolloutCollector, state: RunState, log: RunLog) -> dict[str, Any]:
+    return {
+        "config": cfg.to_dict(),
+        "env_spec": {"task": cfg.task, "n_agents": agent.n_agents, "obs_dim": agent.obs_dim, "n_actions": agent.n_actions},
+        "agent": agent.state_dict(),
+        "optimiser": agent.optimiser.state_dict(),
+        "mate": mate.state_dict() if mate is not None else None,
+        "mate_optimiser": mate.optimiser.state_dict() if mate is not None and mate.optimiser is not None and not mate.frozen else None,
+        "mate_frozen": bool(mate is not None and mate.frozen),
+        "rng": rng_states(),
+        "env": {"train": env.get_state(), "rng": env.rng_state()},
+        "rollout": collector.state_dict(),
+        "counters": state.to_dict(),
+        "logs": log.record(),
+    }
+
+
+def restore(saved: dict, agent: Maa2c, mate: TaskEmbedding | None, env: Any, collector: RolloutCollector, state: RunState) -> None:
+    """Continue exactly where the checkpoint left off."""
+    _load_state(agent, saved["agent"], "the agent")
+    agent.optimiser.load_state_dict(saved["optimiser"])
+    if mate is not None:
+        _load_state(mate, saved["mate"], "MATE")
+        if saved["mate_frozen"]:
+            mate.freeze()
+        elif saved["mate_optimiser"] is not None:
+            assert mate.optimiser is not None
+            mate.optimiser.load_state_dict(saved["mate_optimiser"])
+    env.set_state(saved["env"]["train"])
+    env.set_rng_state(saved["env"]["rng"])
+    collector.load_state_dict(saved["rollout"])
+    state.load(saved["counters"])
+    set_rng_states(saved["rng"])
+
+
+def _load_state(module: torch.nn.Module, state: dict[str, torch.Tensor], what: str) -> None:
+    try:
+        module.load_state_dict(state)
+    except RuntimeError as err:
+        raise TrainingError(
+            f"the checkpoint's parameters of {what} do not fit this version's networks (they changed in checkpoint format "
+            f"{ckpt_io.FORMAT_VERSION}): {str(err).splitlines()[0]}"
+        ) from err
+
+
+def rng_states() -> dict[str, Any]:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+
+def set_rng_states(states: dict[str, Any]) -> None:
+    torch.set_rng_state(states["torch"])
+    np.random.set_state(states["numpy"])
+    random.setstate(states["python"])
+
+
+def read_source(cfg: TrainConfig, source: str, mine: dict[str, int]) -> dict[str, Any]:
+    """The checkpoint of a fine-tune source, checked against this run's sizes and algorithm."""
+    saved = ckpt_io.load_checkpoint(source)
+    src_cfg, spec = saved["config"], saved["env_spec"]
+    if any(spec[k] != v for k, v in mine.items()):
+        raise TrainingError(
+            f"fine-tune source {source} was trained on {src_cfg['task']} with {spec}, which does not fit {cfg.task} with {mine}"
+        )
+    if src_cfg["algorithm"] != cfg.algorithm:
+        raise TrainingError(
+            f"fine-tune source {source} used algorithm {src_cfg['algorithm']!r}, this run uses {cfg.algorithm!r}; "
+            "a fine-tune must keep the algorithm (MATE variant) of its source"
+        )
+    if cfg.uses_mate and src_cfg["mate"]["latent_dim"] != cfg.mate.latent_dim:
+        raise TrainingError(f"fine-tune source latent_dim {src_cfg['mate']['latent_dim']} != {cfg.mate.latent_dim}")
+    return saved
+
+
+def load_source(agent: Maa2c, mate: TaskEmbedding | None, cfg: TrainConfig, source: str, saved: dict[str, Any] | None = None) -> None:
+    """Fine-tuning: load actors and critics (targets, optimiser per profile) and, for MATE, the
+    encoders, decoder and mixer, which are then frozen when `cfg.mate.frozen`. `saved`: the
+    source's checkpoint as `preflight` already read and checked it (else it is read here)."""
+    if saved is None:
+        saved = read_source(cfg, source, {"n_agents": agent.n_agents, "obs_dim": agent.obs_dim, "n_actions": agent.n_actions})
+    state = saved["agent"]
+    _load_state(agent.actors, _prefixed(state, "actors."), "the actors")
+    _load_state(agent.critics, _prefixed(state, "critics."), "the critics")
+    if cfg.profile_settings.finetune_load_targets:
+        agent.target_critics.load_state_dict(_prefixed(state, "target_critics."))
+    if cfg.profile_settings.finetune_load_optimiser:
+        agent.optimiser.load_state_dict(saved["optimiser"])
+        for group in agent.optimiser.param_groups:  # keep the configured lr and eps
+            group["lr"], group["eps"] = cfg.maa2c.lr, cfg.profile_settings.adam_eps
+    if mate is not None:
+        _load_state(mate, saved["mate"], "MATE")
+        if cfg.mate.frozen:
+            mate.freeze()
+
+
+def _prefixed(state: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
+    return {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}

@@ -1,0 +1,182 @@
+"""The state of a run: counters carried across updates and checkpoints (`RunState`), the
+run's log files (`RunLog`) and what a finished run returns (`TrainResult`).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mate.algo.diagnostics import kl_diagnostics
+from mate.config.train import TrainConfig
+from mate.errors import TrainingError
+from mate.training import rundir
+from mate.training.rundir import LOG_FILES
+
+
+@dataclass
+class RunState:
+    """Counters carried from update to update and through checkpoints."""
+
+    global_step: int = 0
+    updates: int = 0
+    episodes: int = 0
+    eval_count: int = 0
+    next_log: int = 0
+    next_eval: int = 0
+    next_save: int = 0
+    recent: list[float] = field(default_factory=list)
+    last_eval_step: int = -1
+    last_eval: dict[str, float] = field(default_factory=dict)
+    finished: bool = False
+    last_save_time: float = field(default_factory=time.monotonic, metadata={"saved": False})
+
+    @classmethod
+    def start(cls, cfg: TrainConfig) -> RunState:
+        return cls(next_log=cfg.log_interval, next_eval=cfg.eval_interval, next_save=cfg.save_interval)
+
+    def episode_done(self, ep: dict, steps_into_rollout: int, log: RunLog) -> None:
+        """Count and log an episode that ended `steps_into_rollout` env steps into the rollout
+        being collected (`global_step` still counts up to the rollout's start)."""
+        self.episodes += 1
+        self.recent = (self.recent + [ep["return"]])[-100:]
+        step = self.global_step + steps_into_rollout
+        log.row("episodes.csv", [step, ep["env"], ep["variant"], ep["length"], ep["return"], *ep["agent_returns"]])
+
+    def checkpoint_due(self, cfg: TrainConfig) -> bool:
+        """Every `save_interval` steps and every `save_seconds` of wall time (0 disables either)."""
+        due = False
+        if cfg.save_interval and self.global_step >= self.next_save:
+            self.next_save += cfg.save_interval
+            due = True
+        if cfg.save_seconds and time.monotonic() - self.last_save_time >= cfg.save_seconds:
+            due = True
+        return due
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.metadata.get("saved", True)}
+
+    def load(self, counters: dict[str, Any]) -> None:
+        for f in dataclasses.fields(self):
+            if f.metadata.get("saved", True) and f.name in counters:
+                setattr(self, f.name, counters[f.name])
+        self.recent = list(self.recent)
+        self.last_eval = dict(self.last_eval)
+
+
+class RunLog:
+    """CSV logs of a run folder plus TensorBoard. Files are appended; on resume they are checked
+    against the checkpoint's record of them (sizes and hashes) and cut back to the recorded sizes,
+    so that a resumed run's logs equal an uninterrupted one's."""
+
+    HEADERS = {
+        "eval.csv": ["step", "mode", "episodes", "mean_return", "std_return", "mean_length", "returns"],
+        "metrics.csv": ["step", "update", "key", "value"],
+        "diagnostics.csv": ["step", "key", "value"],
+    }
+
+    def __init__(self, run_dir: Path, n_agents: int, tensorboard: bool, record: dict | None = None):
+        self.run_dir = run_dir
+        headers = {"episodes.csv": ["step", "env", "variant", "length", "return"] + [f"return_agent_{i}" for i in range(n_agents)]}
+        headers.update(self.HEADERS)
+        if record is not None:  # a mismatch is an error naming the file; rows after the checkpoint are cut
+            rundir.check_logs(run_dir, record, LOG_FILES)
+            rundir.truncate_logs(run_dir, record, LOG_FILES)
+        self.files = {}
+        for name in LOG_FILES:
+            path = run_dir / name
+            fresh = not path.exists() or path.stat().st_size == 0
+            self.files[name] = open(path, "a", newline="")
+            if fresh:
+                csv.writer(self.files[name]).writerow(headers[name])
+        self.writer = None
+        if tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self.writer = SummaryWriter(str(run_dir / "tb"))
+            except Exception:  # tensorboard not installed: the CSV logs are still written
+                self.writer = None
+
+    def row(self, name: str, values: list[Any]) -> None:
+        csv.writer(self.files[name]).writerow(values)
+
+    def scalar(self, key: str, value: float, step: int) -> None:
+        if self.writer is not None:
+            self.writer.add_scalar(key, value, step)
+
+    def diagnostic(self, step: int, key: str, value: float) -> None:
+        self.row("diagnostics.csv", [step, key, repr(value)])
+        self.scalar(key, value, step)
+
+    def metrics(
+        self, state: RunState, rl: dict[str, torch.Tensor], mate: dict[str, torch.Tensor], start_step: int, start_time: float
+    ) -> None:
+        """The losses of the last update (per agent for MAA2C), the MATE losses and the
+        embedding diagnostics."""
+        step = state.global_step
+        values: dict[str, float] = {"loss": rl["loss"].item()}
+        for key in ("actor_loss", "value_loss", "entropy"):
+            for i, v in enumerate(rl[key].tolist()):
+                values[f"agent_{i}/{key}"] = v
+        values.update({k: v.item() for k, v in mate.items() if v.dim() == 0})
+        for key, value in values.items():
+            self.row("metrics.csv", [step, state.updates, key, repr(value)])
+            self.scalar(f"train/{key}", value, step)
+        for key, value in kl_diagnostics(mate).items():
+            self.diagnostic(step, key, value)
+        if state.recent:
+            self.scalar("train/episode_return", float(np.mean(state.recent[-10:])), step)
+        self.scalar("perf/steps_per_second", (step - start_step) / max(time.perf_counter() - start_time, 1e-9), step)
+
+    def record(self) -> dict[str, Any]:
+        for f in self.files.values():
+            f.flush()
+        return rundir.log_record(self.run_dir, LOG_FILES)
+
+    def close(self) -> None:
+        for f in self.files.values():
+            f.close()
+        if self.writer is not None:
+            self.writer.close()
+
+
+@dataclass
+class TrainResult:
+    """What `train()` returns: the run folder and summary figures."""
+
+    run_dir: Path
+    global_step: int
+    updates: int
+    episodes: int
+    wall_time: float
+    steps_per_second: float
+    recent_return: float | None
+    final_eval: dict[str, float] = field(default_factory=dict)
+    already_finished: bool = False
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(self).items() if k != "already_finished"}
+
+    @classmethod
+    def finished(cls, run_dir: Path) -> TrainResult:
+        """The result of a run that had already finished (read from its summary.json)."""
+        path = run_dir / "summary.json"
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError) as err:
+            raise TrainingError(
+                f"{run_dir} holds a finished checkpoint but no readable summary.json ({err}); remove the folder to rerun"
+            ) from err
+        fields = {f.name for f in dataclasses.fields(cls)}
+        data = {k: v for k, v in data.items() if k in fields}
+        data["run_dir"] = run_dir
+        return cls(**data, already_finished=True)
