@@ -9,7 +9,8 @@
 //! from TOML or JSON task files ([`Registry::load_task_file`]), without recompiling.
 
 use crate::bpush::BpushConfig;
-use crate::env::{Dims, Env, EnvConfig};
+use crate::domains::EnvConfig;
+use crate::env::{Dims, Env};
 use crate::error::{EnvError, Result};
 use crate::lbf::LbfConfig;
 use crate::mpe::MpeConfig;

@@ -5,7 +5,8 @@
 //! lifecycle, and keeps per-agent episode returns and the episode length natively.
 
 use crate::chance::StepChance;
-use crate::env::{Dims, DomainEnv, Env, StepStatus};
+use crate::domains::DomainEnv;
+use crate::env::{Dims, Env, StepStatus};
 use crate::error::{EnvError, Result};
 use crate::registry::TaskSpec;
 use crate::render::Frame;
