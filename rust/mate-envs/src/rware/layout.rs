@@ -162,7 +162,7 @@ pub fn generate_layout(shelf_rows: usize, shelf_columns: usize, column_height: u
     if shelf_rows == 0 {
         return Err(cfg("shelf_rows must be at least 1".into()));
     }
-    if shelf_columns == 0 || shelf_columns % 2 == 0 {
+    if shelf_columns == 0 || shelf_columns.is_multiple_of(2) {
         return Err(cfg(format!("shelf_columns must be odd (1, 3, 5, ...), got {shelf_columns}")));
     }
     if column_height == 0 {
