@@ -46,8 +46,9 @@ demo: setup ## the main job: random play (returns, steps/s, GIF), then train Mix
 
 test: setup lint test-rust test-python ## every test: lints, Rust unit/golden/property tests, Python tests, stub check
 
-test-rust: ## Rust tests (golden replays, rules, properties)
+test-rust: ## Rust tests (golden replays, rules, properties); the native-only runtime builds
 	cargo test --workspace --exclude mate-py --quiet
+	cargo check -p mate-runtime --no-default-features --quiet
 
 test-python: setup ## Python tests and the stub check
 	$(PY) -m pytest tests/python tests/e2e

@@ -452,7 +452,8 @@ fn cmd_inspect(dir: PathBuf, no_load: bool, backend: Option<BackendArg>, as_json
                 })
             })
             .collect();
-        let out = json!({"bundle": dir, "manifest": m, "manifest_sha256": bundle.manifest_sha256(), "files": described,
+        let out = json!({"bundle": dir, "format_version": m.format_version, "manifest": m, "manifest_sha256": bundle.manifest_sha256(),
+            "manifest_sha256_of": bundle.manifest_sha256_of(), "files": described,
             "checks": {"manifest": "ok", "sha256": "ok", "models": models, "native": native}, "onnxruntime": loaded});
         writeln!(std::io::stdout(), "{}", serde_json::to_string_pretty(&out)?)?;
         return Ok(());
@@ -483,7 +484,9 @@ fn cmd_inspect(dir: PathBuf, no_load: bool, backend: Option<BackendArg>, as_json
     )?;
     let p = &m.provenance;
     writeln!(std::io::stdout(), "  provenance: run {}, step {}, profile {}", p["run"], p["step"], p["profile"])?;
-    writeln!(std::io::stdout(), "  manifest sha256 (without the models' hashes) {}", bundle.manifest_sha256())?;
+    let hashes = if m.format_version == 1 { "legacy: model hashes in the manifest" } else { "model hashes in SHA256SUMS" };
+    writeln!(std::io::stdout(), "  format {} version {} ({hashes})", m.format, m.format_version)?;
+    writeln!(std::io::stdout(), "  manifest sha256 ({}) {}", bundle.manifest_sha256_of(), bundle.manifest_sha256())?;
     for (e, info) in m.models.iter().zip(&infos) {
         let who = e.agent.map(|a| format!(" agent {a}")).unwrap_or_default();
         writeln!(
@@ -493,7 +496,7 @@ fn cmd_inspect(dir: PathBuf, no_load: bool, backend: Option<BackendArg>, as_json
             e.role,
             mate_runtime::describe(&e.inputs),
             mate_runtime::describe(&e.outputs),
-            &e.sha256[..16]
+            bundle.sha256(e).get(..16).unwrap_or_default()
         )?;
         describe_model(info)?;
     }

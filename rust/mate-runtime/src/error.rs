@@ -34,15 +34,29 @@ pub enum RuntimeError {
         /// What is wrong.
         message: String,
     },
-    /// A model file's SHA-256 differs from the one recorded in the manifest.
-    #[error("{path}: SHA-256 {actual} does not match the manifest's {expected}")]
+    /// A model file's SHA-256 differs from the one recorded for it (in the manifest entry of a
+    /// version-1 bundle, in `SHA256SUMS` of a version-2 bundle).
+    #[error("{path}: SHA-256 {actual} does not match {recorded_in} {expected}")]
     HashMismatch {
         /// The model file.
         path: PathBuf,
-        /// The digest in the manifest.
+        /// Where the digest was recorded, as a possessive: `the manifest's`, `SHA256SUMS's`.
+        recorded_in: String,
+        /// The recorded digest.
         expected: String,
         /// The digest of the file on disk.
         actual: String,
+    },
+    /// The checksum file (`SHA256SUMS`) of a version-2 bundle is malformed, or does not list
+    /// exactly the manifest's model files.
+    #[error("{}{}: invalid checksum file: {message}", path.display(), line.map(|n| format!(":{n}")).unwrap_or_default())]
+    Checksums {
+        /// The checksum file.
+        path: PathBuf,
+        /// The line at fault (1-based), if the fault is on one line.
+        line: Option<usize>,
+        /// What is wrong.
+        message: String,
     },
     /// ONNX Runtime could not load a model file (missing, truncated, not ONNX, ...).
     #[error("{path}: not a loadable ONNX model: {message}")]

@@ -5,11 +5,18 @@
 //! or a joint encoder (Cen-MATE), the Mix-MATE mixer, and a manifest with sizes and SHA-256s.
 //!
 //! This crate knows nothing of environments: it takes observations as `&[f32]` and returns
-//! actions and embeddings. Two [`Backend`]s run the models: ONNX Runtime (the default; this is
-//! the only crate that uses `ort`, which loads ONNX Runtime at run time from `ORT_DYLIB_PATH` or
-//! the project's `.venv`, the `onnxruntime` wheel), and a native interpreter of the operators
-//! `mate export` writes, which needs no library and is several times faster at small batches
-//! ([`Team::load_with`]).
+//! actions and embeddings. Two [`Backend`]s run the models: ONNX Runtime (the default; cargo
+//! feature `ort`, on by default; this is the only crate that uses `ort`, which loads ONNX Runtime
+//! at run time from `ORT_DYLIB_PATH` or the project's `.venv`, the `onnxruntime` wheel), and a
+//! native interpreter of the operators `mate export` writes, which needs no library and is
+//! several times faster at small batches ([`Team::load_with`]). Built with
+//! `--no-default-features`, the crate is native-only and links no `ort` at all.
+//!
+//! Modules, bottom to top (each uses only those before it): `contract` (`models/contract.json`:
+//! tensors per role, format constants) → `manifest` (the manifest's types and validation) →
+//! `onnx` (decoding model files) → `check` (the checks every model passes, for both backends) →
+//! `bundle` (the folder: reads, size caps, hashes, `SHA256SUMS`) → `native` / `onnxruntime` (the
+//! backends) → `model` (one model behind either) → `team` (the acting loop).
 //!
 //! ```no_run
 //! use mate_runtime::{ActionSelection, Bundle, Team};
@@ -27,21 +34,25 @@
 //! # }
 //! ```
 
+mod bundle;
+mod check;
+mod contract;
 mod error;
 mod manifest;
 mod model;
 mod native;
 mod onnx;
-mod ortlib;
+#[cfg(feature = "ort")]
+mod onnxruntime;
 mod team;
 
+pub use bundle::{sha256_file, Bundle, MAX_MANIFEST_BYTES, MAX_MODEL_BYTES};
+pub use contract::{contract, keys as metadata_keys, Contract, Opsets, RoleTensors, ShapeDim, TensorTemplate, CONTRACT_JSON};
 pub use error::{Result, RuntimeError};
-pub use manifest::{
-    canonical_json, describe, manifest_sha256, sha256_file, Bundle, Dim, EmbeddingAfterDone, EncoderState, Manifest, ModelEntry, Role,
-    Semantics, TensorSpec, Variant, BATCH_DIM, BUNDLE_FORMAT, BUNDLE_FORMAT_VERSION, MANIFEST_NAME, MAX_MANIFEST_BYTES, MAX_SIZE,
-};
+pub use manifest::{describe, Dim, EmbeddingAfterDone, EncoderState, Manifest, ModelEntry, Role, Semantics, TensorSpec, Variant, MAX_SIZE};
 pub use model::Backend;
 pub use native::{kernels_name as native_kernels, KERNELS_ENV as NATIVE_KERNELS_ENV};
-pub use onnx::{keys as metadata_keys, ModelInfo, MAX_MODEL_BYTES, SUPPORTED_OPSETS};
-pub use ortlib::{find_library, loaded_library, ORT_DYLIB_ENV};
+pub use onnx::ModelInfo;
+#[cfg(feature = "ort")]
+pub use onnxruntime::library::{find_library, loaded_library, ORT_DYLIB_ENV};
 pub use team::{ActionSelection, Agent, Team, MAX_BATCH};

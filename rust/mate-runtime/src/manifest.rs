@@ -1,24 +1,18 @@
 //! The bundle manifest (`manifest.json`) and the contract every model must meet.
 //!
-//! The contract is derived from the manifest's sizes alone (see `models/README.md`): the runtime
-//! does not trust a manifest entry's own description of a model's inputs, it checks that entry
-//! against the contract, and later the model against the entry.
+//! The contract is derived from the manifest's sizes alone and the tensor table of
+//! `models/contract.json` ([`crate::contract`]): the runtime does not trust a manifest entry's
+//! own description of a model's inputs, it checks that entry against the contract, and later the
+//! model against the entry. Reading the files of a bundle is [`crate::Bundle`]'s.
 
+use crate::contract::{contract, ShapeDim};
 use crate::error::{Result, RuntimeError};
-use crate::onnx::{read_capped, ModelInfo, MAX_MODEL_BYTES, SUPPORTED_OPSETS};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 use std::fmt;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-/// File name of the manifest inside a bundle folder.
-pub const MANIFEST_NAME: &str = "manifest.json";
-/// The `format` field of every bundle manifest.
-pub const BUNDLE_FORMAT: &str = "mate-team-bundle";
-/// The contract version this runtime implements.
-pub const BUNDLE_FORMAT_VERSION: u32 = 1;
-/// Name of the dynamic batch dimension.
-pub const BATCH_DIM: &str = "batch";
+/// The first version of the format: every model entry carries its file's `sha256`.
+pub const FORMAT_V1: u32 = 1;
 
 /// Which task-embedding variant the team was trained with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -60,6 +54,18 @@ pub enum Role {
     JointEncoder,
     /// Mix-MATE's mixing network.
     Mixer,
+}
+
+impl Role {
+    /// The name in manifests, metadata and `models/contract.json` (`policy`, `joint_encoder`, ...).
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Policy => "policy",
+            Role::Encoder => "encoder",
+            Role::JointEncoder => "joint_encoder",
+            Role::Mixer => "mixer",
+        }
+    }
 }
 
 /// How the encoder's recurrent state evolves between steps.
@@ -123,14 +129,6 @@ pub struct TensorSpec {
     pub dtype: String,
 }
 
-impl TensorSpec {
-    fn batched(name: &str, dims: &[usize]) -> TensorSpec {
-        let mut shape = vec![Dim::Symbol(BATCH_DIM.into())];
-        shape.extend(dims.iter().map(|&d| Dim::Fixed(d as i64)));
-        TensorSpec { name: name.into(), shape, dtype: "float32".into() }
-    }
-}
-
 /// Formats a list of tensors as `name[batch, 14], ...`.
 pub fn describe(specs: &[TensorSpec]) -> String {
     specs
@@ -154,14 +152,16 @@ pub struct ModelEntry {
     pub inputs: Vec<TensorSpec>,
     /// Graph outputs, in order.
     pub outputs: Vec<TensorSpec>,
-    /// Lower-case hex SHA-256 of the file.
-    pub sha256: String,
+    /// Lower-case hex SHA-256 of the file: format version 1 only (version 2 lists the hashes in
+    /// `SHA256SUMS` beside the manifest, so that the manifest's bytes can be hashed into the models).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sha256: Option<String>,
 }
 
 /// `manifest.json`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Manifest {
-    /// Always [`BUNDLE_FORMAT`].
+    /// Always `mate-team-bundle` ([`crate::Contract::format`]).
     pub format: String,
     /// Contract version.
     pub format_version: u32,
@@ -199,30 +199,45 @@ pub struct Manifest {
 }
 
 impl Manifest {
-    /// The inputs and outputs the contract prescribes for a model of `role`.
+    /// The inputs and outputs the contract prescribes for a model of `role`: the role's tensors
+    /// of `models/contract.json` with the manifest's sizes put in for their symbols.
     pub fn contract(&self, role: Role) -> (Vec<TensorSpec>, Vec<TensorSpec>) {
-        let (n, d, k) = (self.n_agents, self.obs_dim, self.n_actions);
-        let (h, he, l, e) = (self.actor_hidden, self.encoder_hidden, self.latent_dim, self.embedding_dim);
-        let t = TensorSpec::batched;
-        match role {
-            Role::Policy => {
-                let mut inputs = vec![t("obs", &[d])];
-                if e > 0 {
-                    inputs.push(t("task_embedding", &[e]));
-                }
-                inputs.push(t("state_in", &[h]));
-                (inputs, vec![t("logits", &[k]), t("state_out", &[h])])
-            }
-            Role::Encoder => (
-                vec![t("obs", &[d]), t("action", &[k]), t("reward", &[1]), t("state_in", &[he])],
-                vec![t("mu", &[l]), t("logvar", &[l]), t("state_out", &[he])],
-            ),
-            Role::JointEncoder => (
-                vec![t("obs", &[n, d]), t("action", &[n, k]), t("reward", &[n]), t("state_in", &[he])],
-                vec![t("mu", &[l]), t("logvar", &[l]), t("state_out", &[he])],
-            ),
-            Role::Mixer => (vec![t("obs", &[n, d])], vec![t("mixing_weights", &[n])]),
-        }
+        let c = contract();
+        let Some(tensors) = c.tensors.get(role.name()) else { return (Vec::new(), Vec::new()) };
+        let size = |symbol: &str| c.sizes.get(symbol).and_then(|field| self.size(field));
+        let bind = |list: &[crate::contract::TensorTemplate]| {
+            list.iter()
+                .filter(|t| t.absent_when_zero.as_deref().is_none_or(|s| size(s) != Some(0)))
+                .map(|t| TensorSpec {
+                    name: t.name.clone(),
+                    shape: t
+                        .shape
+                        .iter()
+                        .map(|d| match d {
+                            ShapeDim::Fixed(n) => Dim::Fixed(*n),
+                            ShapeDim::Symbol(s) if *s == c.batch_dim => Dim::Symbol(s.clone()),
+                            ShapeDim::Symbol(s) => size(s).map_or_else(|| Dim::Symbol(s.clone()), |n| Dim::Fixed(n as i64)),
+                        })
+                        .collect(),
+                    dtype: c.dtype.clone(),
+                })
+                .collect()
+        };
+        (bind(&tensors.inputs), bind(&tensors.outputs))
+    }
+
+    /// The size a manifest field gives (`n_agents`, `obs_dim`, ...), for the symbols of the contract.
+    fn size(&self, field: &str) -> Option<usize> {
+        Some(match field {
+            "n_agents" => self.n_agents,
+            "obs_dim" => self.obs_dim,
+            "n_actions" => self.n_actions,
+            "actor_hidden" => self.actor_hidden,
+            "encoder_hidden" => self.encoder_hidden,
+            "latent_dim" => self.latent_dim,
+            "embedding_dim" => self.embedding_dim,
+            _ => return None,
+        })
     }
 
     /// The model entries of `role`, policies and encoders ordered by agent.
@@ -236,13 +251,16 @@ impl Manifest {
     /// variant needs, sizes, and every entry's inputs and outputs.
     pub fn validate(&self, path: &Path) -> Result<()> {
         let bad = |message: String| Err(RuntimeError::Manifest { path: path.to_path_buf(), message });
-        if self.format != BUNDLE_FORMAT {
-            return bad(format!("format is {:?}, expected {BUNDLE_FORMAT:?}", self.format));
+        let c = contract();
+        if self.format != c.format {
+            return bad(format!("format is {:?}, expected {:?}", self.format, c.format));
         }
-        if self.format_version != BUNDLE_FORMAT_VERSION {
+        if !c.readable_format_versions.contains(&self.format_version) {
+            let versions: Vec<String> = c.readable_format_versions.iter().map(u32::to_string).collect();
             return bad(format!(
-                "format_version {} is not supported (this runtime reads version {BUNDLE_FORMAT_VERSION})",
-                self.format_version
+                "format_version {} is not supported (this runtime reads versions {})",
+                self.format_version,
+                versions.join(", ")
             ));
         }
         let variant_of = |algorithm: &str| match algorithm {
@@ -259,13 +277,9 @@ impl Manifest {
             }
             Some(_) => {}
         }
-        if !SUPPORTED_OPSETS.contains(&i64::from(self.opset)) {
-            return bad(format!(
-                "opset {} is outside the supported range {}..={}",
-                self.opset,
-                SUPPORTED_OPSETS.start(),
-                SUPPORTED_OPSETS.end()
-            ));
+        let opsets = c.opsets.readable_range();
+        if !opsets.contains(&i64::from(self.opset)) {
+            return bad(format!("opset {} is outside the supported range {}..={}", self.opset, opsets.start(), opsets.end()));
         }
         if self.n_agents == 0 || self.obs_dim == 0 || self.n_actions == 0 || self.actor_hidden == 0 {
             return bad("n_agents, obs_dim, n_actions and actor_hidden must be at least 1".into());
@@ -315,8 +329,18 @@ impl Manifest {
                 if m.file.contains('/') || m.file.contains('\\') || m.file.starts_with('.') {
                     return bad(format!("model file {:?} must be a plain file name inside the bundle", m.file));
                 }
-                if m.sha256.len() != 64 || !m.sha256.bytes().all(|b| b.is_ascii_hexdigit()) {
-                    return bad(format!("{}: sha256 {:?} is not 64 hex digits", m.file, m.sha256));
+                match (&m.sha256, self.format_version) {
+                    (None, FORMAT_V1) => return bad(format!("{}: the entry has no sha256 (format_version 1 needs one)", m.file)),
+                    (Some(h), FORMAT_V1) if h.len() != 64 || !h.bytes().all(|b| b.is_ascii_hexdigit()) => {
+                        return bad(format!("{}: sha256 {h:?} is not 64 hex digits", m.file))
+                    }
+                    (Some(_), v) if v != FORMAT_V1 => {
+                        return bad(format!(
+                            "{}: the entry has a sha256; format_version {v} lists the hashes in {} instead",
+                            m.file, c.checksums_file
+                        ))
+                    }
+                    _ => {}
                 }
                 let (inputs, outputs) = self.contract(role);
                 if m.inputs != inputs {
@@ -331,246 +355,18 @@ impl Manifest {
     }
 }
 
-/// A bundle folder whose manifest was read, validated and whose files match their hashes.
-/// Opening one needs no ONNX Runtime; [`crate::Team::load`] builds the sessions.
-#[derive(Debug, Clone)]
-pub struct Bundle {
-    dir: PathBuf,
-    manifest: Manifest,
-    manifest_sha256: String,
-}
-
-/// Largest `manifest.json` read (bytes); real ones are a few KiB.
-pub const MAX_MANIFEST_BYTES: u64 = 16 << 20;
 /// Largest size (agents, observation, actions, widths) a manifest may declare.
 pub const MAX_SIZE: usize = 1 << 20;
-
-/// Lower-case hex SHA-256 of bytes.
-pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
-    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
-}
-
-/// Lower-case hex SHA-256 of a file: a regular file of at most [`MAX_MODEL_BYTES`].
-pub fn sha256_file(path: &Path) -> Result<String> {
-    Ok(sha256_hex(&read_capped(path, MAX_MODEL_BYTES, "model file")?))
-}
-
-/// The manifest hash written into every model (`mate.manifest_sha256`): SHA-256 of the
-/// manifest's canonical JSON with each model entry's `sha256` removed (the model files hold this
-/// hash, so their own hashes cannot be part of it). Canonical JSON is what Python's
-/// `json.dumps(m, sort_keys=True, separators=(",", ":"), ensure_ascii=True)` writes
-/// (`mate.export.manifest_sha256`), reproduced here by [`canonical_json`].
-pub fn manifest_sha256(manifest: &serde_json::Value) -> String {
-    let mut body = manifest.clone();
-    if let Some(models) = body.get_mut("models").and_then(|m| m.as_array_mut()) {
-        for m in models.iter_mut().filter_map(|m| m.as_object_mut()) {
-            m.remove("sha256");
-        }
-    }
-    let mut text = String::new();
-    canonical_json(&body, &mut text);
-    sha256_hex(text.as_bytes())
-}
-
-/// Python's `repr(float)`: the shortest digits that read back as `x`, in fixed notation for
-/// decimal exponents -4..16 and as `1e-05` / `1.5e+16` outside.
-fn python_float(x: f64, out: &mut String) {
-    use std::fmt::Write;
-    if x == 0.0 {
-        out.push_str(if x.is_sign_negative() { "-0.0" } else { "0.0" });
-        return;
-    }
-    // `{:e}` is Rust's shortest round-trip form: `d[.ddd]e[-]x`
-    let sci = format!("{:e}", x.abs());
-    let (mantissa, exp) = sci.split_once('e').unwrap_or((&sci, "0"));
-    let digits: String = mantissa.chars().filter(char::is_ascii_digit).collect();
-    let exp: i64 = exp.parse().unwrap_or(0);
-    let decpt = exp + 1; // x = 0.d1d2... × 10^decpt
-    if x < 0.0 {
-        out.push('-');
-    }
-    if decpt <= -4 || decpt > 16 {
-        out.push_str(&digits[..1]);
-        if digits.len() > 1 {
-            out.push('.');
-            out.push_str(&digits[1..]);
-        }
-        let _ = write!(out, "e{}{:02}", if exp < 0 { '-' } else { '+' }, exp.abs());
-    } else if decpt <= 0 {
-        out.push_str("0.");
-        out.extend(std::iter::repeat_n('0', (-decpt) as usize));
-        out.push_str(&digits);
-    } else if (decpt as usize) < digits.len() {
-        out.push_str(&digits[..decpt as usize]);
-        out.push('.');
-        out.push_str(&digits[decpt as usize..]);
-    } else {
-        out.push_str(&digits);
-        out.extend(std::iter::repeat_n('0', decpt as usize - digits.len()));
-        out.push_str(".0");
-    }
-}
-
-/// A JSON string as Python's `json.dumps(..., ensure_ascii=True)` writes it.
-fn python_string(s: &str, out: &mut String) {
-    use std::fmt::Write;
-    out.push('"');
-    for c in s.chars() {
-        match c {
-            '"' => out.push_str("\\\""),
-            '\\' => out.push_str("\\\\"),
-            '\n' => out.push_str("\\n"),
-            '\r' => out.push_str("\\r"),
-            '\t' => out.push_str("\\t"),
-            '\u{8}' => out.push_str("\\b"),
-            '\u{c}' => out.push_str("\\f"),
-            c if !(' '..='~').contains(&c) => {
-                let mut units = [0u16; 2];
-                for u in c.encode_utf16(&mut units) {
-                    let _ = write!(out, "\\u{u:04x}");
-                }
-            }
-            c => out.push(c),
-        }
-    }
-    out.push('"');
-}
-
-/// Canonical JSON of a value: keys sorted, no spaces, ASCII only, floats as Python prints them.
-pub fn canonical_json(v: &serde_json::Value, out: &mut String) {
-    use serde_json::Value;
-    match v {
-        Value::Null => out.push_str("null"),
-        Value::Bool(b) => out.push_str(if *b { "true" } else { "false" }),
-        Value::Number(n) => match (n.as_i64(), n.as_u64(), n.as_f64()) {
-            (Some(i), ..) => out.push_str(&i.to_string()),
-            (None, Some(u), _) => out.push_str(&u.to_string()),
-            (None, None, Some(f)) => python_float(f, out),
-            _ => out.push_str(&n.to_string()),
-        },
-        Value::String(s) => python_string(s, out),
-        Value::Array(items) => {
-            out.push('[');
-            for (i, item) in items.iter().enumerate() {
-                if i > 0 {
-                    out.push(',');
-                }
-                canonical_json(item, out);
-            }
-            out.push(']');
-        }
-        Value::Object(map) => {
-            let mut keys: Vec<&String> = map.keys().collect();
-            keys.sort();
-            out.push('{');
-            for (i, k) in keys.into_iter().enumerate() {
-                if i > 0 {
-                    out.push(',');
-                }
-                python_string(k, out);
-                out.push(':');
-                canonical_json(&map[k], out);
-            }
-            out.push('}');
-        }
-    }
-}
-
-impl Bundle {
-    /// Read `dir/manifest.json`, validate it against the contract, and verify every model's SHA-256.
-    pub fn open(dir: impl AsRef<Path>) -> Result<Bundle> {
-        let dir = dir.as_ref().to_path_buf();
-        let path = dir.join(MANIFEST_NAME);
-        let bytes = read_capped(&path, MAX_MANIFEST_BYTES, "manifest")?;
-        let bad = |message: String| RuntimeError::Manifest { path: path.clone(), message };
-        let value: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| bad(e.to_string()))?;
-        let manifest: Manifest = serde_json::from_value(value.clone()).map_err(|e| bad(e.to_string()))?;
-        manifest.validate(&path)?;
-        for m in &manifest.models {
-            let file = dir.join(&m.file);
-            let actual = sha256_file(&file)?;
-            if actual != m.sha256.to_ascii_lowercase() {
-                return Err(RuntimeError::HashMismatch { path: file, expected: m.sha256.clone(), actual });
-            }
-        }
-        Ok(Bundle { dir, manifest, manifest_sha256: manifest_sha256(&value) })
-    }
-
-    /// The bundle folder.
-    pub fn dir(&self) -> &Path {
-        &self.dir
-    }
-
-    /// The validated manifest.
-    pub fn manifest(&self) -> &Manifest {
-        &self.manifest
-    }
-
-    /// The manifest's hash as written into its models (see [`manifest_sha256`]).
-    pub fn manifest_sha256(&self) -> &str {
-        &self.manifest_sha256
-    }
-
-    /// The description a model file carries of itself (doc strings, `metadata_props`), read
-    /// from the file without loading it in either backend, after the checks every load makes
-    /// (hash, opset, no NaN weights, its metadata against the manifest).
-    pub fn model_info(&self, entry: &ModelEntry) -> Result<ModelInfo> {
-        let (_, _, model) = crate::model::read_checked(self, entry)?;
-        Ok(ModelInfo::of(&model))
-    }
-
-    /// Path of a model file.
-    pub fn file(&self, entry: &ModelEntry) -> PathBuf {
-        self.dir.join(&entry.file)
-    }
-
-    /// Check that the team fits an environment with these sizes (`target` names it in errors).
-    pub fn check_fits(&self, target: &str, n_agents: usize, obs_dim: usize, n_actions: usize) -> Result<()> {
-        let m = &self.manifest;
-        let mut problems = Vec::new();
-        for (what, bundle, env) in
-            [("agents", m.n_agents, n_agents), ("observation size", m.obs_dim, obs_dim), ("actions", m.n_actions, n_actions)]
-        {
-            if bundle != env {
-                problems.push(format!("{what}: bundle {bundle}, {target} {env}"));
-            }
-        }
-        if problems.is_empty() {
-            Ok(())
-        } else {
-            Err(RuntimeError::DoesNotFit { bundle: self.dir.clone(), target: target.into(), message: problems.join("; ") })
-        }
-    }
-}
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// Expected values printed by Python (`json.dumps(..., sort_keys=True, separators=(",", ":"),
-    /// ensure_ascii=True)` and `hashlib.sha256`) for the same input.
     #[test]
-    fn canonical_json_and_manifest_hash_match_python() {
-        let text: String = serde_json::from_str(
-            r#""{\"b\": [1e-05, 1e+16, 1000000000000000.0, 0.0001, 123456789.125, -2.5e-300, 1.5e+300, 0.1, 100.0, -0.0, 0.3, 9223372036854775808, -7, 5e-324, 1.7976931348623157e+308], \"a\": \"\\u00e9\\u007f\\u2028\\ud83d\\ude00\\\"\\\\\\n\\t\", \"c\": {\"z\": true, \"y\": null, \"x\": false}, \"models\": [{\"sha256\": \"ab\", \"file\": \"p.onnx\"}]}""#,
-        )
-        .unwrap();
-        let python: String = serde_json::from_str(
-            r#""{\"a\":\"\\u00e9\\u007f\\u2028\\ud83d\\ude00\\\"\\\\\\n\\t\",\"b\":[1e-05,1e+16,1000000000000000.0,0.0001,123456789.125,-2.5e-300,1.5e+300,0.1,100.0,-0.0,0.3,9223372036854775808,-7,5e-324,1.7976931348623157e+308],\"c\":{\"x\":false,\"y\":null,\"z\":true},\"models\":[{\"file\":\"p.onnx\"}]}""#,
-        )
-        .unwrap();
-        let value: serde_json::Value = serde_json::from_str(&text).unwrap();
-        let mut body = value.clone();
-        body["models"][0].as_object_mut().unwrap().remove("sha256");
-        let mut canon = String::new();
-        canonical_json(&body, &mut canon);
-        assert_eq!(canon, python);
-        assert_eq!(manifest_sha256(&value), "516ef0d924e420072eee176e751687dec23c7a69b4e45ad50a02e3f0f5f93eab");
-        // the models' own hashes are not part of it; everything else is
-        let mut other = value.clone();
-        other["models"][0]["sha256"] = "cd".into();
-        assert_eq!(manifest_sha256(&other), manifest_sha256(&value));
-        other["b"][0] = 2e-5.into();
-        assert_ne!(manifest_sha256(&other), manifest_sha256(&value));
+    fn role_names_are_their_serde_names_and_the_contracts() {
+        for role in [Role::Policy, Role::Encoder, Role::JointEncoder, Role::Mixer] {
+            assert_eq!(serde_json::to_value(role).unwrap(), role.name());
+            assert!(contract().tensors.contains_key(role.name()), "{role:?}");
+        }
     }
 }

@@ -1,32 +1,25 @@
 //! One ONNX model of a bundle, loaded by one of two backends and run on caller-owned `f32`
-//! buffers: an `ort` session ([`Backend::OnnxRuntime`], the default) or the crate's own
-//! interpreter ([`Backend::Native`], see `native/`). Both check the model's inputs and outputs
-//! against the manifest entry at load.
-//!
-//! The ONNX Runtime backend:
-//! At acting sizes (batch 1, a few hundred floats per tensor) a call costs microseconds, so
-//! everything that can be done once is done at load: each model is built for one batch size, its
-//! input tensors are allocated once by ONNX Runtime, and its outputs are allocated once and
-//! handed to every run as preallocated outputs (`RunOptions` with an `OutputSelector`). A call
-//! copies the caller's values into the input tensors, runs (ONNX Runtime writes straight into the
-//! output tensors), and copies the outputs back: no tensor or output is created per call.
-//! (`IoBinding` would do the same, but `ort` then queries and rebuilds every output value after
-//! each run: about 1.5 µs more per call, as much as running a one-node graph.)
+//! buffers: an `ort` session ([`Backend::OnnxRuntime`], see `onnxruntime/`, cargo feature `ort`)
+//! or the crate's own interpreter ([`Backend::Native`], see `native/`). Both build from the same
+//! checked bytes ([`Bundle`]'s read: hash, opset, NaN weights, self-description) and both check
+//! the model's inputs and outputs against the manifest entry at load ([`crate::check`]).
 
+use crate::bundle::Bundle;
 use crate::error::{Result, RuntimeError};
-use crate::manifest::{sha256_hex, Bundle, Dim, ModelEntry, TensorSpec};
+use crate::manifest::ModelEntry;
 use crate::native::NativeModel;
-use crate::{onnx, ortlib};
-use ort::session::builder::GraphOptimizationLevel;
-use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session, SessionInputValue, SessionOutputs};
-use ort::value::{Tensor, TensorElementType, ValueType};
-use std::path::{Path, PathBuf};
+#[cfg(feature = "ort")]
+use crate::onnxruntime::OrtModel;
+use std::path::Path;
 
 /// Which engine runs a bundle's models.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+///
+/// Both variants exist in every build; without the `ort` cargo feature, loading with
+/// [`Backend::OnnxRuntime`] is an [`RuntimeError::OrtNotFound`] error and the default is
+/// [`Backend::Native`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Backend {
     /// ONNX Runtime through `ort` (the library found as described in the crate docs).
-    #[default]
     OnnxRuntime,
     /// The crate's own interpreter for the operators `mate export` emits: no shared library,
     /// several times lower latency at small batches; outputs agree with ONNX Runtime within 1e-5.
@@ -42,6 +35,17 @@ impl Backend {
         match self {
             Backend::OnnxRuntime => "ort",
             Backend::Native => "native",
+        }
+    }
+}
+
+impl Default for Backend {
+    /// ONNX Runtime when the crate is built with it (feature `ort`), else the native backend.
+    fn default() -> Backend {
+        if cfg!(feature = "ort") {
+            Backend::OnnxRuntime
+        } else {
+            Backend::Native
         }
     }
 }
@@ -66,6 +70,7 @@ impl std::str::FromStr for Backend {
 /// A loaded, contract-checked model.
 #[derive(Debug)]
 pub(crate) enum Model {
+    #[cfg(feature = "ort")]
     Ort(OrtModel),
     Native(NativeModel),
 }
@@ -73,19 +78,26 @@ pub(crate) enum Model {
 impl Model {
     /// Load `entry` of `bundle` for `batch` rows with `backend`.
     ///
-    /// The file is read once (a regular file, size-capped), must still match the manifest's
-    /// SHA-256, and passes [`check_file`]; both backends then build from those same bytes.
+    /// The file is read once more (a regular file, size-capped), must still match its recorded
+    /// SHA-256, and passes [`crate::check::check_file`]; both backends then build from those same bytes.
     pub(crate) fn load(bundle: &Bundle, entry: &ModelEntry, batch: usize, backend: Backend) -> Result<Model> {
-        let (path, bytes, proto) = read_checked(bundle, entry)?;
+        let model = bundle.read_model(entry)?;
         match backend {
-            Backend::OnnxRuntime => OrtModel::load(path, &bytes, entry, batch).map(Model::Ort),
-            Backend::Native => NativeModel::load(&path, &proto, entry, batch).map(Model::Native),
+            #[cfg(feature = "ort")]
+            Backend::OnnxRuntime => OrtModel::load(model.path, &model.bytes, entry, batch).map(Model::Ort),
+            #[cfg(not(feature = "ort"))]
+            Backend::OnnxRuntime => {
+                let _ = model.bytes;
+                Err(RuntimeError::OrtNotFound("this build of mate-runtime has no ONNX Runtime backend (cargo feature `ort` off)".into()))
+            }
+            Backend::Native => NativeModel::load(&model.path, &model.proto, entry, batch).map(Model::Native),
         }
     }
 
     /// The model file.
     pub(crate) fn path(&self) -> &Path {
         match self {
+            #[cfg(feature = "ort")]
             Model::Ort(m) => m.path(),
             Model::Native(m) => m.path(),
         }
@@ -109,6 +121,7 @@ impl Model {
             }
         }
         match self {
+            #[cfg(feature = "ort")]
             Model::Ort(m) => m.run(inputs, outputs)?,
             Model::Native(m) => m.run(inputs, outputs)?,
         }
@@ -126,7 +139,8 @@ impl Model {
 
     fn input_name(&self, i: usize) -> String {
         match self {
-            Model::Ort(m) => m.inputs.get(i).map(|s| s.spec.name.clone()),
+            #[cfg(feature = "ort")]
+            Model::Ort(m) => m.input_name(i),
             Model::Native(m) => m.input_name(i),
         }
         .unwrap_or_else(|| i.to_string())
@@ -134,7 +148,8 @@ impl Model {
 
     fn output_name(&self, i: usize) -> String {
         match self {
-            Model::Ort(m) => m.outputs.get(i).map(|s| s.spec.name.clone()),
+            #[cfg(feature = "ort")]
+            Model::Ort(m) => m.output_name(i),
             Model::Native(m) => m.output_name(i),
         }
         .unwrap_or_else(|| i.to_string())
@@ -148,254 +163,18 @@ fn has_nan(x: &[f32]) -> bool {
     x.chunks(16).fold(false, |any, c| any | c.iter().fold(false, |a, v| a | v.is_nan()))
 }
 
-/// Read a model file of `bundle` (a regular file, size-capped), check that it still has the
-/// manifest's SHA-256, decode it and pass [`check_file`]: the path, the bytes and the decoded model.
-pub(crate) fn read_checked(bundle: &Bundle, entry: &ModelEntry) -> Result<(PathBuf, Vec<u8>, onnx::pb::ModelProto)> {
-    let path = bundle.file(entry);
-    let bytes = onnx::read_capped(&path, onnx::MAX_MODEL_BYTES, "model file")?;
-    let actual = sha256_hex(&bytes);
-    if actual != entry.sha256.to_ascii_lowercase() {
-        return Err(RuntimeError::HashMismatch { path, expected: entry.sha256.clone(), actual });
-    }
-    let proto = onnx::decode(&bytes).map_err(|message| RuntimeError::Model { path: path.clone(), message })?;
-    check_file(bundle, entry, &path, &proto)?;
-    Ok((path, bytes, proto))
-}
-
-/// Checks made on every model file before either backend builds it: the default-domain opset
-/// it imports is the manifest's `opset`, no constant tensor holds a NaN, and, when the file
-/// describes itself (`metadata_props` of `mate export`, see `models/README.md`), that
-/// description is the manifest's: task, variant, role, agent, contract version and manifest
-/// hash. Files exported before models described themselves carry no `mate.*` keys and pass.
-fn check_file(bundle: &Bundle, entry: &ModelEntry, path: &Path, proto: &onnx::pb::ModelProto) -> Result<()> {
-    let m = bundle.manifest();
-    let model_err = |message: String| RuntimeError::Model { path: path.to_path_buf(), message };
-    let contract = |message: String| RuntimeError::Contract { path: path.to_path_buf(), message };
-    match onnx::default_opset(proto).map_err(model_err)? {
-        None => return Err(model_err("the model imports no default-domain opset".into())),
-        Some(v) if v != i64::from(m.opset) => return Err(contract(format!("the model imports opset {v}, the manifest says {}", m.opset))),
-        Some(_) => {}
-    }
-    onnx::check_no_nan(proto).map_err(model_err)?;
-    let info = onnx::ModelInfo::of(proto);
-    if !info.metadata.iter().any(|(k, _)| k.starts_with("mate.")) {
-        return Ok(());
-    }
-    let role = serde_json::to_value(entry.role).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default();
-    let want: [(&str, Option<String>); 7] = [
-        (onnx::keys::FORMAT, Some(crate::manifest::BUNDLE_FORMAT.to_string())),
-        (onnx::keys::FORMAT_VERSION, Some(m.format_version.to_string())),
-        (onnx::keys::TASK, Some(m.task.clone())),
-        (onnx::keys::VARIANT, Some(m.variant.to_string())),
-        (onnx::keys::ROLE, Some(role)),
-        (onnx::keys::AGENT, entry.agent.map(|a| a.to_string())),
-        (onnx::keys::MANIFEST_SHA256, Some(bundle.manifest_sha256().to_string())),
-    ];
-    for (key, expected) in want {
-        let got = info.get(key);
-        if got != expected.as_deref() {
-            let show = |v: Option<&str>| v.map_or("absent".to_string(), |v| format!("{v:?}"));
-            return Err(contract(format!(
-                "metadata {key} is {}, the manifest gives {} (a model of another bundle?)",
-                show(got),
-                show(expected.as_deref())
-            )));
-        }
-    }
-    Ok(())
-}
-
-/// An `ort` session with its tensors allocated for `batch` rows.
-pub(crate) struct OrtModel {
-    path: PathBuf,
-    batch: usize,
-    session: Session,
-    /// Selects every output, in the contract's order, each preallocated.
-    run_options: RunOptions<HasSelectedOutputs>,
-    inputs: Vec<Slot>,
-    outputs: Vec<Slot>,
-}
-
-impl std::fmt::Debug for OrtModel {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("OrtModel")
-            .field("path", &self.path)
-            .field("batch", &self.batch)
-            .field("inputs", &self.inputs.iter().map(|s| s.spec.name.as_str()).collect::<Vec<_>>())
-            .field("outputs", &self.outputs.iter().map(|s| s.spec.name.as_str()).collect::<Vec<_>>())
-            .finish_non_exhaustive()
-    }
-}
-
-/// One input tensor, or one output's contract and size.
-#[derive(Debug)]
-struct Slot {
-    spec: TensorSpec,
-    len: usize,
-    /// Owned for inputs; outputs live in `run_options`.
-    tensor: Option<Tensor<f32>>,
-}
-
-fn outlet_shape(dtype: &ValueType) -> Option<(TensorElementType, Vec<i64>)> {
-    match dtype {
-        ValueType::Tensor { ty, shape, .. } => Some((*ty, shape.to_vec())),
-        _ => None,
-    }
-}
-
-fn spec_dims(spec: &TensorSpec) -> Vec<i64> {
-    spec.shape.iter().map(|d| if let Dim::Fixed(n) = d { *n } else { -1 }).collect()
-}
-
-fn check_outlets(path: &Path, kind: &str, got: &[ort::value::Outlet], want: &[TensorSpec]) -> Result<()> {
-    let contract = |message: String| Err(RuntimeError::Contract { path: path.to_path_buf(), message });
-    let names: Vec<&str> = got.iter().map(|o| o.name()).collect();
-    let want_names: Vec<&str> = want.iter().map(|s| s.name.as_str()).collect();
-    if names != want_names {
-        return contract(format!("{kind}s are [{}], the manifest says [{}]", names.join(", "), want_names.join(", ")));
-    }
-    for (outlet, spec) in got.iter().zip(want) {
-        let Some((ty, dims)) = outlet_shape(outlet.dtype()) else {
-            return contract(format!("{kind} {} is not a tensor", spec.name));
-        };
-        if ty != TensorElementType::Float32 {
-            return contract(format!("{kind} {} has element type {ty:?}, the manifest says float32", spec.name));
-        }
-        let want_dims = spec_dims(spec);
-        if dims != want_dims {
-            let show =
-                |d: &[i64]| d.iter().map(|x| if *x < 0 { "batch".to_string() } else { x.to_string() }).collect::<Vec<_>>().join(", ");
-            return contract(format!("{kind} {} has shape [{}], the manifest says [{}]", spec.name, show(&dims), show(&want_dims)));
-        }
-    }
-    Ok(())
-}
-
-impl OrtModel {
-    /// Build the session for `entry`, check it against the contract, and bind its tensors for
-    /// `batch` rows.
-    ///
-    /// Session settings: one thread, no spinning, sequential execution (small models, many calls:
-    /// a thread pool would only add wake-ups), every graph optimisation.
-    fn load(path: PathBuf, bytes: &[u8], entry: &ModelEntry, batch: usize) -> Result<OrtModel> {
-        let env = ortlib::environment()?;
-        let session = Self::session(env, &path, bytes)?;
-        check_outlets(&path, "input", session.inputs(), &entry.inputs)?;
-        check_outlets(&path, "output", session.outputs(), &entry.outputs)?;
-
-        let fail = |message: String| RuntimeError::Model { path: path.clone(), message };
-        let tensor = |spec: &TensorSpec| -> Result<(usize, Tensor<f32>)> {
-            let shape: Vec<usize> = spec.shape.iter().map(|d| if let Dim::Fixed(n) = d { *n as usize } else { batch }).collect();
-            let len = shape.iter().product();
-            let mut tensor = Tensor::<f32>::new(session.allocator(), shape).map_err(|e| fail(e.to_string()))?;
-            // ONNX Runtime hands out uninitialised memory
-            tensor.try_extract_tensor_mut::<f32>().map_err(|e| fail(e.to_string()))?.1.fill(0.0);
-            Ok((len, tensor))
-        };
-        let mut inputs = Vec::with_capacity(entry.inputs.len());
-        for spec in &entry.inputs {
-            let (len, t) = tensor(spec)?;
-            inputs.push(Slot { spec: spec.clone(), len, tensor: Some(t) });
-        }
-        let mut selector = OutputSelector::no_default();
-        let mut outputs = Vec::with_capacity(entry.outputs.len());
-        for spec in &entry.outputs {
-            let (len, t) = tensor(spec)?;
-            selector = selector.with(spec.name.as_str()).preallocate(spec.name.as_str(), t);
-            outputs.push(Slot { spec: spec.clone(), len, tensor: None });
-        }
-        let run_options = RunOptions::new().map_err(|e| fail(e.to_string()))?.with_outputs(selector);
-        Ok(OrtModel { path, batch, session, run_options, inputs, outputs })
-    }
-
-    fn session(env: &ort::environment::Environment, path: &Path, bytes: &[u8]) -> Result<Session> {
-        let model_err = |message: String| RuntimeError::Model { path: path.to_path_buf(), message };
-        let builder = Session::builder(env)
-            .map_err(|e| model_err(e.to_string()))?
-            .with_optimization_level(GraphOptimizationLevel::All)
-            .map_err(|e| model_err(e.to_string()))?
-            .with_intra_threads(1)
-            .map_err(|e| model_err(e.to_string()))?
-            .with_inter_threads(1)
-            .map_err(|e| model_err(e.to_string()))?
-            .with_parallel_execution(false)
-            .map_err(|e| model_err(e.to_string()))?
-            .with_intra_op_spinning(false)
-            .map_err(|e| model_err(e.to_string()))?
-            .with_inter_op_spinning(false)
-            .map_err(|e| model_err(e.to_string()));
-        builder?.commit_from_memory(bytes).map_err(|e| model_err(e.to_string()))
-    }
-
-    fn path(&self) -> &Path {
-        &self.path
-    }
-
-    fn run(&mut self, inputs: &[&[f32]], outputs: &mut [&mut [f32]]) -> Result<()> {
-        let path = &self.path;
-        let fail = |message: String| RuntimeError::Inference { path: path.clone(), message };
-        if inputs.len() != self.inputs.len() || outputs.len() != self.outputs.len() {
-            return Err(fail(format!(
-                "called with {} inputs and {} outputs, the model has {} and {}",
-                inputs.len(),
-                outputs.len(),
-                self.inputs.len(),
-                self.outputs.len()
-            )));
-        }
-        for (slot, data) in self.inputs.iter_mut().zip(inputs) {
-            if data.len() != slot.len {
-                return Err(RuntimeError::input(
-                    format!("{} input {}", path.display(), slot.spec.name),
-                    format!("{} values ({} rows)", slot.len, self.batch),
-                    format!("{} values", data.len()),
-                ));
-            }
-            if let Some(t) = slot.tensor.as_mut() {
-                t.try_extract_tensor_mut::<f32>().map_err(|e| fail(e.to_string()))?.1.copy_from_slice(data);
-            }
-        }
-        for (slot, dst) in self.outputs.iter().zip(outputs.iter()) {
-            if dst.len() != slot.len {
-                return Err(fail(format!("output {} has {} values, the caller's buffer {}", slot.spec.name, slot.len, dst.len())));
-            }
-        }
-        let feed = |i: usize| -> Result<SessionInputValue<'_>> {
-            match self.inputs.get(i).and_then(|s| s.tensor.as_ref()) {
-                Some(t) => Ok(t.into()),
-                None => Err(fail(format!("input {i} has no tensor"))),
-            }
-        };
-        // A fixed-size array per arity: no `Vec` of feeds per call (contract models have 1-4 inputs).
-        let result: ort::Result<SessionOutputs<'_>> = match self.inputs.len() {
-            1 => self.session.run_with_options([feed(0)?], &self.run_options),
-            2 => self.session.run_with_options([feed(0)?, feed(1)?], &self.run_options),
-            3 => self.session.run_with_options([feed(0)?, feed(1)?, feed(2)?], &self.run_options),
-            4 => self.session.run_with_options([feed(0)?, feed(1)?, feed(2)?, feed(3)?], &self.run_options),
-            n => {
-                let feeds = (0..n).map(feed).collect::<Result<Vec<_>>>()?;
-                self.session.run_with_options(feeds.as_slice(), &self.run_options)
-            }
-        };
-        let result = result.map_err(|e| fail(e.to_string()))?;
-        if result.len() != outputs.len() {
-            return Err(fail(format!("returned {} outputs, the model has {}", result.len(), outputs.len())));
-        }
-        for (i, dst) in outputs.iter_mut().enumerate() {
-            dst.copy_from_slice(result[i].try_extract_tensor::<f32>().map_err(|e| fail(e.to_string()))?.1);
-        }
-        Ok(())
-    }
-}
-
-#[cfg(test)]
+#[cfg(all(test, feature = "ort"))]
 mod tests {
     //! Regression tests of hostile model files: graphs `onnx.checker` rejects, NaN weights,
     //! opsets and self-descriptions that disagree with the manifest. Each edits a real fixture
     //! model with the `prost` types, re-hashes it, and loads it with both backends.
     use super::*;
+    use crate::bundle::sha256_hex;
+    use crate::contract::keys;
+    use crate::onnx;
     use crate::team::{ActionSelection, Team};
     use prost::Message;
+    use std::path::PathBuf;
 
     fn fixture(name: &str) -> PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/tiny_bundle").join(name)
@@ -417,13 +196,18 @@ mod tests {
         std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
     }
 
-    /// Rewrite `file` of the bundle in `dir` through `f` and record its new hash.
+    /// Rewrite `file` of the bundle in `dir` through `f` and record its new hash (in the
+    /// manifest of a version-1 bundle, in `SHA256SUMS` of a version-2 one).
     fn edit_model(dir: &Path, file: &str, f: impl FnOnce(&mut onnx::pb::ModelProto)) {
         let path = dir.join(file);
         let mut model = onnx::decode(&std::fs::read(&path).unwrap()).unwrap();
         f(&mut model);
         let bytes = model.encode_to_vec();
         std::fs::write(&path, &bytes).unwrap();
+        if dir.join("SHA256SUMS").exists() {
+            write_sums(dir);
+            return;
+        }
         let digest = sha256_hex(&bytes);
         edit_manifest(dir, |v| {
             for m in v["models"].as_array_mut().unwrap() {
@@ -432,6 +216,28 @@ mod tests {
                 }
             }
         });
+    }
+
+    /// `SHA256SUMS` of the model files of the bundle in `dir`.
+    fn write_sums(dir: &Path) {
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).unwrap()).unwrap();
+        let mut files: Vec<String> = v["models"].as_array().unwrap().iter().map(|m| m["file"].as_str().unwrap().to_string()).collect();
+        files.sort();
+        let lines: String = files.iter().map(|f| format!("{}  {f}\n", sha256_hex(&std::fs::read(dir.join(f)).unwrap()))).collect();
+        std::fs::write(dir.join("SHA256SUMS"), lines).unwrap();
+    }
+
+    /// A copy of a fixture rewritten as format version 2.
+    fn copy_fixture_v2(name: &str) -> tempfile::TempDir {
+        let dir = copy_fixture(name);
+        edit_manifest(dir.path(), |v| {
+            v["format_version"] = 2.into();
+            for m in v["models"].as_array_mut().unwrap() {
+                m.as_object_mut().unwrap().remove("sha256");
+            }
+        });
+        write_sums(dir.path());
+        dir
     }
 
     /// The load error of each backend.
@@ -551,70 +357,103 @@ mod tests {
         }
     }
 
-    /// The `metadata_props` `mate export` writes, for `file` of the bundle in `dir`.
+    /// The `metadata_props` `mate export` writes, for `file` of the bundle in `dir`, with the
+    /// bundle's manifest hash as [`Bundle::manifest_sha256`] gives it.
     fn describe(dir: &Path, file: &str, edit: impl Fn(&mut Vec<(String, String)>)) {
         let bundle = Bundle::open(dir).unwrap();
         let m = bundle.manifest().clone();
         let entry = m.models.iter().find(|e| e.file == file).unwrap().clone();
-        let role = serde_json::to_value(entry.role).unwrap().as_str().unwrap().to_string();
         let mut props = vec![
-            (onnx::keys::FORMAT.to_string(), "mate-team-bundle".to_string()),
-            (onnx::keys::FORMAT_VERSION.into(), m.format_version.to_string()),
-            (onnx::keys::TASK.into(), m.task.clone()),
-            (onnx::keys::VARIANT.into(), m.variant.to_string()),
-            (onnx::keys::ROLE.into(), role),
-            (onnx::keys::MANIFEST_SHA256.into(), bundle.manifest_sha256().to_string()),
+            (keys::FORMAT.to_string(), "mate-team-bundle".to_string()),
+            (keys::FORMAT_VERSION.into(), m.format_version.to_string()),
+            (keys::TASK.into(), m.task.clone()),
+            (keys::VARIANT.into(), m.variant.to_string()),
+            (keys::ROLE.into(), entry.role.name().to_string()),
+            (keys::MANIFEST_SHA256.into(), bundle.manifest_sha256().to_string()),
         ];
         if let Some(a) = entry.agent {
-            props.push((onnx::keys::AGENT.into(), a.to_string()));
+            props.push((keys::AGENT.into(), a.to_string()));
         }
         edit(&mut props);
-        // the manifest hash does not cover the models' hashes, so re-hashing keeps it valid
+        // version 2: the hashes live in SHA256SUMS, so the manifest's bytes (and hash) stay;
+        // version 1: the manifest's entries change, and the first described model sets the hash
         edit_model(dir, file, |model| {
             model.metadata_props =
                 props.iter().map(|(k, v)| onnx::pb::StringStringEntryProto { key: Some(k.clone()), value: Some(v.clone()) }).collect();
         });
     }
 
-    #[test]
-    fn a_self_description_must_match_the_manifest() {
-        let dir = copy_fixture("mix");
-        describe(dir.path(), "policy_1.onnx", |_| {});
-        describe(dir.path(), "mixer.onnx", |_| {});
-        let bundle = Bundle::open(dir.path()).unwrap();
-        for backend in Backend::ALL {
-            Team::load_with(&bundle, 1, ActionSelection::Greedy, backend).unwrap();
-        }
-        let info = bundle.model_info(bundle.manifest().models.iter().find(|e| e.file == "policy_1.onnx").unwrap()).unwrap();
-        assert_eq!(info.get(onnx::keys::AGENT), Some("1"));
-        assert_eq!(info.get(onnx::keys::MANIFEST_SHA256), Some(bundle.manifest_sha256()));
-
-        let cases: [(&str, &str, Option<&str>); 4] = [
-            (onnx::keys::TASK, "metadata mate.task is \"lbf-8x8-2p-2f\"", Some("lbf-8x8-2p-2f")),
-            (onnx::keys::AGENT, "metadata mate.agent is \"0\"", Some("0")),
-            (onnx::keys::MANIFEST_SHA256, "metadata mate.manifest_sha256 is \"0000", Some("0000")),
-            (onnx::keys::ROLE, "metadata mate.role is absent", None),
-        ];
-        for (key, needle, value) in cases {
-            let dir = copy_fixture("mix");
-            describe(dir.path(), "policy_1.onnx", |props| {
-                props.retain(|(k, _)| k != key);
-                if let Some(v) = value {
-                    props.push((key.to_string(), v.to_string()));
-                }
-            });
-            for err in load_errors(dir.path()) {
-                assert!(matches!(err, RuntimeError::Contract { .. }), "{key}: {err}");
-                assert!(err.to_string().contains("policy_1.onnx") && err.to_string().contains(needle), "{key}: {err}");
+    fn set_key(key: &'static str, value: Option<&'static str>) -> impl Fn(&mut Vec<(String, String)>) {
+        move |props| {
+            props.retain(|(k, _)| k != key);
+            if let Some(v) = value {
+                props.push((key.to_string(), v.to_string()));
             }
         }
-        // a model of another manifest: everything matches but the hash (here: another seed)
-        let dir = copy_fixture("mix");
+    }
+
+    #[test]
+    fn a_self_description_must_match_the_manifest() {
+        for v2 in [false, true] {
+            let copy = |name: &str| if v2 { copy_fixture_v2(name) } else { copy_fixture(name) };
+            let dir = copy("mix");
+            describe(dir.path(), "policy_1.onnx", |_| {});
+            describe(dir.path(), "mixer.onnx", |_| {});
+            let bundle = Bundle::open(dir.path()).unwrap();
+            if v2 {
+                assert_eq!(bundle.manifest_sha256(), sha256_hex(&std::fs::read(dir.path().join("manifest.json")).unwrap()));
+            }
+            for backend in Backend::ALL {
+                Team::load_with(&bundle, 1, ActionSelection::Greedy, backend).unwrap();
+            }
+            let info = bundle.model_info(bundle.manifest().models.iter().find(|e| e.file == "policy_1.onnx").unwrap()).unwrap();
+            assert_eq!(info.get(keys::AGENT), Some("1"));
+            assert_eq!(info.get(keys::FORMAT_VERSION), Some(if v2 { "2" } else { "1" }));
+            assert_eq!(info.get(keys::MANIFEST_SHA256), Some(bundle.manifest_sha256()));
+
+            let cases: [(&str, &str, Option<&str>); 4] = [
+                (keys::TASK, "metadata mate.task is \"lbf-8x8-2p-2f\"", Some("lbf-8x8-2p-2f")),
+                (keys::AGENT, "metadata mate.agent is \"0\"", Some("0")),
+                (keys::FORMAT_VERSION, "metadata mate.format_version is \"3\"", Some("3")),
+                (keys::ROLE, "metadata mate.role is absent", None),
+            ];
+            for (key, needle, value) in cases {
+                let dir = copy("mix");
+                describe(dir.path(), "policy_1.onnx", set_key(key, value));
+                for err in load_errors(dir.path()) {
+                    assert!(matches!(err, RuntimeError::Contract { .. }), "{key}: {err}");
+                    assert!(err.to_string().contains("policy_1.onnx") && err.to_string().contains(needle), "{key}: {err}");
+                }
+            }
+            // two models that disagree on the manifest hash: the later one (in manifest order) is named
+            let dir = copy("mix");
+            describe(dir.path(), "mixer.onnx", |_| {});
+            describe(dir.path(), "policy_1.onnx", set_key(keys::MANIFEST_SHA256, Some("0000")));
+            for err in load_errors(dir.path()) {
+                let msg = err.to_string();
+                let (file, needle) = if v2 {
+                    ("policy_1.onnx", "metadata mate.manifest_sha256 is \"0000\", the manifest gives")
+                } else {
+                    ("mixer.onnx", "the bundle's first self-describing model carries \"0000\"")
+                };
+                assert!(matches!(err, RuntimeError::Contract { .. }) && msg.contains(file) && msg.contains(needle), "v2 {v2}: {msg}");
+            }
+        }
+        // version 2 only: a model of another manifest (everything matches but the hash; here
+        // the provenance differs) is refused. Version 1 cannot tell (the legacy rule).
+        let dir = copy_fixture_v2("mix");
         describe(dir.path(), "policy_0.onnx", |_| {});
         edit_manifest(dir.path(), |v| v["provenance"]["seed_note"] = "another run".into());
         for err in load_errors(dir.path()) {
             assert!(err.to_string().contains("mate.manifest_sha256"), "{err}");
         }
+        // version 1: a lone self-describing model sets the hash (the legacy rule asks only that
+        // the models agree), and the bundle loads
+        let dir = copy_fixture("mix");
+        describe(dir.path(), "policy_1.onnx", set_key(keys::MANIFEST_SHA256, Some("0000")));
+        let bundle = Bundle::open(dir.path()).unwrap();
+        assert_eq!((bundle.manifest_sha256(), bundle.manifest_sha256_of().as_str()), ("0000", "without the models' hashes"));
+        Team::load_with(&bundle, 1, ActionSelection::Greedy, Backend::Native).unwrap();
     }
 
     #[test]

@@ -1,16 +1,13 @@
-//! Reading ONNX model files: the protobuf types compiled from the vendored schema
-//! (`proto/onnx.proto`, by `prost-build` in `build.rs`), size-capped reads of regular files, and
-//! the checks both backends make before a model is handed to them: the declared opset against
-//! the manifest, the model's own description (`metadata_props`, written by `mate export`)
-//! against the manifest, and no NaN among the weights.
+//! Decoding ONNX model files: the protobuf types compiled from the vendored schema
+//! (`proto/onnx.proto`, by `prost-build` in `build.rs`) and what the runtime reads off a decoded
+//! model before any backend sees it: the default-domain opset, NaN among the weights, and the
+//! model's own description ([`ModelInfo`], `metadata_props` written by `mate export`). Comparing
+//! those with the manifest is [`crate::check`]'s.
 //!
 //! Decoding is `prost`'s: every length is checked, strings must be UTF-8, nesting is limited,
 //! and a truncated or corrupt file is an error naming the message and field, never a panic.
 
-use crate::error::{Result, RuntimeError};
 use prost::Message;
-use std::io::Read;
-use std::path::Path;
 
 /// The types of `onnx.proto` (package `onnx`), generated at build time.
 #[allow(missing_docs, clippy::all, clippy::pedantic, dead_code)]
@@ -21,89 +18,6 @@ pub(crate) mod pb {
 /// `TensorProto.DataType` codes the runtime reads.
 pub(crate) const FLOAT: i32 = 1;
 pub(crate) const INT64: i32 = 7;
-
-/// The default (`ai.onnx`) operator-set versions this runtime accepts, in the manifest and in
-/// every model: what the native backend implements (ONNX Runtime reads them all).
-pub const SUPPORTED_OPSETS: std::ops::RangeInclusive<i64> = 7..=21;
-
-/// Largest model file read (bytes). Exported models are a few hundred KiB; the cap keeps a
-/// hostile file (a link to `/dev/zero`, a huge sparse file) from being read into memory.
-pub const MAX_MODEL_BYTES: u64 = 256 << 20;
-
-/// The `metadata_props` keys `mate export` writes into every model (see `models/README.md`).
-pub mod keys {
-    /// Always `mate-team-bundle`.
-    pub const FORMAT: &str = "mate.format";
-    /// The contract version (`format_version` of the manifest).
-    pub const FORMAT_VERSION: &str = "mate.format_version";
-    /// Task id the team was trained on.
-    pub const TASK: &str = "mate.task";
-    /// Task-embedding variant (`none`, `ind-mate`, ...).
-    pub const VARIANT: &str = "mate.variant";
-    /// `policy`, `encoder`, `joint_encoder` or `mixer`.
-    pub const ROLE: &str = "mate.role";
-    /// Agent index (policies and per-agent encoders only).
-    pub const AGENT: &str = "mate.agent";
-    /// SHA-256 of the bundle's manifest without the models' hashes ([`crate::Bundle::manifest_sha256`]).
-    pub const MANIFEST_SHA256: &str = "mate.manifest_sha256";
-}
-
-/// Read a whole file that must be a regular file of at most `limit` bytes.
-///
-/// The type is checked before opening (a FIFO would block `open`, a device could be endless),
-/// opened without blocking where the platform allows, checked again on the open handle (the
-/// path may have been swapped), and at most `limit + 1` bytes are read.
-pub(crate) fn read_capped(path: &Path, limit: u64, what: &str) -> Result<Vec<u8>> {
-    let io = |source: std::io::Error| RuntimeError::Io { path: path.to_path_buf(), source };
-    let refuse = |message: String| RuntimeError::Io { path: path.to_path_buf(), source: std::io::Error::other(message) };
-    let meta = std::fs::metadata(path).map_err(io)?;
-    if !meta.is_file() {
-        return Err(refuse(format!("the {what} must be a regular file, this is {}", file_kind(&meta))));
-    }
-    if meta.len() > limit {
-        return Err(refuse(format!("the {what} is {} bytes, more than the limit of {limit}", meta.len())));
-    }
-    let mut options = std::fs::OpenOptions::new();
-    options.read(true);
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::OpenOptionsExt;
-        options.custom_flags(libc::O_NONBLOCK);
-    }
-    let file = options.open(path).map_err(io)?;
-    let meta = file.metadata().map_err(io)?;
-    if !meta.is_file() {
-        return Err(refuse(format!("the {what} must be a regular file, this is {}", file_kind(&meta))));
-    }
-    let mut bytes = Vec::with_capacity(meta.len().min(limit) as usize);
-    file.take(limit + 1).read_to_end(&mut bytes).map_err(io)?;
-    if bytes.len() as u64 > limit {
-        return Err(refuse(format!("the {what} is larger than the limit of {limit} bytes")));
-    }
-    Ok(bytes)
-}
-
-fn file_kind(meta: &std::fs::Metadata) -> &'static str {
-    let t = meta.file_type();
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::FileTypeExt;
-        if t.is_fifo() {
-            return "a FIFO";
-        }
-        if t.is_char_device() || t.is_block_device() {
-            return "a device";
-        }
-        if t.is_socket() {
-            return "a socket";
-        }
-    }
-    if t.is_dir() {
-        "a folder"
-    } else {
-        "not a regular file"
-    }
-}
 
 /// Decode a serialised `ModelProto`; the message says what is wrong, for the caller to wrap
 /// with the file's path.
@@ -235,24 +149,5 @@ mod tests {
         t.raw_data.as_mut().unwrap()[4..8].copy_from_slice(&f32::NAN.to_le_bytes());
         let err = check_no_nan(&model).unwrap_err();
         assert!(err.contains(&name) && err.contains("element 1"), "{err}");
-    }
-
-    #[test]
-    fn reads_are_capped_and_regular_files_only() {
-        let dir = tempfile::tempdir().unwrap();
-        let f = dir.path().join("m.onnx");
-        std::fs::write(&f, [1u8; 100]).unwrap();
-        assert_eq!(read_capped(&f, 100, "model").unwrap().len(), 100);
-        let err = read_capped(&f, 99, "model").unwrap_err().to_string();
-        assert!(err.contains("100 bytes, more than the limit of 99"), "{err}");
-        let err = read_capped(dir.path(), 99, "model").unwrap_err().to_string();
-        assert!(err.contains("a folder"), "{err}");
-        #[cfg(unix)]
-        {
-            let link = dir.path().join("zero.onnx");
-            std::os::unix::fs::symlink("/dev/zero", &link).unwrap();
-            let err = read_capped(&link, MAX_MODEL_BYTES, "model").unwrap_err().to_string();
-            assert!(err.contains("a device"), "{err}");
-        }
     }
 }

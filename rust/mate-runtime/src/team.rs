@@ -14,8 +14,9 @@
 //! **not** decentralised: its single encoder reads every agent's transition, so it runs at team
 //! level and its agents cannot be separated.
 
+use crate::bundle::Bundle;
 use crate::error::{Result, RuntimeError};
-use crate::manifest::{Bundle, EmbeddingAfterDone, EncoderState, Manifest, Role, Semantics, Variant};
+use crate::manifest::{EmbeddingAfterDone, EncoderState, Manifest, Role, Semantics, Variant};
 use crate::model::{Backend, Model};
 
 /// How actions are picked from the policy logits.
@@ -319,9 +320,10 @@ pub struct Team {
 
 impl Team {
     /// Build the sessions of every model of `bundle` for `batch` environments, checking each
-    /// model's inputs and outputs against the manifest (ONNX Runtime; see [`Team::load_with`]).
+    /// model's inputs and outputs against the manifest, with the default [`Backend`] (ONNX
+    /// Runtime; the native backend in a build without the `ort` feature; see [`Team::load_with`]).
     pub fn load(bundle: &Bundle, batch: usize, selection: ActionSelection) -> Result<Team> {
-        Team::load_with(bundle, batch, selection, Backend::OnnxRuntime)
+        Team::load_with(bundle, batch, selection, Backend::default())
     }
 
     /// [`Team::load`] with the models run by `backend`.

@@ -54,8 +54,13 @@ fn assert_close(what: &str, t: usize, got: &[f32], want: &[f32]) {
 }
 
 fn replay_team(name: &str, backend: Backend) {
+    replay_bundle(&fixture(name), name, backend);
+}
+
+/// Replay fixture `name`'s recorded rollout with the bundle in `dir` (the fixture or a copy).
+fn replay_bundle(dir: &Path, name: &str, backend: Backend) {
     let (envs, steps) = expected(name);
-    let bundle = Bundle::open(fixture(name)).unwrap();
+    let bundle = Bundle::open(dir).unwrap();
     let m = bundle.manifest().clone();
     let mut team = Team::load_with(&bundle, envs, ActionSelection::Greedy, backend).unwrap();
     let (n, k, e) = (m.n_agents, m.n_actions, m.embedding_dim);
@@ -443,4 +448,151 @@ fn manifest_that_breaks_the_contract() {
     }
     let err = Bundle::open("/nonexistent/bundle").unwrap_err();
     assert!(err.to_string().contains("/nonexistent/bundle/manifest.json"), "{err}");
+}
+
+// ---- format version 2 ------------------------------------------------------------------------
+//
+// Built from the version-1 fixtures: the same model files, the manifest with `format_version` 2
+// and no `sha256` in its entries, and `SHA256SUMS` beside it.
+
+/// `SHA256SUMS` for the model files of the bundle in `dir`, sorted by file name.
+fn sums_text(dir: &Path) -> String {
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap()).unwrap();
+    let mut files: Vec<String> = v["models"].as_array().unwrap().iter().map(|m| m["file"].as_str().unwrap().to_string()).collect();
+    files.sort();
+    files.iter().map(|f| format!("{}  {f}\n", mate_runtime::sha256_file(&dir.join(f)).unwrap())).collect()
+}
+
+fn copy_fixture_v2(name: &str) -> tempfile::TempDir {
+    let dir = copy_fixture(name);
+    edit_manifest(dir.path(), |v| {
+        v["format_version"] = 2.into();
+        for m in v["models"].as_array_mut().unwrap() {
+            m.as_object_mut().unwrap().remove("sha256");
+        }
+    });
+    let sums = sums_text(dir.path());
+    std::fs::write(dir.path().join("SHA256SUMS"), sums).unwrap();
+    dir
+}
+
+#[test]
+fn version_2_bundles_load_and_replay_the_fixture_rollouts() {
+    for name in ["mix", "cen", "ind"] {
+        let dir = copy_fixture_v2(name);
+        let bundle = Bundle::open(dir.path()).unwrap();
+        assert_eq!(bundle.manifest().format_version, 2);
+        assert!(bundle.manifest().models.iter().all(|m| m.sha256.is_none()));
+        // the manifest hash of version 2 is the hash of the manifest file's bytes
+        assert_eq!(bundle.manifest_sha256(), mate_runtime::sha256_file(&dir.path().join("manifest.json")).unwrap());
+        for m in &bundle.manifest().models {
+            assert_eq!(bundle.sha256(m), mate_runtime::sha256_file(&dir.path().join(&m.file)).unwrap());
+        }
+        for backend in Backend::ALL {
+            replay_bundle(dir.path(), name, backend);
+        }
+    }
+}
+
+#[test]
+fn version_1_fixtures_and_the_committed_team_still_load() {
+    let committed = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/lbf-8x8-2p-2f-mix-mate");
+    for dir in [fixture("mix"), fixture("cen"), fixture("ind"), committed] {
+        let bundle = Bundle::open(&dir).unwrap();
+        assert_eq!(bundle.manifest().format_version, 1);
+        Team::load_with(&bundle, 1, ActionSelection::Greedy, Backend::Native).unwrap();
+    }
+}
+
+#[test]
+fn version_2_tampered_model_is_a_hash_mismatch() {
+    let dir = copy_fixture_v2("mix");
+    let p = dir.path().join("encoder_2.onnx");
+    let mut bytes = std::fs::read(&p).unwrap();
+    bytes[100] ^= 0x20;
+    std::fs::write(&p, bytes).unwrap();
+    let err = Bundle::open(dir.path()).unwrap_err();
+    assert!(matches!(err, RuntimeError::HashMismatch { .. }), "{err}");
+    let msg = err.to_string();
+    assert!(msg.contains("encoder_2.onnx") && msg.contains("does not match SHA256SUMS's"), "{msg}");
+    // tampered after opening: the load's own re-read catches it
+    let dir = copy_fixture_v2("cen");
+    let bundle = Bundle::open(dir.path()).unwrap();
+    let p = dir.path().join("policy_0.onnx");
+    let mut bytes = std::fs::read(&p).unwrap();
+    bytes.push(0);
+    std::fs::write(&p, bytes).unwrap();
+    let err = Team::load_with(&bundle, 1, ActionSelection::Greedy, Backend::Native).unwrap_err();
+    assert!(matches!(err, RuntimeError::HashMismatch { .. }) && err.to_string().contains("policy_0.onnx"), "{err}");
+}
+
+#[test]
+fn version_2_checksum_file_is_read_strictly() {
+    let good = {
+        let dir = copy_fixture_v2("mix");
+        std::fs::read_to_string(dir.path().join("SHA256SUMS")).unwrap()
+    };
+    let lines: Vec<&str> = good.lines().collect();
+    assert_eq!(lines.len(), 7);
+    let hash = |i: usize| lines[i].split_once("  ").unwrap().0.to_string();
+    let join = |ls: &[String]| ls.iter().map(|l| format!("{l}\n")).collect::<String>();
+    let owned: Vec<String> = lines.iter().map(|l| l.to_string()).collect();
+    type Case = (&'static str, String, Option<usize>, &'static str);
+    let cases: Vec<Case> = vec![
+        ("missing line", join(&owned[1..]), None, "no line for the model file \"encoder_0.onnx\""),
+        (
+            "extra line",
+            join(&[owned.clone(), vec![format!("{}  expected.json", hash(0))]].concat()),
+            Some(8),
+            "\"expected.json\" is not a model file",
+        ),
+        ("duplicate", join(&[owned[..2].to_vec(), vec![owned[1].clone()], owned[2..].to_vec()].concat()), Some(3), "listed twice"),
+        ("unsorted", join(&[vec![owned[1].clone(), owned[0].clone()], owned[2..].to_vec()].concat()), Some(2), "must be sorted"),
+        ("one space", good.replacen("  ", " ", 1), Some(1), "is not `<sha256>  <file name>`"),
+        ("binary marker", good.replacen("  ", " *", 1), Some(1), "is not `<sha256>  <file name>`"),
+        ("upper case", good.replacen(&hash(0), &hash(0).to_uppercase(), 1), Some(1), "64 lower-case hex"),
+        ("short hash", good.replacen(&hash(2), &hash(2)[1..], 1), Some(3), "64 lower-case hex"),
+        ("no final newline", good.trim_end().to_string(), Some(7), "does not end with a newline"),
+        ("blank line", format!("{good}\n"), Some(8), "is not `<sha256>  <file name>`"),
+        ("CRLF", good.replace('\n', "\r\n"), Some(1), "is not a model file"),
+        ("empty", String::new(), None, "no line for the model file"),
+    ];
+    for (what, text, line, needle) in cases {
+        let dir = copy_fixture_v2("mix");
+        std::fs::write(dir.path().join("SHA256SUMS"), &text).unwrap();
+        let err = Bundle::open(dir.path()).unwrap_err();
+        let msg = err.to_string();
+        match &err {
+            RuntimeError::Checksums { path, line: l, .. } => {
+                assert!(path.ends_with("SHA256SUMS"), "{what}: {msg}");
+                assert_eq!(*l, line, "{what}: {msg}");
+            }
+            other => panic!("{what}: not a checksum error: {other}"),
+        }
+        let at = line.map(|n| format!("SHA256SUMS:{n}: ")).unwrap_or_else(|| "SHA256SUMS: ".into());
+        assert!(msg.contains(&at) && msg.contains(needle), "{what}: {msg}");
+    }
+    // a missing checksum file is an I/O error naming it
+    let dir = copy_fixture_v2("ind");
+    std::fs::remove_file(dir.path().join("SHA256SUMS")).unwrap();
+    let err = Bundle::open(dir.path()).unwrap_err();
+    assert!(matches!(err, RuntimeError::Io { .. }) && err.to_string().contains("SHA256SUMS"), "{err}");
+}
+
+#[test]
+fn format_versions_are_checked() {
+    // version 3 is not read; version 2 entries carry no hash; version 1 entries need one
+    let dir = copy_fixture_v2("mix");
+    edit_manifest(dir.path(), |v| v["format_version"] = 3.into());
+    let err = Bundle::open(dir.path()).unwrap_err();
+    assert!(matches!(err, RuntimeError::Manifest { .. }), "{err}");
+    assert!(err.to_string().contains("format_version 3 is not supported (this runtime reads versions 1, 2)"), "{err}");
+    let dir = copy_fixture("mix");
+    edit_manifest(dir.path(), |v| v["format_version"] = 2.into());
+    let err = Bundle::open(dir.path()).unwrap_err();
+    assert!(err.to_string().contains("policy_0.onnx: the entry has a sha256; format_version 2 lists the hashes in SHA256SUMS"), "{err}");
+    let dir = copy_fixture_v2("mix");
+    edit_manifest(dir.path(), |v| v["format_version"] = 1.into());
+    let err = Bundle::open(dir.path()).unwrap_err();
+    assert!(err.to_string().contains("the entry has no sha256 (format_version 1 needs one)"), "{err}");
 }

@@ -1,7 +1,8 @@
 //! A bounded-time fuzz target for bundle folders, run by `cargo test` (and so in CI): random
-//! edits of the manifest (byte flips, truncations, fields removed or given other JSON values)
-//! and of the model files (byte flips, truncations, a file replaced by a folder, an empty file,
-//! a link to a device), then `Bundle::open`, `Team::load_with` on both backends and a few steps of
+//! edits of the manifest (byte flips, truncations, fields removed or given other JSON values),
+//! of the model files (byte flips, truncations, a file replaced by a folder, an empty file,
+//! a link to a device) and, for bundles rewritten as format version 2, of `SHA256SUMS` (byte
+//! flips, truncations, lines dropped, repeated or swapped), then `Bundle::open`, `Team::load_with` on both backends and a few steps of
 //! acting. Every outcome must be a typed error or a team that runs: never a panic, a hang or an
 //! allocation failure. Seeded, so a failure names a case that replays.
 
@@ -134,6 +135,10 @@ fn mutate_model(dir: &Path, rng: &mut Rng) {
         }
     }
     if rng.below(8) != 0 {
+        if dir.join("SHA256SUMS").exists() {
+            write_sums(dir);
+            return;
+        }
         let digest = mate_runtime::sha256_file(&path).unwrap();
         let mut manifest = manifest;
         for m in manifest["models"].as_array_mut().unwrap() {
@@ -143,6 +148,61 @@ fn mutate_model(dir: &Path, rng: &mut Rng) {
         }
         std::fs::write(dir.join("manifest.json"), serde_json::to_vec_pretty(&manifest).unwrap()).unwrap();
     }
+}
+
+/// `SHA256SUMS` for the model files of the bundle in `dir` (every one a regular file).
+fn write_sums(dir: &Path) {
+    let manifest: Value = serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).unwrap()).unwrap();
+    let mut files: Vec<String> = manifest["models"].as_array().unwrap().iter().map(|m| m["file"].as_str().unwrap().to_string()).collect();
+    files.sort();
+    let text: String = files.iter().map(|f| format!("{}  {f}\n", mate_runtime::sha256_file(&dir.join(f)).unwrap())).collect();
+    std::fs::write(dir.join("SHA256SUMS"), text).unwrap();
+}
+
+/// Rewrite the bundle in `dir` as format version 2 (no hashes in the manifest, `SHA256SUMS`).
+fn to_v2(dir: &Path) {
+    let path = dir.join("manifest.json");
+    let mut manifest: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    manifest["format_version"] = 2.into();
+    for m in manifest["models"].as_array_mut().unwrap() {
+        m.as_object_mut().unwrap().remove("sha256");
+    }
+    std::fs::write(&path, serde_json::to_vec_pretty(&manifest).unwrap()).unwrap();
+    write_sums(dir);
+}
+
+/// Edit `SHA256SUMS`: flip bytes, cut it, or drop, repeat or swap lines.
+fn mutate_sums(dir: &Path, rng: &mut Rng) {
+    let path = dir.join("SHA256SUMS");
+    let text = std::fs::read(&path).unwrap();
+    let mut lines: Vec<Vec<u8>> = text.split_inclusive(|&b| b == b'\n').map(<[u8]>::to_vec).collect();
+    let out = match rng.below(5) {
+        0 => {
+            let mut b = text.clone();
+            for _ in 0..1 + rng.below(3) {
+                let at = rng.below(b.len());
+                b[at] = rng.next() as u8;
+            }
+            b
+        }
+        1 => text[..rng.below(text.len())].to_vec(),
+        2 => {
+            lines.remove(rng.below(lines.len()));
+            lines.concat()
+        }
+        3 => {
+            let i = rng.below(lines.len());
+            let line = lines[i].clone();
+            lines.insert(rng.below(lines.len() + 1), line);
+            lines.concat()
+        }
+        _ => {
+            let (i, j) = (rng.below(lines.len()), rng.below(lines.len()));
+            lines.swap(i, j);
+            lines.concat()
+        }
+    };
+    std::fs::write(&path, out).unwrap();
 }
 
 /// Open, load and run: `Ok(true)` when a team ran, `Ok(false)` when an error was returned.
@@ -175,13 +235,21 @@ fn bundle_folders_fuzzed_give_errors_or_teams_that_run_never_panics() {
             let p = entry.unwrap().path();
             std::fs::copy(&p, dir.path().join(p.file_name().unwrap())).unwrap();
         }
-        // models first, while the manifest still names them; then, in some cases, the manifest
-        let what = rng.below(3);
-        if what != 1 {
+        let v2 = rng.below(2) == 0;
+        if v2 {
+            to_v2(dir.path());
+        }
+        // models first, while the manifest still names them; then, in some cases, the manifest;
+        // or (version 2) the checksum file alone
+        let what = rng.below(if v2 { 4 } else { 3 });
+        if what == 0 || what == 2 {
             mutate_model(dir.path(), &mut rng);
         }
-        if what != 0 {
+        if what == 1 || what == 2 {
             mutate_manifest(dir.path(), &mut rng);
+        }
+        if what == 3 {
+            mutate_sums(dir.path(), &mut rng);
         }
         // ONNX Runtime sessions cost milliseconds: every fourth case also runs it
         let backends: &[Backend] = if cases % 4 == 0 { &Backend::ALL } else { &[Backend::Native] };

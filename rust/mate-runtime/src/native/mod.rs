@@ -18,6 +18,7 @@ pub use kernels::{kernels_name, KERNELS_ENV};
 mod plan;
 mod proto;
 
+use crate::check::{check_signature, Declared, ElemType};
 use crate::error::{Result, RuntimeError};
 use crate::manifest::{Dim, ModelEntry, TensorSpec};
 use crate::onnx;
@@ -40,7 +41,9 @@ impl NativeModel {
         let model_err = |message: String| RuntimeError::Model { path: path.to_path_buf(), message };
         let proto = proto::from_onnx(model).map_err(|e| model_err(e.to_string()))?;
         let contract = |message: String| RuntimeError::Contract { path: path.to_path_buf(), message };
-        check_declared(&proto, entry).map_err(contract)?;
+        let (inputs, outputs) = declared(&proto);
+        check_signature(path, "input", &inputs, &entry.inputs)?;
+        check_signature(path, "output", &outputs, &entry.outputs)?;
         let plan = Plan::build(&proto, batch).map_err(|e| model_err(format!("native backend: {e}")))?;
         let rows =
             |spec: &TensorSpec| spec.shape.iter().map(|d| if let Dim::Fixed(n) = d { *n as usize } else { batch }).product::<usize>();
@@ -126,38 +129,28 @@ impl NativeModel {
     }
 }
 
-/// The graph's declared inputs and outputs against the manifest: names in order, float32, and
-/// the shapes (a symbolic dimension where the manifest says `batch`).
-fn check_declared(model: &proto::ModelProto, entry: &ModelEntry) -> std::result::Result<(), String> {
+/// The graph's declared inputs (initializers excluded) and outputs, as [`check_signature`]
+/// compares them with the manifest.
+fn declared(model: &proto::ModelProto) -> (Vec<Declared>, Vec<Declared>) {
     let g = &model.graph;
     let initializers: std::collections::HashSet<&str> = g.initializers.iter().map(|t| t.name.as_str()).collect();
-    let inputs: Vec<&proto::ValueInfo> = g.inputs.iter().filter(|v| !initializers.contains(v.name.as_str())).collect();
-    for (kind, got, want) in [("input", inputs, &entry.inputs), ("output", g.outputs.iter().collect(), &entry.outputs)] {
-        let names: Vec<&str> = got.iter().map(|v| v.name.as_str()).collect();
-        let want_names: Vec<&str> = want.iter().map(|s| s.name.as_str()).collect();
-        if names != want_names {
-            return Err(format!("{kind}s are [{}], the manifest says [{}]", names.join(", "), want_names.join(", ")));
-        }
-        for (v, spec) in got.iter().zip(want) {
-            if v.elem_type != proto::FLOAT {
-                return Err(format!("{kind} {} has element type {}, the manifest says float32", spec.name, v.elem_type));
-            }
-            let show = |d: &[String]| d.join(", ");
-            let dims: Vec<String> = v
-                .shape
-                .iter()
-                .flatten()
-                .map(|d| match d {
-                    proto::DimProto::Value(n) => n.to_string(),
-                    _ => "batch".to_string(),
-                })
-                .collect();
-            let want_dims: Vec<String> =
-                spec.shape.iter().map(|d| if let Dim::Fixed(n) = d { n.to_string() } else { "batch".to_string() }).collect();
-            if dims != want_dims {
-                return Err(format!("{kind} {} has shape [{}], the manifest says [{}]", spec.name, show(&dims), show(&want_dims)));
-            }
-        }
-    }
-    Ok(())
+    let declare = |v: &proto::ValueInfo| Declared {
+        name: v.name.clone(),
+        elem: match v.elem_type {
+            proto::FLOAT => ElemType::Float32,
+            // 0: the type is not a tensor (or not declared)
+            0 => ElemType::NotTensor,
+            other => ElemType::Other(other.to_string()),
+        },
+        dims: v
+            .shape
+            .iter()
+            .flatten()
+            .map(|d| match d {
+                proto::DimProto::Value(n) => Some(*n),
+                _ => None,
+            })
+            .collect(),
+    };
+    (g.inputs.iter().filter(|v| !initializers.contains(v.name.as_str())).map(declare).collect(), g.outputs.iter().map(declare).collect())
 }

@@ -825,8 +825,8 @@ impl Plan {
     /// Compile `model` for inputs whose symbolic dimensions are `batch`.
     pub(crate) fn build(model: &ModelProto, batch: usize) -> Result<Plan> {
         let opset = model.opset.ok_or("the model imports no default-domain opset")?;
-        if !crate::onnx::SUPPORTED_OPSETS.contains(&opset) {
-            let r = crate::onnx::SUPPORTED_OPSETS;
+        let r = crate::contract::contract().opsets.readable_range();
+        if !r.contains(&opset) {
             return Err(format!("opset {opset} is outside the supported range {}..={}", r.start(), r.end()));
         }
         let g = &model.graph;
