@@ -121,7 +121,6 @@ fn list_tasks(py: Python<'_>) -> PyResult<Bound<'_, PyList>> {
     PyList::new(py, items)
 }
 
-/// One task's dict; raises UnknownTaskError listing the valid ids.
 /// The team-bundle contract (`models/contract.json`, compiled in): the file the Rust runtime
 /// reads too, so Python's exporter and reader restate none of it.
 #[pyfunction]
@@ -129,6 +128,7 @@ fn bundle_contract() -> &'static str {
     include_str!("../../../models/contract.json")
 }
 
+/// One task's dict; raises UnknownTaskError listing the valid ids.
 #[pyfunction]
 fn task_info<'py>(py: Python<'py>, task_id: &str) -> PyResult<Bound<'py, PyDict>> {
     task_dict(py, &*lookup(task_id)?)
