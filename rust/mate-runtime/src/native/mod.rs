@@ -15,6 +15,7 @@
 
 pub(crate) mod kernels;
 pub use kernels::{kernels_name, KERNELS_ENV};
+mod ops;
 mod plan;
 mod proto;
 

@@ -12,112 +12,14 @@
 //! `MatMul` graphs) plus the common element-wise operators; anything else is refused at load
 //! with the operator's name, so a model either runs exactly or not at all.
 
-use super::kernels::{self, Unary};
-use super::proto::{AttrValue, Attribute, DimProto, ModelProto, NodeProto, TensorValues};
+use super::kernels;
+use super::ops::{self, broadcast_index, Broadcast, Info, Op, Operand, PAD};
+use super::proto::{DimProto, ModelProto, NodeProto, TensorValues};
 use std::collections::HashMap;
 
 /// A message for the caller to wrap with the model's path.
 pub(crate) type PlanError = String;
 type Result<T> = std::result::Result<T, PlanError>;
-
-/// What is known of a value at load.
-#[derive(Debug, Clone)]
-struct Info {
-    shape: Vec<usize>,
-    konst: Option<TensorValues>,
-}
-
-impl Info {
-    fn numel(&self) -> usize {
-        self.shape.iter().product()
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum BinOp {
-    Add,
-    Sub,
-    Mul,
-    Div,
-}
-
-impl BinOp {
-    #[inline(always)]
-    fn f32(self, a: f32, b: f32) -> f32 {
-        match self {
-            BinOp::Add => a + b,
-            BinOp::Sub => a - b,
-            BinOp::Mul => a * b,
-            BinOp::Div => a / b,
-        }
-    }
-    fn i64(self, a: i64, b: i64) -> Result<i64> {
-        let v = match self {
-            BinOp::Add => a.checked_add(b),
-            BinOp::Sub => a.checked_sub(b),
-            BinOp::Mul => a.checked_mul(b),
-            BinOp::Div => a.checked_div(b),
-        };
-        v.ok_or_else(|| format!("integer {self:?} of {a} and {b} overflows or divides by zero"))
-    }
-}
-
-/// How the two operands of a binary operator line up with its output.
-#[derive(Debug, Clone)]
-enum Broadcast {
-    Same,
-    /// `b` repeats every `len` elements (a trailing-dimension row or a scalar).
-    RowB(usize),
-    RowA(usize),
-    /// Explicit source indices for each output element.
-    Index(Vec<u32>, Vec<u32>),
-}
-
-/// One compiled operator. Inputs and outputs are value ids (see [`Plan`]).
-#[derive(Debug, Clone)]
-enum Op {
-    /// `out = bias; out += a · b` per batch slice; `b` packed `(k, n)` or gathered per run.
-    MatMul {
-        m: usize,
-        k: usize,
-        n: usize,
-        a_gather: Option<Vec<u32>>,
-        b: Operand,
-        bias: Option<Vec<f32>>,
-        slices: Vec<(usize, usize, usize)>,
-    },
-    Binary(BinOp, Broadcast),
-    Unary(Unary),
-    Softmax {
-        outer: usize,
-        len: usize,
-        inner: usize,
-    },
-    /// Output chunks of `chunk[i]` elements taken from each input in turn, `outer` times.
-    Concat {
-        outer: usize,
-        chunks: Vec<usize>,
-    },
-    /// The inverse of `Concat`: one input, the outputs' chunks in turn.
-    Split {
-        outer: usize,
-        chunks: Vec<usize>,
-    },
-    Copy,
-    Gather(Vec<u32>),
-}
-
-/// The source index of a padding element of a packed operand.
-const PAD: u32 = u32::MAX;
-
-/// A matrix operand of `MatMul`/`Gemm`.
-#[derive(Debug, Clone)]
-enum Operand {
-    /// Packed once at load, `(k, n)` per batch slice.
-    Packed(Vec<f32>),
-    /// Gathered from the runtime input into `(k, n)` per run.
-    Runtime(Vec<u32>),
-}
 
 #[derive(Debug, Clone)]
 struct Step {
@@ -140,102 +42,6 @@ pub(crate) struct Plan {
     taken: Vec<Vec<f32>>,
 }
 
-fn attr<'a>(node: &'a NodeProto, name: &str) -> Option<&'a AttrValue> {
-    node.attributes.iter().find(|a: &&Attribute| a.name == name).map(|a| &a.value)
-}
-
-fn attr_int(node: &NodeProto, name: &str, default: i64) -> Result<i64> {
-    match attr(node, name) {
-        None => Ok(default),
-        Some(AttrValue::Int(v)) => Ok(*v),
-        Some(other) => Err(format!("{} attribute {name} is {other:?}, expected an integer", node.op_type)),
-    }
-}
-
-fn attr_float(node: &NodeProto, name: &str, default: f32) -> Result<f32> {
-    match attr(node, name) {
-        None => Ok(default),
-        Some(AttrValue::Float(v)) => Ok(*v),
-        Some(other) => Err(format!("{} attribute {name} is {other:?}, expected a float", node.op_type)),
-    }
-}
-
-fn attr_ints(node: &NodeProto, name: &str) -> Result<Option<Vec<i64>>> {
-    match attr(node, name) {
-        None => Ok(None),
-        Some(AttrValue::Ints(v)) => Ok(Some(v.clone())),
-        Some(AttrValue::Int(v)) => Ok(Some(vec![*v])),
-        Some(other) => Err(format!("{} attribute {name} is {other:?}, expected integers", node.op_type)),
-    }
-}
-
-/// An axis in `[-rank, rank)` as an index.
-fn axis(node: &NodeProto, a: i64, rank: usize) -> Result<usize> {
-    let r = rank as i64;
-    if a < -r || a >= r {
-        return Err(format!("{} axis {a} is out of range for rank {rank}", node.op_type));
-    }
-    Ok(if a < 0 { (a + r) as usize } else { a as usize })
-}
-
-fn strides(shape: &[usize]) -> Vec<usize> {
-    let mut s = vec![1; shape.len()];
-    for i in (0..shape.len().saturating_sub(1)).rev() {
-        s[i] = s[i + 1] * shape[i + 1];
-    }
-    s
-}
-
-/// Numpy broadcasting of two shapes.
-fn broadcast_shape(a: &[usize], b: &[usize]) -> Option<Vec<usize>> {
-    let rank = a.len().max(b.len());
-    let dim = |s: &[usize], i: usize| if i + s.len() >= rank { s[i + s.len() - rank] } else { 1 };
-    (0..rank)
-        .map(|i| match (dim(a, i), dim(b, i)) {
-            (x, y) if x == y => Some(x),
-            (1, y) => Some(y),
-            (x, 1) => Some(x),
-            _ => None,
-        })
-        .collect()
-}
-
-/// For each element of `out_shape`, the flat index of the element of `shape` broadcast onto it.
-fn broadcast_index(shape: &[usize], out_shape: &[usize]) -> Vec<u32> {
-    let rank = out_shape.len();
-    let src_strides = strides(shape);
-    let eff: Vec<usize> = (0..rank)
-        .map(|i| {
-            let j = (i + shape.len()).checked_sub(rank);
-            match j {
-                Some(j) if shape[j] != 1 => src_strides[j],
-                _ => 0,
-            }
-        })
-        .collect();
-    let total: usize = out_shape.iter().product();
-    let mut idx = vec![0usize; rank];
-    let mut out = Vec::with_capacity(total);
-    for _ in 0..total {
-        out.push(idx.iter().zip(&eff).map(|(i, s)| i * s).sum::<usize>() as u32);
-        for d in (0..rank).rev() {
-            idx[d] += 1;
-            if idx[d] < out_shape[d] {
-                break;
-            }
-            idx[d] = 0;
-        }
-    }
-    out
-}
-
-/// Whether `small` broadcast onto `out` just repeats every `numel(small)` elements.
-fn is_row(small: &[usize], out: &[usize]) -> bool {
-    let n: usize = small.iter().product();
-    let trailing = small.iter().skip_while(|&&d| d == 1).copied().collect::<Vec<_>>();
-    n == 1 || (trailing.len() <= out.len() && out[out.len() - trailing.len()..] == trailing[..])
-}
-
 fn gather_values(values: &TensorValues, idx: &[u32]) -> TensorValues {
     match values {
         TensorValues::F32(v) => TensorValues::F32(idx.iter().map(|&i| v[i as usize]).collect()),
@@ -243,15 +49,6 @@ fn gather_values(values: &TensorValues, idx: &[u32]) -> TensorValues {
     }
 }
 
-fn ints_of(info: &Info, node: &NodeProto, what: &str) -> Result<Vec<i64>> {
-    match &info.konst {
-        Some(TensorValues::I64(v)) => Ok(v.clone()),
-        Some(TensorValues::F32(_)) => Err(format!("{} input {what} must be int64", node.op_type)),
-        None => Err(format!("{} input {what} must be a constant (it is computed at run time, which is not supported)", node.op_type)),
-    }
-}
-
-/// Values one tensor may hold (index tables are `u32`; 2^28 floats are 1 GiB).
 const MAX_VALUES: usize = 1 << 28;
 
 struct Builder {
@@ -310,309 +107,49 @@ impl Builder {
             return Err(format!("operator {}::{} of a custom domain is not supported", node.domain, node.op_type));
         }
         let ins: Vec<Option<usize>> = (0..node.inputs.len()).map(|i| self.input(node, i)).collect::<Result<_>>()?;
-        let info = |i: usize| -> Result<&Info> {
-            ins.get(i)
-                .copied()
-                .flatten()
-                .map(|id| &self.infos[id])
-                .ok_or_else(|| format!("{} node {} lacks its input {i}", node.op_type, node.name))
-        };
         let op = node.op_type.as_str();
-        // (op, output shapes); constants are produced directly
-        let (compiled, out_shapes): (Op, Vec<Vec<usize>>) = match op {
-            "Constant" => {
-                let t = match (
-                    attr(node, "value"),
-                    attr(node, "value_float"),
-                    attr(node, "value_int"),
-                    attr(node, "value_ints"),
-                    attr(node, "value_floats"),
-                ) {
-                    (Some(AttrValue::Tensor(t)), ..) => {
-                        Info { shape: t.dims.iter().map(|&d| d as usize).collect(), konst: Some(t.values.clone()) }
-                    }
-                    (_, Some(AttrValue::Float(v)), ..) => Info { shape: vec![], konst: Some(TensorValues::F32(vec![*v])) },
-                    (_, _, Some(AttrValue::Int(v)), ..) => Info { shape: vec![], konst: Some(TensorValues::I64(vec![*v])) },
-                    (_, _, _, Some(AttrValue::Ints(v)), _) => Info { shape: vec![v.len()], konst: Some(TensorValues::I64(v.clone())) },
-                    (_, _, _, _, Some(AttrValue::Floats(v))) => Info { shape: vec![v.len()], konst: Some(TensorValues::F32(v.clone())) },
-                    _ => return Err(format!("Constant node {} has no supported value attribute", node.name)),
-                };
-                return self.define(node, vec![t]);
-            }
-            "Shape" => {
-                let shape = &info(0)?.shape;
-                let r = shape.len() as i64;
-                let clampi = |v: i64| if v < 0 { (v + r).max(0) } else { v.min(r) } as usize;
-                let (s, e) = (clampi(attr_int(node, "start", 0)?), clampi(attr_int(node, "end", r)?));
-                let dims: Vec<i64> = shape[s..e.max(s)].iter().map(|&d| d as i64).collect();
-                return self.define(node, vec![Info { shape: vec![dims.len()], konst: Some(TensorValues::I64(dims)) }]);
-            }
-            "Identity" => (Op::Copy, vec![info(0)?.shape.clone()]),
-            "Relu" | "Sigmoid" | "Tanh" | "Exp" | "Neg" | "Abs" | "Sqrt" => {
-                let kind = match op {
-                    "Relu" => Unary::Relu,
-                    "Sigmoid" => Unary::Sigmoid,
-                    "Tanh" => Unary::Tanh,
-                    "Exp" => Unary::Exp,
-                    "Neg" => Unary::Neg,
-                    "Abs" => Unary::Abs,
-                    _ => Unary::Sqrt,
-                };
-                (Op::Unary(kind), vec![info(0)?.shape.clone()])
-            }
-            "Add" | "Sub" | "Mul" | "Div" => {
-                let bin = match op {
-                    "Add" => BinOp::Add,
-                    "Sub" => BinOp::Sub,
-                    "Mul" => BinOp::Mul,
-                    _ => BinOp::Div,
-                };
-                let (a, b) = (&info(0)?.shape, &info(1)?.shape);
-                let out =
-                    broadcast_shape(a, b).ok_or_else(|| format!("{op} node {}: shapes {a:?} and {b:?} do not broadcast", node.name))?;
-                let plan = if a == b {
-                    Broadcast::Same
-                } else if *a == out && is_row(b, &out) {
-                    Broadcast::RowB(b.iter().product())
-                } else if *b == out && is_row(a, &out) {
-                    Broadcast::RowA(a.iter().product())
-                } else {
-                    Broadcast::Index(broadcast_index(a, &out), broadcast_index(b, &out))
-                };
-                (Op::Binary(bin, plan), vec![out])
-            }
-            "Softmax" => {
-                let shape = info(0)?.shape.clone();
-                let default = if self.opset >= 13 { -1 } else { 1 };
-                let ax = axis(node, attr_int(node, "axis", default)?, shape.len())?;
-                let outer: usize = shape[..ax].iter().product();
-                let (len, inner) =
-                    if self.opset >= 13 { (shape[ax], shape[ax + 1..].iter().product()) } else { (shape[ax..].iter().product(), 1) };
-                (Op::Softmax { outer, len, inner }, vec![shape])
-            }
-            "Concat" => {
-                let first = info(0)?.shape.clone();
-                let ax = axis(node, attr_int(node, "axis", 0)?, first.len())?;
-                let mut out = first.clone();
-                out[ax] = 0;
-                let mut chunks = Vec::new();
-                for i in 0..ins.len() {
-                    let s = &info(i)?.shape;
-                    if s.len() != first.len() || s.iter().enumerate().any(|(d, &v)| d != ax && v != first[d]) {
-                        return Err(format!("Concat node {}: input shapes {first:?} and {s:?} differ off axis {ax}", node.name));
-                    }
-                    out[ax] += s[ax];
-                    chunks.push(s[ax..].iter().product());
+        let (compiled, out_shapes) = {
+            let ins = ops::Inputs { node, infos: ins.iter().map(|id| id.map(|id| &self.infos[id])).collect() };
+            match op {
+                // constants are values, not steps
+                "Constant" => return self.define(node, vec![ops::constant(node)?]),
+                "Shape" => {
+                    let value = ops::shape(&ins)?;
+                    return self.define(node, vec![value]);
                 }
-                (Op::Concat { outer: first[..ax].iter().product(), chunks }, vec![out])
-            }
-            "Split" => {
-                let shape = info(0)?.shape.clone();
-                let ax = axis(node, attr_int(node, "axis", 0)?, shape.len())?;
-                let k = node.outputs.len();
-                let sizes: Vec<i64> = match (self.input(node, 1)?, attr_ints(node, "split")?) {
-                    (Some(id), _) => ints_of(&self.infos[id], node, "split")?,
-                    (None, Some(v)) => v,
-                    (None, None) => {
-                        let n = attr_int(node, "num_outputs", k as i64)?.max(1) as usize;
-                        let each = shape[ax].div_ceil(n);
-                        (0..n).map(|i| each.min(shape[ax].saturating_sub(i * each)) as i64).collect()
-                    }
-                };
-                if sizes.len() != k || sizes.iter().any(|&s| s < 0) || sizes.iter().sum::<i64>() != shape[ax] as i64 {
-                    return Err(format!("Split node {}: sizes {sizes:?} do not split axis {ax} of {shape:?} into {k} outputs", node.name));
+                "Identity" => ops::identity(&ins)?,
+                "Relu" | "Sigmoid" | "Tanh" | "Exp" | "Neg" | "Abs" | "Sqrt" => ops::unary(&ins)?,
+                "Add" | "Sub" | "Mul" | "Div" => ops::binary(&ins)?,
+                "Softmax" => ops::softmax(&ins, self.opset)?,
+                "Concat" => ops::concat(&ins)?,
+                "Split" => ops::split(&ins)?,
+                "Reshape" => ops::reshape(&ins)?,
+                "Flatten" => ops::flatten(&ins)?,
+                "Squeeze" | "Unsqueeze" => ops::squeeze(&ins)?,
+                "Transpose" => ops::transpose(&ins)?,
+                "Slice" => ops::slice(&ins, self.opset)?,
+                "Gather" => ops::gather(&ins)?,
+                "Gemm" => ops::gemm(&ins)?,
+                "MatMul" => ops::matmul(&ins)?,
+                other => {
+                    return Err(format!(
+                        "operator {other} (node {}) is not supported by the native backend; use the onnxruntime backend",
+                        node.name
+                    ))
                 }
-                let inner: usize = shape[ax + 1..].iter().product();
-                let outs = sizes
-                    .iter()
-                    .map(|&s| {
-                        let mut o = shape.clone();
-                        o[ax] = s as usize;
-                        o
-                    })
-                    .collect();
-                (Op::Split { outer: shape[..ax].iter().product(), chunks: sizes.iter().map(|&s| s as usize * inner).collect() }, outs)
-            }
-            "Reshape" => {
-                let src = info(0)?;
-                let target = ints_of(info(1)?, node, "shape")?;
-                let allowzero = attr_int(node, "allowzero", 0)? != 0;
-                let mut out = Vec::with_capacity(target.len());
-                let mut infer = None;
-                for (i, &t) in target.iter().enumerate() {
-                    match t {
-                        -1 if infer.is_none() => {
-                            infer = Some(i);
-                            out.push(1);
-                        }
-                        0 if !allowzero => {
-                            out.push(*src.shape.get(i).ok_or_else(|| format!("Reshape node {}: 0 at {i} copies no dimension", node.name))?)
-                        }
-                        t if t >= 0 => out.push(t as usize),
-                        _ => return Err(format!("Reshape node {}: invalid target shape {target:?}", node.name)),
-                    }
-                }
-                if let Some(i) = infer {
-                    let known: usize = out.iter().product();
-                    if known == 0 || src.numel() % known != 0 {
-                        return Err(format!("Reshape node {}: cannot reshape {:?} to {target:?}", node.name, src.shape));
-                    }
-                    out[i] = src.numel() / known;
-                }
-                if out.iter().product::<usize>() != src.numel() {
-                    return Err(format!("Reshape node {}: cannot reshape {:?} to {target:?}", node.name, src.shape));
-                }
-                (Op::Copy, vec![out])
-            }
-            "Flatten" => {
-                let shape = &info(0)?.shape;
-                let a = attr_int(node, "axis", 1)?;
-                let ax = if a == shape.len() as i64 { shape.len() } else { axis(node, a, shape.len())? };
-                (Op::Copy, vec![vec![shape[..ax].iter().product(), shape[ax..].iter().product()]])
-            }
-            "Squeeze" | "Unsqueeze" => {
-                let shape = info(0)?.shape.clone();
-                let axes = match (self.input(node, 1)?, attr_ints(node, "axes")?) {
-                    (Some(id), _) => Some(ints_of(&self.infos[id], node, "axes")?),
-                    (None, a) => a,
-                };
-                let out = if op == "Squeeze" {
-                    match axes {
-                        None => shape.iter().copied().filter(|&d| d != 1).collect(),
-                        Some(ax) => {
-                            let ax: Vec<usize> = ax.iter().map(|&a| axis(node, a, shape.len())).collect::<Result<_>>()?;
-                            if let Some(&bad) = ax.iter().find(|&&a| shape[a] != 1) {
-                                return Err(format!("Squeeze node {}: axis {bad} of {shape:?} is not 1", node.name));
-                            }
-                            shape.iter().enumerate().filter(|(i, _)| !ax.contains(i)).map(|(_, &d)| d).collect()
-                        }
-                    }
-                } else {
-                    let ax = axes.ok_or_else(|| format!("Unsqueeze node {} has no axes", node.name))?;
-                    let rank = shape.len() + ax.len();
-                    let ax: Vec<usize> = ax.iter().map(|&a| axis(node, a, rank)).collect::<Result<_>>()?;
-                    let mut rest = shape.iter();
-                    (0..rank).map(|i| if ax.contains(&i) { 1 } else { rest.next().copied().unwrap_or(1) }).collect()
-                };
-                (Op::Copy, vec![out])
-            }
-            "Transpose" => {
-                let shape = info(0)?.shape.clone();
-                let perm: Vec<usize> = match attr_ints(node, "perm")? {
-                    Some(p) => p.iter().map(|&a| axis(node, a, shape.len())).collect::<Result<_>>()?,
-                    None => (0..shape.len()).rev().collect(),
-                };
-                let mut sorted = perm.clone();
-                sorted.sort_unstable();
-                if sorted != (0..shape.len()).collect::<Vec<_>>() {
-                    return Err(format!("Transpose node {}: perm {perm:?} is not a permutation", node.name));
-                }
-                let out: Vec<usize> = perm.iter().map(|&p| shape[p]).collect();
-                let (src, dst) = (strides(&shape), strides(&out));
-                let idx = (0..out.iter().product::<usize>())
-                    .map(|flat| perm.iter().enumerate().map(|(d, &p)| (flat / dst[d]) % out[d] * src[p]).sum::<usize>() as u32)
-                    .collect();
-                (Op::Gather(idx), vec![out])
-            }
-            "Slice" => {
-                let shape = info(0)?.shape.clone();
-                let (starts, ends, axes, steps) = if self.opset >= 10 {
-                    let starts = ints_of(info(1)?, node, "starts")?;
-                    let ends = ints_of(info(2)?, node, "ends")?;
-                    let axes = match self.input(node, 3)? {
-                        Some(id) => ints_of(&self.infos[id], node, "axes")?,
-                        None => (0..starts.len() as i64).collect(),
-                    };
-                    let steps = match self.input(node, 4)? {
-                        Some(id) => ints_of(&self.infos[id], node, "steps")?,
-                        None => vec![1; starts.len()],
-                    };
-                    (starts, ends, axes, steps)
-                } else {
-                    let starts = attr_ints(node, "starts")?.unwrap_or_default();
-                    let ends = attr_ints(node, "ends")?.unwrap_or_default();
-                    let axes = attr_ints(node, "axes")?.unwrap_or_else(|| (0..starts.len() as i64).collect());
-                    let n = starts.len();
-                    (starts, ends, axes, vec![1; n])
-                };
-                if ends.len() != starts.len() || axes.len() != starts.len() || steps.len() != starts.len() {
-                    return Err(format!("Slice node {}: starts, ends, axes and steps differ in length", node.name));
-                }
-                // per dimension: (start, step, count)
-                let mut ranges: Vec<(i64, i64, usize)> = shape.iter().map(|&d| (0, 1, d)).collect();
-                for i in 0..starts.len() {
-                    let ax = axis(node, axes[i], shape.len())?;
-                    let (dim, step) = (shape[ax] as i64, steps[i]);
-                    if step == 0 {
-                        return Err(format!("Slice node {}: step 0", node.name));
-                    }
-                    let fix = |v: i64, lo: i64, hi: i64| (if v < 0 { v + dim } else { v }).clamp(lo, hi);
-                    let (s, e) = if step > 0 {
-                        (fix(starts[i], 0, dim), fix(ends[i], 0, dim))
-                    } else {
-                        (fix(starts[i], -1, dim - 1), fix(ends[i], -1, dim - 1))
-                    };
-                    let count = if step > 0 { (e - s + step - 1).max(0) / step } else { (s - e - step - 1).max(0) / -step };
-                    ranges[ax] = (s, step, count as usize);
-                }
-                let out: Vec<usize> = ranges.iter().map(|r| r.2).collect();
-                let (src, dst) = (strides(&shape), strides(&out));
-                let idx = (0..out.iter().product::<usize>())
-                    .map(|flat| {
-                        (0..out.len())
-                            .map(|d| ((ranges[d].0 + ((flat / dst[d]) % out[d]) as i64 * ranges[d].1) as usize) * src[d])
-                            .sum::<usize>() as u32
-                    })
-                    .collect();
-                (Op::Gather(idx), vec![out])
-            }
-            "Gather" => {
-                let shape = info(0)?.shape.clone();
-                let ax = axis(node, attr_int(node, "axis", 0)?, shape.len())?;
-                let ind_info = info(1)?;
-                let indices = ints_of(ind_info, node, "indices")?;
-                let dim = shape[ax] as i64;
-                let indices: Vec<usize> = indices
-                    .iter()
-                    .map(|&i| {
-                        let j = if i < 0 { i + dim } else { i };
-                        if (0..dim).contains(&j) {
-                            Ok(j as usize)
-                        } else {
-                            Err(format!("Gather node {}: index {i} out of range for {dim}", node.name))
-                        }
-                    })
-                    .collect::<Result<_>>()?;
-                let (outer, inner): (usize, usize) = (shape[..ax].iter().product(), shape[ax + 1..].iter().product());
-                let mut out = shape[..ax].to_vec();
-                out.extend(&ind_info.shape);
-                out.extend(&shape[ax + 1..]);
-                let mut idx = Vec::with_capacity(outer * indices.len() * inner);
-                for o in 0..outer {
-                    for &i in &indices {
-                        idx.extend((0..inner).map(|x| ((o * shape[ax] + i) * inner + x) as u32));
-                    }
-                }
-                (Op::Gather(idx), vec![out])
-            }
-            "MatMul" | "Gemm" => self.matmul(node, &ins)?,
-            other => {
-                return Err(format!(
-                    "operator {other} (node {}) is not supported by the native backend; use the onnxruntime backend",
-                    node.name
-                ))
             }
         };
         if out_shapes.len() != node.outputs.len() {
             return Err(format!("{op} node {} has {} outputs, expected {}", node.name, node.outputs.len(), out_shapes.len()));
         }
-        if matches!(compiled, Op::Copy) && out_shapes[0].iter().product::<usize>() != info(0)?.numel() {
-            return Err(format!(
-                "{op} node {}: output shape {:?} does not hold the input's {:?}",
-                node.name,
-                out_shapes[0],
-                info(0)?.shape
-            ));
+        if matches!(compiled, Op::Copy) {
+            let input = &self.infos[self.required(node, 0)?];
+            if out_shapes[0].iter().product::<usize>() != input.numel() {
+                return Err(format!(
+                    "{op} node {}: output shape {:?} does not hold the input's {:?}",
+                    node.name, out_shapes[0], input.shape
+                ));
+            }
         }
         let inputs: Vec<usize> = ins.iter().flatten().copied().collect();
         let all_const = inputs.iter().all(|&id| self.infos[id].konst.is_some());
@@ -655,94 +192,6 @@ impl Builder {
         let a = self.required(node, 0)?;
         let b = self.required(node, 1)?;
         Ok(if self.infos[b].konst.is_some() { vec![a] } else { vec![a, b] })
-    }
-
-    fn matmul(&self, node: &NodeProto, ins: &[Option<usize>]) -> Result<(Op, Vec<Vec<usize>>)> {
-        let gemm = node.op_type == "Gemm";
-        let a_info = &self.infos[self.required(node, 0)?];
-        let b_info = &self.infos[self.required(node, 1)?];
-        let f32s = |i: &Info| match &i.konst {
-            Some(TensorValues::F32(v)) => Some(v.clone()),
-            _ => None,
-        };
-        if gemm {
-            let (ta, tb) = (attr_int(node, "transA", 0)? != 0, attr_int(node, "transB", 0)? != 0);
-            let (alpha, beta) = (attr_float(node, "alpha", 1.0)?, attr_float(node, "beta", 1.0)?);
-            let (sa, sb) = (&a_info.shape, &b_info.shape);
-            if sa.len() != 2 || sb.len() != 2 {
-                return Err(format!("Gemm node {}: operands {sa:?} and {sb:?} are not matrices", node.name));
-            }
-            let (m, k) = if ta { (sa[1], sa[0]) } else { (sa[0], sa[1]) };
-            let (kb, n) = if tb { (sb[1], sb[0]) } else { (sb[0], sb[1]) };
-            if k != kb {
-                return Err(format!("Gemm node {}: inner sizes {k} and {kb} differ ({sa:?}, {sb:?})", node.name));
-            }
-            let b_index: Vec<u32> = (0..k * n).map(|i| (if tb { (i % n) * k + i / n } else { i }) as u32).collect();
-            let b_index: Vec<u32> = kernels::panel_order(k, n).iter().map(|i| i.map_or(PAD, |i| b_index[i])).collect();
-            let b = match f32s(b_info) {
-                Some(v) => Operand::Packed(b_index.iter().map(|&i| if i == PAD { 0.0 } else { alpha * v[i as usize] }).collect()),
-                None if alpha == 1.0 => Operand::Runtime(b_index),
-                None => return Err(format!("Gemm node {}: alpha {alpha} with a computed B is not supported", node.name)),
-            };
-            let a_gather = ta.then(|| (0..m * k).map(|i| ((i % k) * m + i / k) as u32).collect());
-            let bias = match ins.get(2).copied().flatten() {
-                None => None,
-                Some(c) => {
-                    let ci = &self.infos[c];
-                    let v = f32s(ci).ok_or_else(|| format!("Gemm node {}: a computed C is not supported", node.name))?;
-                    if broadcast_shape(&ci.shape, &[m, n]).as_deref() != Some(&[m, n][..]) {
-                        return Err(format!("Gemm node {}: C of shape {:?} does not broadcast to [{m}, {n}]", node.name, ci.shape));
-                    }
-                    // one row when C broadcasts over the rows (a bias), else all of (m, n)
-                    let rows = if ci.shape.len() < 2 || ci.shape[0] == 1 { 1 } else { m };
-                    Some(broadcast_index(&ci.shape, &[rows, n]).iter().map(|&i| beta * v[i as usize]).collect())
-                }
-            };
-            return Ok((Op::MatMul { m, k, n, a_gather, b, bias, slices: vec![(0, 0, 0)] }, vec![vec![m, n]]));
-        }
-        // MatMul: numpy semantics, batch dimensions broadcast, 1-D operands promoted
-        let (mut sa, mut sb) = (a_info.shape.clone(), b_info.shape.clone());
-        if sa.is_empty() || sb.is_empty() {
-            return Err(format!("MatMul node {}: scalar operand", node.name));
-        }
-        let (a_vec, b_vec) = (sa.len() == 1, sb.len() == 1);
-        if a_vec {
-            sa.insert(0, 1);
-        }
-        if b_vec {
-            sb.push(1);
-        }
-        let (m, k, kb, n) = (sa[sa.len() - 2], sa[sa.len() - 1], sb[sb.len() - 2], sb[sb.len() - 1]);
-        if k != kb {
-            return Err(format!("MatMul node {}: inner sizes {k} and {kb} differ ({:?}, {:?})", node.name, a_info.shape, b_info.shape));
-        }
-        let (ba, bb) = (&sa[..sa.len() - 2], &sb[..sb.len() - 2]);
-        let batch = broadcast_shape(ba, bb)
-            .ok_or_else(|| format!("MatMul node {}: batch dimensions {ba:?} and {bb:?} do not broadcast", node.name))?;
-        let (ia, ib) = (broadcast_index(ba, &batch), broadcast_index(bb, &batch));
-        let slices = ia
-            .iter()
-            .zip(&ib)
-            .enumerate()
-            .map(|(s, (&x, &y))| (x as usize * m * k, y as usize * kernels::packed_len(k, n), s * m * n))
-            .collect();
-        // each batch slice of B packed on its own, at the same offsets
-        let slice_order = kernels::panel_order(k, n);
-        let order: Vec<u32> = (0..b_info.numel() / (k * n).max(1))
-            .flat_map(|s| slice_order.iter().map(move |i| i.map_or(PAD, |i| (s * k * n + i) as u32)))
-            .collect();
-        let b = match f32s(b_info) {
-            Some(v) => Operand::Packed(order.iter().map(|&i| if i == PAD { 0.0 } else { v[i as usize] }).collect()),
-            None => Operand::Runtime(order),
-        };
-        let mut out = batch.clone();
-        if !a_vec {
-            out.push(m);
-        }
-        if !b_vec {
-            out.push(n);
-        }
-        Ok((Op::MatMul { m, k, n, a_gather: None, b, bias: None, slices }, vec![out]))
     }
 
     /// Evaluate a node whose inputs are all constants.
@@ -1030,7 +479,7 @@ fn run_step(step: &Step, values: &[Vec<f32>], outs: &mut [Vec<f32>], scratch_a: 
 
 #[cfg(test)]
 mod tests {
-    use super::super::proto::{GraphProto, TensorProto, ValueInfo};
+    use super::super::proto::{AttrValue, Attribute, GraphProto, TensorProto, ValueInfo};
     use super::*;
 
     fn node(op: &str, inputs: &[&str], outputs: &[&str], attributes: Vec<Attribute>) -> NodeProto {
