@@ -51,7 +51,7 @@ test-rust: ## Rust tests (golden replays, rules, properties); the native-only ru
 	cargo check -p mate-runtime --no-default-features --quiet
 
 test-python: setup ## Python tests and the stub check
-	$(PY) -m pytest tests/python tests/e2e
+	$(PY) -m pytest tests/python tests/e2e -m "slow or not slow"
 	$(PY) -m mypy.stubtest mate._core
 
 lint: setup ## rustfmt, clippy -D warnings, ruff
@@ -59,6 +59,7 @@ lint: setup ## rustfmt, clippy -D warnings, ruff
 	cargo clippy --workspace --all-targets --quiet -- -D warnings
 	$(VENV)/bin/ruff check python tests
 	$(VENV)/bin/ruff format --check python tests
+	$(PY) -m mypy
 
 fmt: setup ## format Rust and Python
 	cargo fmt --all

@@ -36,7 +36,10 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from mate import _core, envs  # noqa: E402
+from mate import (
+    _core,
+    envs,  # noqa: E402
+)
 
 OURS = ["rware-tiny-2ag", "rware-tiny-4ag", "lbf-8x8-2p-2f", "mpe-navigation-pen1", "bpush-small-2ag"]
 NUM_ENVS = 64

@@ -24,9 +24,12 @@ import numpy as np
 import torch
 
 from mate import envs
-from mate.config import make_config
-from mate.export import OnnxTeam, TorchTeam, export_team
-from mate.train import build_models
+from mate.config.train import make_config
+from mate.export.onnx import export_team
+from mate.training.loop import build_models
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "python"))
+from parity import OnnxTeam, TorchTeam  # noqa: E402 - the parity helpers of the export tests
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -41,12 +41,12 @@ from typing import Any
 
 import torch
 
-from mate.config import ALGORITHMS, make_config, parse_steps
+from mate.config import ALGORITHMS, make_config, parse_steps  # the same names before and after the move to config/
 
 try:
-    from mate.train import train
-except ImportError:  # a baseline tree from before the training loop moved to mate.train
-    from mate.maa2c import train  # type: ignore[no-redef]
+    from mate.training.loop import train
+except ImportError:  # a baseline tree from before the package was split by stage
+    from mate.train import train  # type: ignore[no-redef]
 
 PAPER_ENVS = 10
 
@@ -214,7 +214,9 @@ def main(argv: list[str] | None = None) -> int:
             print(HEADER)
             rows += bench(args.tasks, thr_algs, args.steps, args.throughput_envs, args.repeats, root, args.seed, args.baseline)
         if args.process:
-            proc = min((run_process(args.tasks[0], args.steps, root, args.seed) for _ in range(args.repeats)), key=lambda r: r["process_wall_s"])
+            proc = min(
+                (run_process(args.tasks[0], args.steps, root, args.seed) for _ in range(args.repeats)), key=lambda r: r["process_wall_s"]
+            )
             print(f"\nwhole process, `mate train` maa2c {args.tasks[0]} {args.steps} steps (best of {args.repeats}):")
             print(
                 f"process {proc['process_wall_s']:.2f} s, training loop {proc['loop_wall_s']:.2f} s, "

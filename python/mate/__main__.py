@@ -2,6 +2,6 @@
 
 import sys
 
-from mate.cli.main import main
+from mate.cli.app import main
 
 sys.exit(main())

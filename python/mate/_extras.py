@@ -20,6 +20,7 @@ EXTRA_MODULES: dict[str, tuple[str, ...]] = {
 """The import names behind each extra of pyproject.toml (tests/python/test_packaging.py checks
 that the two agree)."""
 
+
 def missing_extra(module: str, extra: str, command: str | None = None) -> MissingExtraError:
     """The error for a missing optional dependency: names the extra to install."""
     who = f"`mate {command}` needs" if command else "this needs"

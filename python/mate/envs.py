@@ -134,7 +134,7 @@ def make(task_id: str, seed: int | None = None, render_mode: str | None = None, 
     return MateParallelEnv(task_id, seed=seed, render_mode=render_mode, variant=variant)
 
 
-class MateParallelEnv(ParallelEnv):  # type: ignore[misc]
+class MateParallelEnv(ParallelEnv):
     """A task as a PettingZoo parallel environment with Gymnasium spaces.
 
     Agents are named ``agent_0 .. agent_{N-1}``. Rewards are the reference's (float). When an
@@ -166,7 +166,7 @@ class MateParallelEnv(ParallelEnv):  # type: ignore[misc]
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         box = spaces.Box(self.info.obs_low, self.info.obs_high, shape=(self.info.obs_dim,), dtype=np.float32)
-        self.observation_spaces = {a: box for a in self.possible_agents}
+        self.observation_spaces = dict.fromkeys(self.possible_agents, box)
         self.action_spaces = {a: spaces.Discrete(self.info.n_actions) for a in self.possible_agents}
         n_state = self.info.n_agents * self.info.obs_dim
         self.state_space = spaces.Box(self.info.obs_low, self.info.obs_high, shape=(n_state,), dtype=np.float32)
@@ -178,7 +178,9 @@ class MateParallelEnv(ParallelEnv):  # type: ignore[misc]
         return self.action_spaces[agent]
 
     def reset(
-        self, seed: int | None = None, options: dict[str, Any] | None = None
+        self,
+        seed: int | None = None,
+        options: dict[str, Any] | None = None,  # noqa: ARG002 - PettingZoo's signature
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
         _check_index("seed", seed, 2**64)
         obs = self._env.reset(seed)

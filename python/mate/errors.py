@@ -96,8 +96,6 @@ class MissingExtraError(MateError, ImportError):
         self.module = module
 
 
-
-
 class TrainingError(MateError, ValueError):
     """A user-facing training error: bad option, unknown name, mismatched sizes, bad checkpoint."""
 

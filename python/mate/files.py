@@ -17,6 +17,7 @@ export, reports and figures all write through it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -167,10 +168,8 @@ class RunLock:
         self.release()
 
     def __del__(self) -> None:  # a lock object dropped without release: free the descriptor
-        try:
+        with contextlib.suppress(Exception):
             self.release()
-        except Exception:
-            pass
 
 
 # ---------------------------------------------------------------------------------------------
@@ -238,10 +237,8 @@ def atomic_write_bytes(path: str | Path, data: bytes | bytearray | memoryview, *
         except OSError as err:
             raise _io_error(f"cannot write {path}: {describe_os_error(err)}", err) from None
     except BaseException:
-        try:
+        with contextlib.suppress(OSError):
             tmp.unlink()
-        except OSError:
-            pass
         raise
     _fsync_folder(path.parent)
     return path

@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,9 +24,12 @@ pytest.importorskip("onnxruntime")
 envs = pytest.importorskip("mate.envs")
 
 from mate.config.train import make_config  # noqa: E402
-from mate.export.onnx import TorchTeam, export_run, load_team  # noqa: E402
+from mate.export.onnx import export_run, load_team  # noqa: E402
 from mate.training.evaluation import evaluate  # noqa: E402
 from mate.training.loop import train  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "python"))
+from parity import TorchTeam  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 EPISODES, SEED = 8, 5
@@ -113,9 +117,8 @@ def test_rust_greedy_eval_equals_python(tmp_path, mate_rt, task, algorithm, prof
 def test_every_opset_end_runs_in_rust_and_models_describe_the_bundle(tmp_path, mate_rt):
     """Bundles at both ends of `mate export --opset` load and evaluate in Rust with either backend,
     with the same returns; `mate-rt inspect` shows each model's description, whose manifest hash
-    (computed by Python) equals the one Rust computes from manifest.json (it checks it on load)."""
-    from mate.export.bundle import EXPORT_OPSETS
-    from mate.export.onnx import manifest_sha256
+    (the SHA-256 of manifest.json's bytes, format 2) equals the one Rust computes (it checks it on load)."""
+    from mate.export.bundle import EXPORT_OPSETS, MANIFEST_NAME, sha256_bytes
 
     torch.set_num_threads(1)
     run = tmp_path / "run"
@@ -126,7 +129,7 @@ def test_every_opset_end_runs_in_rust_and_models_describe_the_bundle(tmp_path, m
         res = subprocess.run([str(mate_rt), "inspect", str(bundle.path), "--json"], capture_output=True, text=True, timeout=300)
         assert res.returncode == 0, res.stderr
         info = json.loads(res.stdout)
-        assert info["manifest_sha256"] == manifest_sha256(bundle.manifest)
+        assert info["manifest_sha256"] == sha256_bytes((bundle.path / MANIFEST_NAME).read_bytes())
         assert info["checks"]["native"] == "ok"
         for described, entry in zip(info["files"], bundle.manifest["models"], strict=True):
             assert described["opset"] == opset and described["metadata"]["mate.role"] == entry["role"]

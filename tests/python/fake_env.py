@@ -178,3 +178,47 @@ def ensure_mate_importable() -> None:
     pkg = types.ModuleType("mate")
     pkg.__path__ = [str(Path(__file__).resolve().parents[2] / "python" / "mate")]
     sys.modules["mate"] = pkg
+
+
+class _Interrupting:
+    """A VecEnv wrapper that sends this process SIGINT twice once it has stepped `at` env steps:
+    the first signal asks the run to stop, the second stops it at once (KeyboardInterrupt from the
+    handler, as an impatient Ctrl-C or a kill would), so the run ends without a new checkpoint."""
+
+    def __init__(self, inner, at: int):
+        self._inner, self._at, self._steps = inner, at, 0
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)
+
+    def step(self, actions):
+        out = self._inner.step(actions)
+        self._steps += self._inner.num_envs
+        if self._steps >= self._at:
+            import os
+            import signal
+
+            self._at = float("inf")
+            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), signal.SIGINT)
+        return out
+
+
+def interrupted_at(env_module, env_steps: int):
+    """An env module like `env_module` whose first VecEnv (the training envs) is killed by two real
+    SIGINTs after `env_steps` env steps (see `_Interrupting`). Evaluation envs are left alone."""
+
+    class Module:
+        list_tasks = staticmethod(env_module.list_tasks)
+        made = 0
+
+        @classmethod
+        def VecEnv(cls, *args, **kwargs):  # noqa: N802 - the env module's class name
+            inner = env_module.VecEnv(*args, **kwargs)
+            cls.made += 1
+            return _Interrupting(inner, env_steps) if cls.made == 1 else inner
+
+    for name in ("task_info", "make"):
+        if hasattr(env_module, name):
+            setattr(Module, name, staticmethod(getattr(env_module, name)))
+    return Module

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mate.curves import find_runs, write_curves
+from mate.report.curves import find_runs, write_curves
 
 HERE = Path(__file__).resolve().parent
 WINDOWS = [(100_000, 150_000), (200_000, 250_000), (300_000, 350_000), (350_000, 400_000)]

@@ -37,7 +37,13 @@ class EmbeddingRollout:
     """
 
     def __init__(
-        self, mate: TaskEmbedding | None, num_envs: int, n_agents: int, obs_dim: int, profile: ProfileConfig, evaluation: bool = False
+        self,
+        mate: TaskEmbedding | None,
+        num_envs: int,
+        n_agents: int,
+        obs_dim: int,  # noqa: ARG002 - part of the buffer's sizes, kept for callers
+        profile: ProfileConfig,
+        evaluation: bool = False,
     ):
         self.mate, self.profile, self.evaluation = mate, profile, evaluation
         self.num_envs, self.n_agents = num_envs, n_agents

@@ -551,7 +551,7 @@ def tsne_figure(
     """
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
-    from sklearn.manifold import TSNE  # type: ignore[import-untyped]
+    from sklearn.manifold import TSNE
 
     sources = list(data) if isinstance(data, list | tuple) else [data]
     if not sources:

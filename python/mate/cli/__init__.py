@@ -4,6 +4,6 @@ scipy; a command's implementation is imported when it runs."""
 
 from __future__ import annotations
 
-from mate.cli.main import build_parser, main
+from mate.cli.app import build_parser, main
 
 __all__ = ["build_parser", "main"]

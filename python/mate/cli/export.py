@@ -13,7 +13,7 @@ from mate.cli import types as ct
 from mate.export.bundle import DEFAULT_OPSET, EXPORT_OPSETS
 
 MIN_OPSET, MAX_OPSET = EXPORT_OPSETS.start, EXPORT_OPSETS.stop - 1
-"""Opsets `mate export` accepts (`mate.onnx_contract.EXPORT_OPSETS`, torch-free)."""
+"""Opsets `mate export` accepts (`mate.export.bundle.EXPORT_OPSETS`, torch-free)."""
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -27,7 +27,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     )
     for m in man["models"]:
         who = f" agent {m['agent']}" if "agent" in m else ""
-        print(f"  {m['file']:<16} {m['role']}{who}  sha256 {m['sha256'][:16]}…")
+        print(f"  {m['file']:<16} {m['role']}{who}  sha256 {bundle.hashes[m['file']][:16]}…")
     return 0
 
 

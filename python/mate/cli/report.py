@@ -11,7 +11,7 @@ import argparse
 from mate.cli import types as ct
 
 SOURCES = ("train", "eval-greedy", "eval-stochastic")
-"""`mate.report.SOURCES` (tests/python/test_report.py checks that the two agree)."""
+"""`mate.report.tables.SOURCES` (tests/python/test_report.py checks that the two agree)."""
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -51,7 +51,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     c = subparsers.add_parser(
         "curves",
         help="per-run learning curves (one row per hundredth of each run) into one CSV, e.g. docs/results/curves/<domain>.csv",
-        description="Columns phase,train_task,test_task,method,profile,seed,step,return (see mate.curves). Needs only the base install.",
+        description="Columns phase,train_task,test_task,method,profile,seed,step,return (see mate.report.curves). Needs only the base install.",
     )
     c.add_argument(
         "runs", nargs="+", metavar="RUN_DIR", help="run folders, or folders to search for runs (e.g. a `mate grid` --out folder)"

@@ -29,7 +29,6 @@ from mate.config.train import FAMILY_PRESETS, FAMILY_PROFILE_PRESETS, Maa2cConfi
 from mate.errors import UsageError
 
 
-
 def _check_budget(args: argparse.Namespace, **budgets: int | None) -> None:
     """Each step budget must cover at least one update (num_envs × n_steps env steps)."""
     per_update = (args.num_envs or Maa2cConfig.num_envs) * (args.n_steps or Maa2cConfig.n_steps)
@@ -151,7 +150,7 @@ def cmd_grid(args: argparse.Namespace) -> int:
         only=args.phases,
     )
     phases = spec.phases()
-    planned, recorded = len(phases), []
+    planned, recorded = len(phases), list[Any]()
     if args.on_record is not None:
         phases, recorded = grid.split_on_record(phases, args.on_record)
     states = grid.status_table(phases)

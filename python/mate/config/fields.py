@@ -21,7 +21,6 @@ import dataclasses
 import math
 import typing
 from dataclasses import dataclass
-from functools import cache
 from typing import Any, Literal
 
 from mate.errors import TrainingError
@@ -102,9 +101,13 @@ class FieldSpec:
         return self.flag.replace("-", "_")
 
 
-@cache
+_SPECS: dict[type, tuple[FieldSpec, ...]] = {}
+
+
 def field_specs(cls: type) -> tuple[FieldSpec, ...]:
     """The fields of dataclass `cls` that carry an :class:`Option`, in declaration order."""
+    if cls in _SPECS:
+        return _SPECS[cls]
     hints = typing.get_type_hints(cls)
     out = []
     for f in dataclasses.fields(cls):
@@ -113,7 +116,8 @@ def field_specs(cls: type) -> tuple[FieldSpec, ...]:
             continue
         default = f.default if f.default is not dataclasses.MISSING else None
         out.append(FieldSpec(f.name, cls, info, hints[f.name], default))
-    return tuple(out)
+    _SPECS[cls] = tuple(out)
+    return _SPECS[cls]
 
 
 def describe_range(spec: FieldSpec) -> str | None:

@@ -15,7 +15,6 @@ from mate.errors import TrainingError
 __all__ = ["TABLE1_ROWS", "PhaseSpec", "Table1Row", "find_row"]
 
 
-
 @dataclass(frozen=True)
 class PhaseSpec:
     """Steps, learning rate and entropy coefficient of one phase of one method."""
@@ -60,7 +59,7 @@ def _row(
     scratch_steps: int | None = None,
     entropy: dict[str, float] | None = None,
 ) -> Table1Row:
-    ent = {m: 0.01 for m in METHODS}
+    ent = dict.fromkeys(METHODS, 0.01)
     ent.update(entropy or {})
     train = {m: PhaseSpec(n_train, lr, 0.01) for m in METHODS if m != "scratch"}
     test = {m: PhaseSpec(n_test, lr, ent[m]) for m in METHODS}

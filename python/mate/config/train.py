@@ -273,9 +273,8 @@ def make_config(
         if key not in known:
             raise TrainingError(f"unknown setting {key!r}; valid: {', '.join(sorted(known))}")
         part, spec = known[key]
-        if spec.option.kind == "steps":
-            value = parse_steps(value)
-        setattr(cfg if part is None else getattr(cfg, part), spec.name, value)
+        given = parse_steps(value) if spec.option.kind == "steps" else value
+        setattr(cfg if part is None else getattr(cfg, part), spec.name, given)
     cfg.validate()
     return cfg
 

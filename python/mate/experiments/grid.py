@@ -1,7 +1,7 @@
 """The grid runner behind `mate grid`: Table-1 rows × methods × seeds, as a graph of phases.
 
 Every (row, method, seed) is a training phase (absent for scratch) and a testing phase
-(`mate.experiments.Phase`). A training phase is shared by all rows with that training task, so
+(`mate.experiments.protocol.Phase`). A training phase is shared by all rows with that training task, so
 the grid is a small dependency graph: testing phases wait for the training run they load. The
 graph runs on one of two backends, both feeding one shared output folder:
 
@@ -11,13 +11,13 @@ graph runs on one of two backends, both feeding one shared output folder:
 
 Resumable: a phase whose folder holds `summary.json` is skipped (after checking that it was run
 with the settings asked for now), one interrupted after a checkpoint resumes from it, and one killed
-before its first checkpoint starts again (`mate.train.train(resume=True)`), so running the same
+before its first checkpoint starts again (`mate.training.loop.train(resume=True)`), so running the same
 command again always makes progress. The grid's settings are written to `grid.json` in the output
 folder; a later grid into the same folder must use the same training budget, profile and settings
 (rows, methods and seeds may differ), and the same N_test for any row whose testing phases both run.
 So a training-only grid (the learning curves) and Table-1 grids with their own N_test per row can
 share one folder, and with it every training run. While a grid runs it holds the folder's lock
-(`<out>/.lock`, a `mate.rundir.RunLock`): a second grid into the same folder is refused with a
+(`<out>/.lock`, a `mate.files.RunLock`): a second grid into the same folder is refused with a
 clear error instead of running every phase twice. The grid's own files (`grid.json`, and `grid-status.json`: each phase's
 last outcome, rewritten after every phase) are written atomically.
 
@@ -294,7 +294,7 @@ def execute(phase: Phase) -> Outcome:
     start = time.perf_counter()
     try:
         # phases always run with resume=True (continue, or start afresh when there is no
-        # checkpoint yet); mate.train.train refuses to resume a folder that does not exist
+        # checkpoint yet); mate.training.loop.train refuses to resume a folder that does not exist
         phase.run_dir.mkdir(parents=True, exist_ok=True)
         result = phase.run()
         return Outcome(phase.label, "skipped" if result.reused else "done", time.perf_counter() - start)
@@ -326,7 +326,7 @@ def _init_worker(grid_pid: int) -> None:
     os.setsid()
     StopSignals.second_signal_stops = False
 
-    def outside_training(signum: int, frame: FrameType | None) -> None:
+    def outside_training(signum: int, frame: FrameType | None) -> None:  # noqa: ARG001 - a signal handler's signature
         if _in_phase:
             raise _interrupted_before_training(signum)
 

@@ -19,7 +19,7 @@ import json
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 from mate.config.registry import METHODS, method_of
 from mate.errors import TrainingError
@@ -27,12 +27,12 @@ from mate.training.rundir import CONFIG_NAME
 
 __all__ = ["PHASES", "TEST", "TRAIN", "LayoutKey", "RunIdentity", "find_run_dirs", "identify", "parse_run_dir", "run_dir"]
 
-TRAIN = "train"
+TRAIN: Final = "train"
 """The training phase: on a row's training task set (MAA2C for fine-tune, or a MATE variant)."""
-TEST = "test"
+TEST: Final = "test"
 """The testing phase: fine-tuning a training run on the testing task, or scratch training there."""
-PHASES = (TRAIN, TEST)
 PhaseName = Literal["train", "test"]
+PHASES: tuple[PhaseName, ...] = (TRAIN, TEST)
 _PAIR = "--"
 _SEED = "seed"
 
@@ -114,8 +114,8 @@ def identify(path: str | Path, config: dict[str, Any]) -> RunIdentity:
 def find_run_dirs(roots: Iterable[str | Path], *, needs: tuple[str, ...] = ()) -> list[Path]:
     """Every run folder (one holding `config.json`, and the files `needs` names) at or below `roots`."""
     found: set[Path] = set()
-    for root in roots:
-        root = Path(root)
+    for given in roots:
+        root = Path(given)
         if not root.exists():
             raise TrainingError(f"{root}: no such folder")
         candidates = [root] if (root / CONFIG_NAME).is_file() else [p.parent for p in root.rglob(CONFIG_NAME)]

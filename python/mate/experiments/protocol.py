@@ -24,7 +24,7 @@ from mate.config.registry import METHODS, method_algorithm
 from mate.config.table1 import Table1Row, find_row
 from mate.config.train import TrainConfig, make_config
 from mate.errors import TrainingError
-from mate.experiments.protocol import layout
+from mate.experiments import layout
 from mate.training.loop import train
 from mate.training.state import TrainResult
 

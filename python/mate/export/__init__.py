@@ -10,9 +10,9 @@ __all__ = ["export_run", "export_team", "load_manifest"]
 
 def __getattr__(name: str) -> Any:  # lazy: reading a bundle must not pay for torch
     if name in ("export_run", "export_team"):
-        from mate.export.onnx import onnx
+        import importlib
 
-        return getattr(onnx, name)
+        return getattr(importlib.import_module("mate.export.onnx"), name)
     if name == "load_manifest":
         from mate.export.bundle import load_manifest
 

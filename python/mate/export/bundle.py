@@ -17,7 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -138,6 +138,8 @@ class TeamBundle:
 
     path: Path
     manifest: dict[str, Any]
+    hashes: dict[str, str] = field(default_factory=dict)
+    """Model file name -> SHA-256 (from `SHA256SUMS`, or a format-1 manifest), verified."""
 
     def file(self, name: str) -> Path:
         return self.path / name
@@ -174,4 +176,4 @@ def load_manifest(path: str | Path) -> TeamBundle:
         digest = sha256_file(path / name)
         if digest != expected[name]:
             raise ExportError(f"{path / name}: SHA-256 {digest} does not match the recorded {expected[name]}")
-    return TeamBundle(path, manifest)
+    return TeamBundle(path, manifest, expected)

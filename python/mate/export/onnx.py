@@ -60,6 +60,7 @@ from mate.export.bundle import (
     MANIFEST_NAME,
     TeamBundle,
     checksums_text,
+    load_manifest,
     manifest_bytes,
     role_tensors,
     sha256_bytes,
@@ -430,7 +431,7 @@ def export_team(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return TeamBundle(out, manifest)
+    return load_manifest(out)  # read back: the hashes are checked once more, as a reader will
 
 
 def _write_bundle(
@@ -459,7 +460,15 @@ def _write_bundle(
         entry.update(inputs=inputs, outputs=outputs)
         entries.append(entry)
 
-    sizes = {"n_agents": n, "obs_dim": d, "n_actions": k, "actor_hidden": h, "encoder_hidden": he, "latent_dim": latent, "embedding_dim": emb_dim}
+    sizes = {
+        "n_agents": n,
+        "obs_dim": d,
+        "n_actions": k,
+        "actor_hidden": h,
+        "encoder_hidden": he,
+        "latent_dim": latent,
+        "embedding_dim": emb_dim,
+    }
 
     def export(role: str, agent_index: int | None, file: str, model: nn.Module) -> None:
         inputs, outputs = role_tensors(role, sizes)
@@ -536,7 +545,7 @@ def export_run(run_dir: str | Path, out: str | Path, *, opset: int = DEFAULT_OPS
         "step": int(ckpt["counters"]["global_step"]),
         "profile": cfg.profile,
         "config": cfg.to_dict(),
-        "exported_at": datetime.datetime.now(datetime.UTC).replace(microsecond=0).isoformat(),
+        "exported_at": datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat(),
         "torch": torch.__version__.split("+")[0],
         "mate": getattr(mate_pkg, "__version__", "unknown"),
     }

@@ -323,8 +323,8 @@ def find_runs(paths: Iterable[str | Path]) -> list[Run]:
     runs: list[Run] = []
     seen: set[Path] = set()
     diagnostics: dict[str, dict[str, float]] = {}
-    for p in paths:
-        p = Path(p)
+    for given in paths:
+        p = Path(given)
         if not p.exists():
             raise ReportError(f"{p} does not exist")
         if p.is_file() and p.suffix == ".csv":

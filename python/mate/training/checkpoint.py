@@ -22,11 +22,11 @@ The hash is checked before anything is parsed: a flipped bit anywhere in the fil
 `TrainingError` naming it. Files of formats 1 and 2 (`torch.save` pickles of earlier versions) are
 refused with a clear message rather than unpickled.
 
-Writes go through :func:`mate.rundir.atomic_write_bytes` (temp file in the same folder, fsync,
+Writes go through :func:`mate.files.atomic_write_bytes` (temp file in the same folder, fsync,
 rename), so an interruption leaves the old or the new checkpoint, never a partial one; a killed
-write can leave a `checkpoint.pt.<random>.tmp`, which :func:`mate.rundir.clean_stale_temps`
+write can leave a `checkpoint.pt.<random>.tmp`, which :func:`mate.files.clean_stale_temps`
 removes. The run-folder helpers (:class:`RunLock`, :func:`log_record`, :func:`check_logs`, ...)
-live in :mod:`mate.rundir` and are re-exported here.
+live in :mod:`mate.files` and are re-exported here.
 """
 
 from __future__ import annotations

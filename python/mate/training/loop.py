@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from mate import files
 from mate.algo.maa2c import Maa2c
 from mate.algo.mate import TaskEmbedding, make_mate
 from mate.algo.rollout import RolloutCollector
@@ -26,7 +27,6 @@ from mate.config.profile import ProfileConfig
 from mate.config.train import TrainConfig
 from mate.errors import NonFiniteLossError, TrainingError, TrainingInterrupted
 from mate.training import checkpoint as ckpt_io
-from mate.training import rundir
 from mate.training.evaluation import Evaluator
 from mate.training.resume import checkpoint_payload, load_source, open_run_dir, read_source, restore
 from mate.training.signals import StopSignals
@@ -41,7 +41,6 @@ def train(
     total_steps: int | None = None,
     env_module: Any | None = None,
     progress: bool = False,
-    _interrupt_at_step: int | None = None,
 ) -> TrainResult:
     """Train `cfg` into `run_dir`, or continue the run there with `resume=True`.
 
@@ -59,16 +58,14 @@ def train(
     run_dir = Path(run_dir)
     if resume and not run_dir.is_dir():
         raise TrainingError(f"cannot resume {run_dir}: no such run folder")
-    with rundir.RunLock(run_dir):
+    with files.RunLock(run_dir):
         cfg, saved = open_run_dir(cfg, run_dir, resume, total_steps)
         if saved is not None and saved["counters"].get("finished") and saved["counters"]["global_step"] >= cfg.total_steps:
             return TrainResult.finished(run_dir)
-        return _train(cfg, run_dir, saved, source, env_module, progress, _interrupt_at_step)
+        return _train(cfg, run_dir, saved, source, env_module, progress)
 
 
-def _train(
-    cfg: TrainConfig, run_dir: Path, saved: dict | None, source: dict | None, env_module: Any, progress: bool, interrupt_at: int | None
-) -> TrainResult:
+def _train(cfg: TrainConfig, run_dir: Path, saved: dict | None, source: dict | None, env_module: Any, progress: bool) -> TrainResult:
     # ---- set-up ------------------------------------------------------------------------------
     torch.set_num_threads(cfg.torch_threads)
     envs = _env_module(env_module)
@@ -128,8 +125,6 @@ def _train(
                     )
                 if bar is not None:
                     bar.update(steps_per_update)
-                if interrupt_at is not None and state.global_step >= interrupt_at:
-                    raise KeyboardInterrupt("test interruption")  # a kill: no checkpoint
             # the final evaluation (unless the last periodic one was at this very step)
             final_eval = state.last_eval if state.last_eval_step == state.global_step else evaluator.run(agent, mate, state, log)
             save(finished=True)
@@ -153,7 +148,7 @@ def _train(
         recent_return=float(np.mean(state.recent[-20:])) if state.recent else None,
         final_eval=final_eval,
     )
-    rundir.atomic_write_text(run_dir / "summary.json", json.dumps(result.to_json(), indent=2) + "\n")
+    files.atomic_write_text(run_dir / "summary.json", json.dumps(result.to_json(), indent=2) + "\n")
     return result
 
 
@@ -207,8 +202,6 @@ def preflight(cfg: TrainConfig, env_module: Any | None = None) -> dict[str, Any]
     if not cfg.init_from:
         return None
     return read_source(cfg, cfg.init_from, {"n_agents": info.n_agents, "obs_dim": info.obs_dim, "n_actions": info.n_actions})
-
-
 
 
 class _denormals_flushed:

@@ -14,13 +14,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from mate import files
 from mate.algo.maa2c import Maa2c
 from mate.algo.mate import TaskEmbedding
 from mate.algo.rollout import RolloutCollector
 from mate.config.train import TrainConfig
 from mate.errors import TrainingError
 from mate.training import checkpoint as ckpt_io
-from mate.training import rundir
 from mate.training.rundir import RUN_ARTEFACTS
 from mate.training.state import RunLog, RunState
 
@@ -33,7 +33,7 @@ def open_run_dir(cfg: TrainConfig | None, run_dir: Path, resume: bool, total_ste
     resuming. Stale temporary files of killed writes are removed."""
     ckpt_path = run_dir / ckpt_io.CHECKPOINT_NAME
     if run_dir.exists():
-        rundir.clean_stale_temps(run_dir)
+        files.clean_stale_temps(run_dir)
     budget = max(total_steps or 0, cfg.total_steps if cfg is not None else 0)
     if ckpt_path.exists():
         if not resume:
@@ -62,10 +62,10 @@ def open_run_dir(cfg: TrainConfig | None, run_dir: Path, resume: bool, total_ste
                 f"run folder {run_dir} is not empty and holds no checkpoint ({', '.join(foreign[:5])}); choose another folder"
             )
         for p in run_dir.iterdir():  # an interrupted run that never checkpointed: start again
-            if p.name != rundir.LOCK_NAME:
+            if p.name != files.LOCK_NAME:
                 shutil.rmtree(p) if p.is_dir() else p.unlink()
     run_dir.mkdir(parents=True, exist_ok=True)
-    rundir.atomic_write_text(run_dir / "config.json", cfg.to_json() + "\n")
+    files.atomic_write_text(run_dir / "config.json", cfg.to_json() + "\n")
     return cfg, None
 
 

@@ -27,7 +27,7 @@ class StopSignals:
         self.signum: int | None = None
         self._previous: dict[int, Any] = {}
 
-    def _handle(self, signum: int, frame: Any) -> None:
+    def _handle(self, signum: int, frame: Any) -> None:  # noqa: ARG002 - a signal handler's signature
         if self.signal is not None:
             if self.second_signal_stops:
                 raise KeyboardInterrupt

@@ -94,7 +94,7 @@ class RunLog:
         for name in LOG_FILES:
             path = run_dir / name
             fresh = not path.exists() or path.stat().st_size == 0
-            self.files[name] = open(path, "a", newline="")
+            self.files[name] = open(path, "a", newline="")  # noqa: SIM115 - open for the run, closed by close()
             if fresh:
                 csv.writer(self.files[name]).writerow(headers[name])
         self.writer = None

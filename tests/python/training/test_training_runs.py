@@ -6,7 +6,7 @@ import shutil
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).parents[1]))
 import fake_env  # noqa: E402
 
 fake_env.ensure_mate_importable()
@@ -58,7 +58,7 @@ def test_resume_equals_uninterrupted(tmp_path, algorithm):
     kw = dict(save_interval=300, eval_interval=400)
     full = train(_cfg(algorithm, steps=1200, **kw), tmp_path / "full", env_module=ENVS)
     with pytest.raises(KeyboardInterrupt):
-        train(_cfg(algorithm, steps=1200, **kw), tmp_path / "cut", env_module=ENVS, _interrupt_at_step=850)
+        train(_cfg(algorithm, steps=1200, **kw), tmp_path / "cut", env_module=fake_env.interrupted_at(ENVS, 850))
     assert load_checkpoint(tmp_path / "cut")["counters"]["global_step"] == 600
     resumed = train(_cfg(algorithm, steps=1200, **kw), tmp_path / "cut", resume=True, env_module=ENVS)
     assert resumed.global_step == full.global_step == 1200
@@ -132,11 +132,11 @@ def test_bad_input_errors(tmp_path):
 def test_nan_loss_stops_with_message_and_keeps_checkpoint(tmp_path):
     cfg = _cfg("maa2c", steps=600, save_interval=200)
     with pytest.raises(KeyboardInterrupt):
-        train(cfg, tmp_path / "r", env_module=ENVS, _interrupt_at_step=250)
+        train(cfg, tmp_path / "r", env_module=fake_env.interrupted_at(ENVS, 250))
     ckpt = load_checkpoint(tmp_path / "r")
     # make the next update diverge: a NaN learning rate turns every weight into NaN
     ckpt["optimiser"]["param_groups"][0]["lr"] = float("nan")
-    import mate.checkpoint as mc
+    import mate.training.checkpoint as mc
 
     mc.save_checkpoint(tmp_path / "r" / "checkpoint.pt", ckpt)
     good = (tmp_path / "r" / "checkpoint.pt").read_bytes()
@@ -167,7 +167,7 @@ def test_run_killed_before_its_first_checkpoint_restarts_cleanly(tmp_path):
     cfg = _cfg("cen-mate", steps=600, save_interval=10**6, save_seconds=0)
     full = train(cfg, tmp_path / "full", env_module=ENVS)
     with pytest.raises(KeyboardInterrupt):
-        train(cfg, tmp_path / "cut", env_module=ENVS, _interrupt_at_step=300)
+        train(cfg, tmp_path / "cut", env_module=fake_env.interrupted_at(ENVS, 300))
     assert not (tmp_path / "cut" / "checkpoint.pt").exists() and (tmp_path / "cut" / "config.json").exists()
     # without --resume the folder is refused (it holds a run); with it, the run starts afresh
     with pytest.raises(TrainingError, match="pass --resume"):

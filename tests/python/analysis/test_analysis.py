@@ -23,7 +23,7 @@ from mate.analysis import embeddings as analysis  # noqa: E402
 from mate.cli import analysis as analysis_cli  # noqa: E402
 from mate.errors import AnalysisError, MateError  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 MULTI = "rware-tiny-2ag"  # 2 agents, 8 variants (layouts)
 SMALL = "lbf-8x8-2p-2f"  # 2 agents, 6 actions, episodes of at most 50 steps
 
@@ -433,7 +433,7 @@ def test_mixing_figure_input_errors(two_variant_csv: Path, tmp_path: Path):
 
 
 def parser() -> argparse.ArgumentParser:
-    from mate.cli.main import build_parser
+    from mate.cli.app import build_parser
 
     p = build_parser()
     sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
@@ -444,7 +444,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def run_cli(argv: list[str]) -> int:
-    from mate.cli.main import build_parser, main
+    from mate.cli.app import build_parser, main
 
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     if "tsne" in sub.choices:

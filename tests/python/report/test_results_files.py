@@ -10,7 +10,7 @@ import pytest
 
 from mate.report.tables import find_runs, group_runs
 
-RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results"
+RESULTS = Path(__file__).resolve().parents[3] / "docs" / "results"
 CURVE_FILES = sorted(p for p in (RESULTS / "curves").glob("*.csv") if not p.name.endswith("-diagnostics.csv"))
 
 

@@ -9,7 +9,7 @@ import csv
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).parents[1]))
 import fake_env  # noqa: E402
 
 fake_env.ensure_mate_importable()
@@ -83,7 +83,7 @@ def test_real_env_resume_equals_uninterrupted(tmp_path, algorithm, profile):
     cfg = lambda: make_config("lbf-8x8-2p-2f", algorithm, profile=profile, seed=1, **kw)  # noqa: E731
     train(cfg(), tmp_path / "full", env_module=me)
     with pytest.raises(KeyboardInterrupt):
-        train(cfg(), tmp_path / "cut", env_module=me, _interrupt_at_step=500)
+        train(cfg(), tmp_path / "cut", env_module=fake_env.interrupted_at(me, 500))
     train(cfg(), tmp_path / "cut", resume=True, env_module=me)
     for name in ("episodes.csv", "eval.csv", "metrics.csv"):
         assert (tmp_path / "cut" / name).read_text() == (tmp_path / "full" / name).read_text(), name

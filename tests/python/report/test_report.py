@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mate.cli.main import main
+from mate.cli.app import main
 from mate.config.registry import METHODS
 from mate.config.train import make_config
 from mate.errors import ReportError
@@ -187,7 +187,7 @@ def test_cli_report_exit_codes(tmp_path, capsys):
 # ---------------------------------------------------------------------------------------------
 # the paper's conventions: transcribed bold marks, ties at the printed precision, ddof 0
 
-PAPER_CSV = Path(__file__).resolve().parents[2] / "docs" / "results" / "paper-table1.csv"
+PAPER_CSV = Path(__file__).resolve().parents[3] / "docs" / "results" / "paper-table1.csv"
 
 
 def test_paper_table_bold_marks_are_transcribed_not_rederived():
@@ -297,7 +297,9 @@ def test_report_files_are_written_atomically(tmp_path, monkeypatch):
         raise rep.MateError("No space left on device (injected)")
 
     monkeypatch.setattr(rep, "atomic_write_text", full)
-    monkeypatch.setattr(rep, "atomic_write_bytes", full)
+    from mate.report import figures
+
+    monkeypatch.setattr(figures, "atomic_write_bytes", full)
     with pytest.raises(rep.MateError, match="injected"):
         write_report([root], out, n_resamples=100, title="other")
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # the old report is intact
@@ -354,7 +356,7 @@ def test_a_curve_file_reports_like_the_run_folders_it_came_from(tmp_path):
     assert curves.write_diagnostics(curves.find_runs([root]), diag_path) == 3 * 4
     from_dirs, from_csv = tmp_path / "a", tmp_path / "b"
     write_report([root], from_dirs, n_resamples=200)
-    paper = Path(__file__).parents[2] / "docs/results/paper-table1.csv"
+    paper = Path(__file__).parents[3] / "docs/results/paper-table1.csv"
     write_report([diag_path, csv_path], from_csv, n_resamples=200, compare=paper)
     diag_a = json.loads((from_dirs / "results.json").read_text())["diagnostics"]
     diag_b = json.loads((from_csv / "results.json").read_text())["diagnostics"]

@@ -1,4 +1,4 @@
-"""Checkpoint files (mate.checkpoint): bit-exact round trips, integrity, no code execution, fuzzing."""
+"""Checkpoint files (mate.training.checkpoint): bit-exact round trips, integrity, no code execution, fuzzing."""
 
 from __future__ import annotations
 
@@ -76,7 +76,7 @@ def _net() -> torch.nn.Module:
 
 
 def _payload() -> dict[str, Any]:
-    """A payload shaped like a training checkpoint (see the module docstring of mate.checkpoint)."""
+    """A payload shaped like a training checkpoint (see the module docstring of mate.training.checkpoint)."""
     net = _net()
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     net[0](torch.randn(4, 5)).sum().backward()

@@ -7,9 +7,11 @@ import json
 import time
 from pathlib import Path
 
+import fake_env
 import pytest
 
-from mate.cli.main import main
+import mate.envs as mate_envs
+from mate.cli.app import main
 from mate.config.table1 import find_row
 from mate.errors import TrainingError
 from mate.experiments import grid
@@ -100,7 +102,7 @@ def test_local_grid_runs_skips_and_resumes(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         cfg = mix_train.config()
         cfg.save_interval = 200
-        train(cfg, mix_train.run_dir, _interrupt_at_step=400)
+        train(cfg, mix_train.run_dir, env_module=fake_env.interrupted_at(mate_envs, 400))
     assert (mix_train.run_dir / "checkpoint.pt").exists() and not mix_train.is_finished()
     assert dict(grid.status_table(phases))[mix_train.label] == "interrupted"
     report = grid.run_local(phases, workers=2)

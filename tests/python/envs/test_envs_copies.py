@@ -244,7 +244,7 @@ def test_parallel_env_shallow_copy_does_not_share_the_native_env():
     env.reset()
     twin = copy.copy(env)
     before = env.get_state()
-    twin.step({a: 0 for a in twin.agents})
+    twin.step(dict.fromkeys(twin.agents, 0))
     assert env.get_state() == before
     assert twin.agents == env.agents and twin.agents is not env.agents
 
@@ -322,7 +322,7 @@ def test_state_is_the_joint_observation_in_agent_order(task):
         assert s.dtype == np.float32 and s.shape == (n * d,)
         np.testing.assert_array_equal(s, np.concatenate([obs[a] for a in env.possible_agents]))
         assert env.state_space.contains(s)
-        obs, *_ = env.step({a: 1 for a in env.agents})
+        obs, *_ = env.step(dict.fromkeys(env.agents, 1))
     assert env.metadata["render_fps"] > 0
 
 

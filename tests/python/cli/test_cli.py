@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -11,12 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from mate import cli
-from mate.cli.main import main
+from mate.cli import app as cli
+from mate.cli.app import main
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 HEAVY = ("torch", "scipy", "matplotlib", "sklearn", "onnx", "onnxruntime", "ray", "tensorboard", "safetensors", "tqdm", "PIL")
-IMPLEMENTATIONS = ("mate.train", "mate.export", "mate.analysis", "mate.experiments", "mate.grid", "mate.algo")
+IMPLEMENTATIONS = ("mate.training", "mate.export.onnx", "mate.analysis", "mate.experiments", "mate.report", "mate.algo")
 
 
 def _py(code: str, *args: str, **kw) -> subprocess.CompletedProcess[str]:
@@ -34,7 +35,7 @@ def _commands() -> list[str]:
 def test_help_and_tasks_import_neither_torch_nor_scipy() -> None:
     code = """
         import contextlib, io, json, sys
-        from mate.cli.main import main, build_parser
+        from mate.cli.app import main, build_parser
         commands = sorted(build_parser()._subparsers._group_actions[0].choices)
         out = io.StringIO()
         for argv in [["--help"], *[[c, "--help"] for c in commands], ["tasks"], ["tasks", "--json"]]:
@@ -64,7 +65,7 @@ def test_cli_answers_in_under_half_a_second(argv: list[str]) -> None:
     code = """
         import contextlib, io, sys, time
         t0 = time.perf_counter()
-        from mate.cli.main import main
+        from mate.cli.app import main
         with contextlib.redirect_stdout(io.StringIO()):
             try:
                 main(sys.argv[1:])
@@ -214,15 +215,15 @@ def test_reward_standardisation_switch_reaches_the_config() -> None:
 
 
 def test_missing_extra_names_the_extra(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
-    real = cli.importlib.util.find_spec
-    monkeypatch.setattr(cli.importlib.util, "find_spec", lambda name, *a: None if name == "scipy" else real(name, *a))
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "scipy" else real(name, *a))
     assert main(["report", "somewhere"]) == 2
     err = capsys.readouterr().err
     assert err.strip() == (
         "mate: error: `mate report` needs the 'analysis' extra (scipy is not installed): pip install 'mate-rl[analysis]' "
         "(in a source checkout: pip install -r requirements/analysis.txt)"
     )
-    monkeypatch.setattr(cli.importlib.util, "find_spec", lambda name, *a: None if name == "torch" else real(name, *a))
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "torch" else real(name, *a))
     for argv, extra in ((["train"], "train"), (["export", "r", "--out", "o"], "export"), (["grid", "--dry-run"], "train")):
         assert main(argv) == 2
         assert f"pip install 'mate-rl[{extra}]'" in capsys.readouterr().err
@@ -233,7 +234,7 @@ def test_missing_extra_in_a_fresh_interpreter_without_torch() -> None:
         """
         import sys
         sys.modules["torch"] = None  # as if torch were not installed
-        from mate.cli.main import main
+        from mate.cli.app import main
         sys.exit(main(sys.argv[1:]))
         """,
         "train",

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).parents[1]))
 import fake_env  # noqa: E402
 
 fake_env.ensure_mate_importable()
@@ -20,11 +20,23 @@ onnx = pytest.importorskip("onnx")
 ort = pytest.importorskip("onnxruntime")
 torch = pytest.importorskip("torch")
 
+from parity import OnnxTeam, TorchTeam, parity_rollout  # noqa: E402
+
 from mate.algo.networks import RecurrentActors  # noqa: E402
 from mate.config.train import make_config  # noqa: E402
 from mate.errors import ExportError  # noqa: E402
-from mate.export.bundle import EXPORT_OPSETS, MANIFEST_NAME, METADATA_KEYS, load_manifest, sha256_file  # noqa: E402
-from mate.export.onnx import OnnxTeam, TorchTeam, agent_slice, export_run, load_team, manifest_sha256, parity_rollout  # noqa: E402
+from mate.export.bundle import (  # noqa: E402
+    BUNDLE_FORMAT,
+    CHECKSUMS_NAME,
+    EXPORT_OPSETS,
+    MANIFEST_NAME,
+    METADATA_KEYS,
+    load_manifest,
+    parse_checksums,
+    sha256_bytes,
+    sha256_file,
+)
+from mate.export.onnx import agent_slice, export_run, load_team  # noqa: E402
 from mate.training.loop import train  # noqa: E402
 
 torch.set_num_threads(1)
@@ -81,7 +93,7 @@ def test_parity_on_a_real_task(tmp_path):
 def test_manifest_contents(runs):
     run, bundle = runs[("mix-mate", "paper")]
     man = json.loads((bundle.path / MANIFEST_NAME).read_text())
-    assert man["format"] == "mate-team-bundle" and man["format_version"] == 1
+    assert man["format"] == "mate-team-bundle" and man["format_version"] == BUNDLE_FORMAT == 2
     assert (man["task"], man["variant"], man["algorithm"]) == ("fake-grid-2ag", "mix-mate", "mix-mate")
     assert (man["n_agents"], man["obs_dim"], man["n_actions"]) == (2, 6, 5)
     assert (man["actor_hidden"], man["encoder_hidden"], man["latent_dim"], man["embedding_dim"]) == (128, 64, 3, 6)
@@ -89,8 +101,10 @@ def test_manifest_contents(runs):
     assert man["runtime"] == {"encoder_state": "carried", "embedding_after_done": "prior"}
     roles = sorted((m["role"], m.get("agent")) for m in man["models"])
     assert roles == sorted([("policy", 0), ("policy", 1), ("encoder", 0), ("encoder", 1), ("mixer", None)])
+    sums = parse_checksums((bundle.path / CHECKSUMS_NAME).read_text(), bundle.path / CHECKSUMS_NAME)
+    assert sorted(sums) == sorted(m["file"] for m in man["models"])
     for m in man["models"]:
-        assert sha256_file(bundle.path / m["file"]) == m["sha256"]
+        assert "sha256" not in m and sha256_file(bundle.path / m["file"]) == sums[m["file"]]
     policy = next(m for m in man["models"] if m["role"] == "policy")
     assert [i["name"] for i in policy["inputs"]] == ["obs", "task_embedding", "state_in"]
     assert policy["inputs"][1]["shape"] == ["batch", 6]
@@ -109,7 +123,7 @@ def test_manifest_contents(runs):
 def test_single_checked_files_with_dynamic_batch(runs, algorithm, profile):
     _, bundle = runs[(algorithm, profile)]
     files = sorted(p.name for p in bundle.path.iterdir())
-    assert files == sorted([MANIFEST_NAME] + [m["file"] for m in bundle.manifest["models"]]), "no external-data sidecars"
+    assert files == sorted([MANIFEST_NAME, CHECKSUMS_NAME] + [m["file"] for m in bundle.manifest["models"]]), "no external-data sidecars"
     for m in bundle.manifest["models"]:
         model = onnx.load(str(bundle.path / m["file"]))
         onnx.checker.check_model(model, full_check=True)
@@ -209,19 +223,18 @@ def test_modules_that_need_the_agent_axis_export_the_3d_way(tmp_path):
 @pytest.mark.parametrize("algorithm,profile", [("cen-mate", "paper"), ("mix-mate", "reference"), ("maa2c", "paper")])
 def test_models_describe_themselves(runs, algorithm, profile):
     """Doc strings on the model, graph, inputs and outputs; `metadata_props` with the task,
-    variant, role, agent, contract version and the manifest hash, which is the manifest's
-    canonical JSON without the models' own hashes (so every model can carry it)."""
+    variant, role, agent, contract version and the manifest hash, the SHA-256 of the manifest
+    file's bytes (format 2: the manifest holds no model hashes, so every model can carry it)."""
     _, bundle = runs[(algorithm, profile)]
     man = json.loads((bundle.path / MANIFEST_NAME).read_text())
-    digest = manifest_sha256(man)
-    assert digest == manifest_sha256(bundle.manifest)
+    digest = sha256_bytes((bundle.path / MANIFEST_NAME).read_bytes())
     for m in man["models"]:
         model = onnx.load(str(bundle.path / m["file"]))
         onnx.checker.check_model(model, full_check=True)
         props = {p.key: p.value for p in model.metadata_props}
         want = {
             "mate.format": "mate-team-bundle",
-            "mate.format_version": "1",
+            "mate.format_version": "2",
             "mate.task": "fake-grid-2ag",
             "mate.variant": man["variant"],
             "mate.role": m["role"],
@@ -235,12 +248,38 @@ def test_models_describe_themselves(runs, algorithm, profile):
         assert man["task"] in model.doc_string and "models/README.md" in model.doc_string
         for vi in list(model.graph.input) + list(model.graph.output):
             assert vi.doc_string and "float32 [batch" in vi.doc_string, (m["file"], vi.name)
-    # the hash covers the manifest, not the models' hashes
-    edited = json.loads(json.dumps(man))
-    edited["models"][0]["sha256"] = "0" * 64
-    assert manifest_sha256(edited) == digest
-    edited["provenance"]["step"] += 1
-    assert manifest_sha256(edited) != digest
+
+
+def test_a_changed_model_or_checksum_list_is_refused(runs, tmp_path):
+    import shutil
+
+    _, bundle = runs[("mix-mate", "paper")]
+    for case in ("model byte", "missing line", "extra line", "bad line", "no file"):
+        copy = tmp_path / case.replace(" ", "-")
+        shutil.copytree(bundle.path, copy)
+        sums = copy / CHECKSUMS_NAME
+        lines = sums.read_text().splitlines(keepends=True)
+        if case == "model byte":
+            data = bytearray((copy / "policy_0.onnx").read_bytes())
+            data[-1] ^= 1
+            (copy / "policy_0.onnx").write_bytes(bytes(data))
+        elif case == "missing line":
+            sums.write_text("".join(lines[1:]))
+        elif case == "extra line":
+            sums.write_text("".join(lines) + "0" * 64 + "  other.onnx\n")
+        elif case == "bad line":
+            sums.write_text(lines[0].replace("  ", " ", 1) + "".join(lines[1:]))
+        else:
+            sums.unlink()
+        with pytest.raises(ExportError):
+            load_manifest(copy)
+    assert load_manifest(bundle.path).manifest["format_version"] == 2
+
+
+def test_format_1_bundles_still_load():
+    """The committed team in models/ is a format-1 bundle (model hashes in the manifest)."""
+    bundle = load_manifest(Path(__file__).resolve().parents[3] / "models" / "lbf-8x8-2p-2f-mix-mate")
+    assert bundle.manifest["format_version"] == 1 and len(bundle.models("policy")) == 2
 
 
 def test_opsets_outside_the_range_are_clear_errors_and_its_ends_export(runs, tmp_path, capsys):
@@ -278,7 +317,7 @@ def test_export_is_atomic(runs, tmp_path, monkeypatch):
     interrupt leaves the existing bundle byte for byte and no temporary folder."""
     import errno
 
-    import mate.export as export_mod
+    import mate.export.onnx as export_mod
 
     run, _ = runs[("ind-mate", "paper")]
     out = tmp_path / "bundle"

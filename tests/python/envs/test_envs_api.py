@@ -191,7 +191,7 @@ BAD_DICT_ACTIONS = {
 def test_bad_parallel_env_actions(task, what):
     env = _running(task)
     before, agents = env.get_state(), list(env.agents)
-    good = {a: 0 for a in env.agents}
+    good = dict.fromkeys(env.agents, 0)
     with pytest.raises(InvalidActionError) as exc:
         env.step(BAD_DICT_ACTIONS[what](good))
     assert isinstance(exc.value, ValueError)
@@ -260,12 +260,12 @@ def test_parallel_env_after_episode_end_has_no_agents_and_refuses_steps():
     env.reset()
     for _ in range(25):
         assert env.agents
-        _, _, term, trunc, _ = env.step({a: 0 for a in env.agents})
+        _, _, term, trunc, _ = env.step(dict.fromkeys(env.agents, 0))
     assert all(trunc.values()) and not any(term.values()) and env.agents == []
     with pytest.raises(LifecycleError):
         env.step({})
     with pytest.raises(LifecycleError):
-        env.step({a: 0 for a in env.possible_agents})
+        env.step(dict.fromkeys(env.possible_agents, 0))
 
 
 def test_lifecycle_after_close():
@@ -549,7 +549,7 @@ def _check_user_tasks(p: str, source_contains: str) -> None:
 
     mpe = envs.make(f"{p}-mpe", seed=0)
     mpe.reset()
-    _, rewards, _, _, _ = mpe.step({a: 0 for a in mpe.agents})
+    _, rewards, _, _, _ = mpe.step(dict.fromkeys(mpe.agents, 0))
     # every agent collides with itself: reward <= 0.5 * (-1000 * 1)
     assert all(r <= -500.0 for r in rewards.values())
     for tid in (f"{p}-rware-text", f"{p}-rware-gen", f"{p}-lbf", f"{p}-bpush", f"{p}-mpe"):
@@ -999,7 +999,7 @@ def test_rendering_changes_with_the_state():
     env.reset()
     a = env.render()
     for _ in range(5):
-        env.step({k: 2 for k in env.agents})
+        env.step(dict.fromkeys(env.agents, 2))
     assert not np.array_equal(a, env.render())
     text = envs.make("lbf-8x8-2p-2f", seed=0, render_mode="ansi")
     text.reset()

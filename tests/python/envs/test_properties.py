@@ -150,7 +150,7 @@ def test_random_and_malformed_parallel_env_actions(task, data):
         hnp.arrays(st.sampled_from(INT_DTYPES), hnp.array_shapes(max_dims=2, max_side=3)),
     )
     keys = st.sampled_from(env.possible_agents + ["agent_99", "", "AGENT_0"])
-    actions = data.draw(st.one_of(st.dictionaries(keys, value, max_size=6), st.fixed_dictionaries({a: value for a in env.agents})))
+    actions = data.draw(st.one_of(st.dictionaries(keys, value, max_size=6), st.fixed_dictionaries(dict.fromkeys(env.agents, value))))
     before = env.get_state()
     ok, _ = outcome(lambda: env.step(actions))
     valid = set(actions) == set(env.possible_agents) and all(

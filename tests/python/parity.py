@@ -1,4 +1,6 @@
-"""x"""
+"""Parity helpers for the export tests: the same acting loop over the torch training modules
+(`TorchTeam`) and over onnxruntime sessions of a bundle (`OnnxTeam`), and a rollout that runs both
+and returns their largest difference. Test code: the product's own runtime is Rust (`mate-rt`)."""
 
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ from mate.export.bundle import TeamBundle, load_manifest
 
 
 class TorchTeam:
-    """The training modules acting exactly as `mate.train.evaluate` runs them (`Maa2c.actors` and an
+    """The training modules acting exactly as `mate.training.evaluation.evaluate` runs them (`Maa2c.actors` and an
     evaluation-mode `EmbeddingRollout`), batched over envs. The ONNX side is held to this."""
 
     def __init__(self, agent: Maa2c, mate: TaskEmbedding | None, cfg: TrainConfig, batch: int):

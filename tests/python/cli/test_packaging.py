@@ -22,9 +22,10 @@ from pathlib import Path
 import pytest
 import tomllib
 
-from mate import cli
+from mate import _extras
+from mate.cli import app as cli
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 PYPROJECT = tomllib.loads((REPO / "pyproject.toml").read_text())
 IMPORT_TO_DIST = {"sklearn": "scikit-learn", "PIL": "pillow"}
 
@@ -46,12 +47,12 @@ def _pins(path: Path) -> dict[str, str]:
 def test_extras_cover_what_each_command_imports() -> None:
     extras = PYPROJECT["project"]["optional-dependencies"]
     assert {"train", "export", "analysis", "dev"} <= set(extras)
-    for extra, modules in cli.EXTRA_MODULES.items():
+    for extra, modules in _extras.EXTRA_MODULES.items():
         declared = {_name(r) for r in extras[extra]}
         for module in modules:
             assert IMPORT_TO_DIST.get(module, module).lower() in declared, (extra, module)
     for command, (extra, modules) in cli.COMMAND_NEEDS.items():
-        assert set(modules) <= set(cli.EXTRA_MODULES[extra]), command
+        assert set(modules) <= set(_extras.EXTRA_MODULES[extra]), command
 
 
 def test_requirement_files_pin_versions_that_satisfy_pyproject() -> None:

@@ -1,4 +1,4 @@
-"""Run-folder safety (mate.rundir): the folder lock, atomic writes, stale temps, log records."""
+"""Run-folder safety (mate.files, mate.training.rundir): the folder lock, atomic writes, stale temps, log records."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from mate import files
 from mate.errors import MateError, MateIOError, TrainingError
 from mate.files import RunLock, atomic_write_bytes, atomic_write_text, clean_stale_temps
 from mate.training import rundir
@@ -168,7 +169,7 @@ def test_killed_atomic_write_leaves_a_temp_that_clean_stale_temps_removes(tmp_pa
     code = textwrap.dedent(
         f"""
         import os
-        from mate.training import rundir
+        from mate import files as rundir
         real = os.fsync
         def hang(fd):
             print("writing", flush=True)
@@ -264,11 +265,11 @@ def test_malformed_records_and_names_are_errors(tmp_path: Path) -> None:
 
 
 def test_check_writable_folder_creates_and_refuses(tmp_path: Path) -> None:
-    made = rundir.check_writable_folder(tmp_path / "a" / "b")
+    made = files.check_writable_folder(tmp_path / "a" / "b")
     assert made.is_dir()
     (tmp_path / "f").write_text("")
     with pytest.raises(TrainingError, match="not a folder"):
-        rundir.check_writable_folder(tmp_path / "f", "grid folder")
+        files.check_writable_folder(tmp_path / "f", "grid folder")
 
 
 def test_lock_is_fast(tmp_path: Path) -> None:

@@ -36,7 +36,7 @@ def test_importing_stats_does_not_import_scipy():
     import subprocess
     import sys
 
-    code = "import sys, mate.stats, mate.report; print('scipy' in sys.modules)"
+    code = "import sys, mate.report.stats, mate.report; print('scipy' in sys.modules)"
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "False"
@@ -47,7 +47,7 @@ def test_bootstrap_ci_covers_the_true_iqm_about_95_percent():
     rng = np.random.default_rng(1)
     trials = rng.normal(size=(400, 40))
     low, high = stratified_bootstrap_ci([trials], n_resamples=2000, seed=2)
-    coverage = float(np.mean((low <= 0.0) & (0.0 <= high)))
+    coverage = float(np.mean((low <= 0.0) & (high >= 0.0)))
     assert 0.89 <= coverage <= 0.99, coverage
     assert np.all(low <= iqm(trials, axis=1)) and np.all(iqm(trials, axis=1) <= high)
 

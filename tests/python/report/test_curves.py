@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).parents[1]))
 import fake_env  # noqa: E402
 
 fake_env.ensure_mate_importable()
@@ -79,7 +79,7 @@ def test_bad_folders_are_clear_errors(tmp_path):
 
 
 def test_cli_curves(tmp_path, capsys):
-    from mate.cli.main import main
+    from mate.cli.app import main
 
     _run(tmp_path / "runs" / "a", 200, [(2, 1.0), (200, 2.0)])
     out = tmp_path / "curves.csv"

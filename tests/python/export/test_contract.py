@@ -1,0 +1,73 @@
+"""The bundle contract has one machine-readable home, `models/contract.json`: the compiled module
+serves exactly that file, the prose table of `models/README.md` says the same, and the exporter's
+manifests follow it. Needs neither torch nor onnx."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from mate import _core
+from mate.export import bundle
+
+REPO = Path(__file__).resolve().parents[3]
+ROLES = {"policy": "policy", "encoder": "encoder", "joint encoder": "joint_encoder", "mixer": "mixer"}
+
+
+def _readme_table() -> dict[str, tuple[list[tuple[str, list[str]]], list[tuple[str, list[str]]]]]:
+    text = (REPO / "models" / "README.md").read_text()
+    section = text.split("## Tensors", 1)[1].split("\n## ", 1)[0]
+    out = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 3 and cells[0] in ROLES:
+
+            def tensors(cell: str) -> list[tuple[str, list[str]]]:
+                return [(name, [d.strip() for d in dims.split(",")]) for name, dims in re.findall(r"`(\w+) \[([^\]]*)\]`", cell)]
+
+            out[ROLES[cells[0]]] = (tensors(cells[1]), tensors(cells[2]))
+    return out
+
+
+def test_the_compiled_contract_is_the_file() -> None:
+    assert _core.bundle_contract() == (REPO / "models" / "contract.json").read_text()
+
+
+def test_readme_table_matches_the_contract() -> None:
+    table = _readme_table()
+    contract = json.loads((REPO / "models" / "contract.json").read_text())
+    assert set(table) == set(contract["tensors"]) == set(ROLES.values())
+    for role, spec in contract["tensors"].items():
+        for side, listed in zip(("inputs", "outputs"), table[role], strict=True):
+            want = [(t["name"], [str(d) for d in t["shape"]]) for t in spec[side]]
+            assert listed == want, (role, side)
+
+
+def test_role_tensors_resolve_sizes_and_drop_the_absent_embedding() -> None:
+    sizes = {"n_agents": 3, "obs_dim": 14, "n_actions": 5, "actor_hidden": 8, "encoder_hidden": 4, "latent_dim": 2, "embedding_dim": 4}
+    inputs, outputs = bundle.role_tensors("policy", sizes)
+    assert [(t["name"], t["shape"]) for t in inputs] == [
+        ("obs", ["batch", 14]),
+        ("task_embedding", ["batch", 4]),
+        ("state_in", ["batch", 8]),
+    ]
+    assert [t["name"] for t in outputs] == ["logits", "state_out"] and {t["dtype"] for t in inputs + outputs} == {"float32"}
+    inputs, _ = bundle.role_tensors("policy", {**sizes, "latent_dim": 0, "embedding_dim": 0})
+    assert [t["name"] for t in inputs] == ["obs", "state_in"]
+    joint, _ = bundle.role_tensors("joint_encoder", sizes)
+    assert [t["shape"] for t in joint] == [["batch", 3, 14], ["batch", 3, 5], ["batch", 3], ["batch", 4]]
+
+
+def test_checksum_lists_round_trip_and_are_strict(tmp_path: Path) -> None:
+    import pytest
+
+    from mate.errors import ExportError
+
+    hashes = {"policy_1.onnx": "b" * 64, "policy_0.onnx": "a" * 64}
+    text = bundle.checksums_text(hashes)
+    assert text.splitlines()[0].endswith("  policy_0.onnx")
+    assert bundle.parse_checksums(text, tmp_path) == hashes
+    for bad in ("A" * 64 + "  x.onnx\n", "a" * 63 + "  x.onnx\n", "a" * 64 + " x.onnx\n", "a" * 64 + "  ../x.onnx\n", text + text):
+        with pytest.raises(ExportError):
+            bundle.parse_checksums(bad, tmp_path)
