@@ -2,7 +2,8 @@
 //!
 //! Runs exported MATE teams outside Python. A *bundle* (written by `mate export`, contract in
 //! `models/README.md`) holds one ONNX policy per agent, one task encoder per agent (Ind/Mix-MATE)
-//! or a joint encoder (Cen-MATE), the Mix-MATE mixer, and a manifest with sizes and SHA-256s.
+//! or a joint encoder (Cen-MATE), the Mix-MATE mixer, a manifest with the sizes, and the models'
+//! SHA-256s (`SHA256SUMS`; inside the manifest in legacy version-1 bundles).
 //!
 //! This crate knows nothing of environments: it takes observations as `&[f32]` and returns
 //! actions and embeddings. Two [`Backend`]s run the models: ONNX Runtime (the default; cargo

@@ -4,12 +4,14 @@
 //! batch 1 ONNX Runtime's fixed costs (about 1.5 µs per run and 0.3 µs per node, plus its
 //! general-purpose kernels) are most of an agent-step. This backend takes the graph of the decoded
 //! ONNX file ([`crate::onnx`], `prost` types of the vendored schema; [`proto`] converts them and
-//! checks every tensor), compiles the graph for one batch size ([`plan`]) and runs it with blocked, SIMD
-//! kernels ([`kernels`]) on buffers allocated at load. It needs no shared library, so a deployed
-//! binary can run a team with no ONNX Runtime installed.
+//! checks every tensor), compiles the graph for one batch size ([`plan`], each operator's shape
+//! inference and lowering in [`ops`]) and runs it with blocked, SIMD kernels ([`kernels`]) on
+//! buffers allocated at load. It needs no shared library, so a deployed binary can run a team
+//! with no ONNX Runtime installed.
 //!
-//! It is checked like the ONNX Runtime backend (inputs and outputs against the manifest) and
-//! against it (every output within 1e-5 over recurrent rollouts, `tests/fixture.rs`). Results are
+//! It is checked like the ONNX Runtime backend (inputs and outputs against the manifest, by the
+//! same [`crate::check`]) and against it (every output within 1e-5 over recurrent rollouts,
+//! `tests/fixture.rs`). Results are
 //! deterministic on one machine; they differ from ONNX Runtime's in the last bits of `f32`
 //! rounding (a different summation order and polynomial `exp`).
 

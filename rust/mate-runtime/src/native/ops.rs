@@ -9,7 +9,8 @@
 use super::kernels::{self, Unary};
 use super::proto::{AttrValue, Attribute, NodeProto, TensorValues};
 
-type Result<T> = std::result::Result<T, super::plan::PlanError>;
+/// A message naming the node, for the plan builder to wrap with the model's path.
+type Result<T> = std::result::Result<T, String>;
 
 /// What is known of a value at load.
 #[derive(Debug, Clone)]

@@ -117,7 +117,7 @@ pub(crate) fn environment() -> Result<&'static Environment> {
     }
 }
 
-/// The library file that was loaded, once [`environment`] succeeded.
+/// The library file that was loaded, once a model was loaded with ONNX Runtime.
 pub fn loaded_library() -> Option<&'static Path> {
     ENVIRONMENT.get().and_then(|r| r.as_ref().ok()).map(|(p, _)| p.as_path())
 }
