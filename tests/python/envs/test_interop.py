@@ -5,6 +5,7 @@ constructors (serial and with worker processes, which copy the env by pickling i
 from __future__ import annotations
 
 import multiprocessing as mp
+import sys
 
 import numpy as np
 import pytest
@@ -12,6 +13,18 @@ import pytest
 from mate import envs
 
 ss = pytest.importorskip("supersuit", reason="supersuit is a dev dependency (requirements/dev.txt)")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _forget_supersuit():
+    """supersuit's module `__getattr__` raises ImportError (not AttributeError) for any unknown
+    name, which breaks `pickle.whichmodule` for the rest of the process (TorchInductor's cache keys
+    pickle functions by reference: `--compile` fails after supersuit was imported). Drop it after
+    this module's tests, so later tests run as in a process that never imported it."""
+    yield
+    for name in [m for m in sys.modules if m == "supersuit" or m.startswith("supersuit.")]:
+        del sys.modules[name]
+
 
 ONE_PER_FAMILY = ["rware-tiny-2ag", "lbf-8x8-2p-2f", "bpush-small-2ag", "mpe-navigation-pen1"]
 

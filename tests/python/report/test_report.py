@@ -11,7 +11,7 @@ import pytest
 from mate.cli.app import main
 from mate.config.registry import METHODS
 from mate.config.train import make_config
-from mate.errors import ReportError
+from mate.errors import MateError, ReportError
 from mate.report.tables import (
     PaperCell,
     best_set,
@@ -294,13 +294,13 @@ def test_report_files_are_written_atomically(tmp_path, monkeypatch):
     assert not list(out.glob("*.tmp"))
 
     def full(path, data, **kw):
-        raise rep.MateError("No space left on device (injected)")
+        raise MateError("No space left on device (injected)")
 
     monkeypatch.setattr(rep, "atomic_write_text", full)
     from mate.report import figures
 
     monkeypatch.setattr(figures, "atomic_write_bytes", full)
-    with pytest.raises(rep.MateError, match="injected"):
+    with pytest.raises(MateError, match="injected"):
         write_report([root], out, n_resamples=100, title="other")
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # the old report is intact
 
