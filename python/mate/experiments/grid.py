@@ -57,6 +57,7 @@ from mate.config.train import TrainConfig
 from mate.errors import TrainingError, TrainingInterrupted
 from mate.experiments.protocol import Phase, check_reusable, plan_phases
 from mate.files import RunLock, atomic_write_text, clean_stale_temps
+from mate.training.rundir import CHECKPOINT_NAME, CONFIG_NAME, SUMMARY_NAME
 from mate.training.signals import StopSignals
 
 BLOCKS = ("rware", "mpe", "bpush", "lbf")
@@ -207,14 +208,14 @@ def split_on_record(phases: Sequence[Phase], record: str | Path) -> tuple[list[P
         if src is None:
             return None
         for d in (src.run_dir, record / src.label):
-            if (d / "summary.json").is_file() and (d / "config.json").is_file():
-                return TrainConfig.from_dict(json.loads((d / "config.json").read_text()))
+            if (d / SUMMARY_NAME).is_file() and (d / CONFIG_NAME).is_file():
+                return TrainConfig.from_dict(json.loads((d / CONFIG_NAME).read_text()))
         return None
 
     on_record = {  # run_dir -> (phase, its recorded folder)
         p.run_dir: (p, record / p.label)
         for p in phases
-        if not p.is_finished() and (record / p.label / "summary.json").is_file() and (p.depends_on is None or source_config(p) is not None)
+        if not p.is_finished() and (record / p.label / SUMMARY_NAME).is_file() and (p.depends_on is None or source_config(p) is not None)
     }
     needed = {p.depends_on.run_dir for p in phases if p.depends_on is not None and p.run_dir not in on_record and not p.is_finished()}
     for run_dir in needed:
@@ -580,7 +581,7 @@ def status_table(phases: Sequence[Phase]) -> list[tuple[str, str]]:
     for p in phases:
         if p.is_finished():
             state = "finished"
-        elif (p.run_dir / "checkpoint.pt").exists():
+        elif (p.run_dir / CHECKPOINT_NAME).exists():
             state = "interrupted"
         else:
             state = "to run"

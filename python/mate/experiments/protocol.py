@@ -26,6 +26,7 @@ from mate.config.train import TrainConfig, make_config
 from mate.errors import TrainingError
 from mate.experiments import layout
 from mate.training.loop import train
+from mate.training.rundir import CONFIG_NAME, SUMMARY_NAME
 from mate.training.state import TrainResult
 
 
@@ -57,14 +58,14 @@ _REUSE_IGNORED = (
 def check_reusable(cfg: TrainConfig, run_dir: Path, ignore: tuple[str, ...] = ()) -> None:
     """A finished run is reused only when it was run with the settings asked for now (apart from
     `ignore`)."""
-    path = run_dir / "config.json"
+    path = run_dir / CONFIG_NAME
     if not path.exists():
         raise TrainingError(f"{run_dir} holds summary.json but no config.json; remove the folder to rerun it")
     old = TrainConfig.from_dict(json.loads(path.read_text())).to_dict()
     new = cfg.to_dict()
     skip = _REUSE_IGNORED + ignore
     diffs = [k for k in sorted(set(old) | set(new)) if k not in skip and old.get(k) != new.get(k)]
-    summary = json.loads((run_dir / "summary.json").read_text())
+    summary = json.loads((run_dir / SUMMARY_NAME).read_text())
     if summary.get("global_step", cfg.total_steps) < cfg.total_steps:
         diffs.append(f"total_steps (finished at {summary.get('global_step')}, asked for {cfg.total_steps})")
     if diffs:
@@ -75,7 +76,7 @@ def check_reusable(cfg: TrainConfig, run_dir: Path, ignore: tuple[str, ...] = ()
 
 
 def _run_phase(cfg: TrainConfig, run_dir: Path, env_module: Any | None, progress: bool) -> PhaseResult:
-    if (run_dir / "summary.json").exists():
+    if (run_dir / SUMMARY_NAME).exists():
         check_reusable(cfg, run_dir)
         return PhaseResult(run_dir, True, None)
     # resuming continues a checkpointed phase and starts one that never checkpointed afresh
@@ -176,7 +177,7 @@ class Phase:
         return fine_tune_config(source.run_dir, task, **common, source_config=source_config, **settings)
 
     def is_finished(self) -> bool:
-        return (self.run_dir / "summary.json").exists()
+        return (self.run_dir / SUMMARY_NAME).exists()
 
     def run(self, env_module: Any | None = None, progress: bool = False) -> PhaseResult:
         source = self.depends_on

@@ -35,6 +35,7 @@ from typing import Any
 
 from mate.errors import TrainingError
 from mate.experiments.layout import find_run_dirs, identify
+from mate.training.rundir import CONFIG_NAME, DIAGNOSTICS_LOG, EPISODES_LOG
 
 COLUMNS = ("phase", "train_task", "test_task", "method", "profile", "seed", "step", "return")
 DIAGNOSTICS_COLUMNS = (*COLUMNS[:-1], "key", "value")
@@ -43,12 +44,12 @@ POINTS = 100
 
 def find_runs(roots: Iterable[str | Path]) -> list[Path]:
     """Every run folder (one holding config.json and episodes.csv) under the given folders."""
-    return find_run_dirs(roots, needs=("episodes.csv",))
+    return find_run_dirs(roots, needs=(EPISODES_LOG,))
 
 
 def _read_config(run_dir: Path) -> dict[str, Any]:
     try:
-        cfg = json.loads((run_dir / "config.json").read_text())
+        cfg = json.loads((run_dir / CONFIG_NAME).read_text())
         int(cfg["total_steps"])
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise TrainingError(f"{run_dir}/config.json is not a run config ({err})") from err
@@ -61,7 +62,11 @@ def _identity(run_dir: Path, cfg: dict[str, Any]) -> dict[str, Any]:
     """The columns that name a run: phase, train_task, test_task, method, profile, seed.
 
     The curve files' own phase words: `finetuning` for a run loaded from a source run, else
-    `training` (scratch included, with its task as `train_task`)."""
+    `training` (scratch included, with its task as `train_task`). They are not the run-folder
+    layout's `train`/`test` (:mod:`mate.experiments.layout`) on purpose: a scratch run of the
+    testing phase is `training` here, and the curve format is fixed by the committed records
+    (docs/results/curves/), so this function is the one place that maps one vocabulary to the
+    other; everything else takes the run's identity from `identify()`."""
     who = identify(run_dir, cfg)
     finetuning = bool(cfg.get("init_from"))
     return {
@@ -82,7 +87,7 @@ def run_curve(run_dir: str | Path, points: int = POINTS) -> list[dict[str, Any]]
     base = _identity(run_dir, cfg)
     sums, counts = [0.0] * points, [0] * points
     width = total / points
-    with open(run_dir / "episodes.csv", newline="") as f:
+    with open(run_dir / EPISODES_LOG, newline="") as f:
         for row in csv.DictReader(f):
             try:
                 step, ret = int(row["step"]), float(row["return"])
@@ -177,7 +182,7 @@ def write_curves(runs: Iterable[str | Path], out: str | Path, points: int = POIN
 def run_diagnostics(run_dir: str | Path) -> list[dict[str, Any]]:
     """The diagnostics rows of one run folder (none without a diagnostics.csv: MAA2C runs)."""
     run_dir = Path(run_dir)
-    path = run_dir / "diagnostics.csv"
+    path = run_dir / DIAGNOSTICS_LOG
     if not path.is_file():
         return []
     base = _identity(run_dir, _read_config(run_dir))

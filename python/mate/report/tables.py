@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from mate.config.registry import METHODS
+from mate.config.registry import METHODS, REGISTRY
 from mate.config.steps import format_steps
 from mate.config.table1 import TABLE1_ROWS
 from mate.errors import ReportError, TrainingError
@@ -52,14 +52,16 @@ from mate.report.curves import DIAGNOSTICS_COLUMNS as DIAGNOSTICS_FILE_COLUMNS
 from mate.report.curves import POINTS as CURVE_POINTS
 from mate.report.figures import save_figure
 from mate.report.stats import DEFAULT_DDOF, bin_curve, iqm, seed_std, stratified_bootstrap_ci
+from mate.training.rundir import CONFIG_NAME, DIAGNOSTICS_LOG, EPISODES_LOG, EVAL_LOG, SUMMARY_NAME
 
 SOURCES = ("train", "eval-greedy", "eval-stochastic")
 PRECISION = 2
 """Decimals of the table cells; ties and the best method are judged at this precision."""
-METHOD_LABELS = {"scratch": "Scratch", "fine-tune": "Fine-tune", "ind-mate": "Ind-MATE", "cen-mate": "Cen-MATE", "mix-mate": "Mix-MATE"}
+METHOD_LABELS = {m.name: m.label for m in REGISTRY.values()}
+"""How tables and figures name each method (from the registry)."""
 TRAINING_LABELS = {"fine-tune": "MAA2C (Fine-tune)"}
 """Labels in the training phase, where the fine-tune method is plain MAA2C (the run it later starts from)."""
-METHOD_COLOURS = {"scratch": "#7f7f7f", "fine-tune": "#1f77b4", "ind-mate": "#2ca02c", "cen-mate": "#d62728", "mix-mate": "#9467bd"}
+METHOD_COLOURS = {m.name: m.colour for m in REGISTRY.values()}
 # Settings that legitimately differ between the seeds of one group.
 _PER_RUN = ("seed", "init_from", "eval_interval", "save_interval", "log_interval", "tensorboard", "torch_threads")
 
@@ -122,7 +124,7 @@ def _floats(rows: list[dict[str, str]], cols: Sequence[str], path: Path) -> np.n
 def read_run(path: str | Path) -> Run:
     """Read one run folder."""
     path = Path(path)
-    cfg_path = path / "config.json"
+    cfg_path = path / CONFIG_NAME
     if not cfg_path.exists():
         raise ReportError(f"{path} is not a run folder (no config.json)")
     try:
@@ -137,13 +139,13 @@ def read_run(path: str | Path) -> Run:
     except TrainingError as err:
         raise ReportError(str(err)) from None
     phase, method, train_task, test_task = who.phase, who.method, who.train_task, who.test_task
-    finished = (path / "summary.json").exists()
-    eps_path = path / "episodes.csv"
+    finished = (path / SUMMARY_NAME).exists()
+    eps_path = path / EPISODES_LOG
     evals: dict[str, np.ndarray] = {}
     try:
         rows = _read_csv(eps_path, ("step", "return"))
         episodes = _floats(rows, ("step", "return"), eps_path)
-        eval_path = path / "eval.csv"
+        eval_path = path / EVAL_LOG
         if eval_path.exists():
             erows = _read_csv(eval_path, ("step", "mode", "mean_return"))
             for mode in ("greedy", "stochastic"):
@@ -158,7 +160,7 @@ def read_run(path: str | Path) -> Run:
 
 def read_diagnostics(path: Path) -> dict[str, float]:
     """The last logged value of every key of a run's diagnostics.csv (none: {})."""
-    diag = path / "diagnostics.csv"
+    diag = path / DIAGNOSTICS_LOG
     if not diag.exists():
         return {}
     last: dict[str, float] = {}
@@ -596,7 +598,7 @@ def markdown_table(
         for c in cells.values():
             if c.group.method != "scratch" and c.group.runs:
                 src = c.group.runs[0].config.get("init_from")
-                if src and (Path(src) / "config.json").exists():
+                if src and (Path(src) / CONFIG_NAME).exists():
                     n_train = f" ({format_steps(int(json.loads((Path(src) / 'config.json').read_text())['total_steps']))})"
                     break
         row = [f"{key[1] or '–'}{n_train}", f"{key[2]} ({format_steps(any_cell.group.total_steps)})"]

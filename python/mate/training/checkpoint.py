@@ -49,7 +49,7 @@ import torch
 from mate.config.train import TrainConfig
 from mate.errors import CheckpointEncodeError, MateIOError, TrainingError
 from mate.files import LOCK_NAME, RunLock, atomic_write_bytes, atomic_write_text, clean_stale_temps
-from mate.training.rundir import check_logs, log_record, truncate_logs
+from mate.training.rundir import CHECKPOINT_NAME, check_logs, log_record, truncate_logs
 
 __all__ = [
     "CHECKPOINT_NAME",
@@ -71,7 +71,7 @@ __all__ = [
     "truncate_logs",
 ]
 
-CHECKPOINT_NAME = "checkpoint.pt"
+
 FORMAT_VERSION = 3
 REQUIRED_KEYS = ("config", "env_spec", "agent", "optimiser", "counters")
 """Keys every training checkpoint's payload has (checked by :func:`load_checkpoint`)."""

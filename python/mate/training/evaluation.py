@@ -15,6 +15,7 @@ from mate.algo.mate import TaskEmbedding
 from mate.algo.rollout import EmbeddingRollout
 from mate.config.profile import ProfileConfig
 from mate.config.train import TrainConfig
+from mate.training.rundir import EVAL_LOG
 from mate.training.state import RunLog, RunState
 
 
@@ -40,7 +41,7 @@ class Evaluator:
                 lens = np.array([ep["length"] for ep in eps], dtype=np.float64)
                 mean = float(rets.mean()) if len(rets) else float("nan")
                 std, mean_len = (float(rets.std()), float(lens.mean())) if len(rets) else (float("nan"), float("nan"))
-                log.row("eval.csv", [state.global_step, mode, len(eps), mean, std, mean_len, ";".join(f"{r:.6g}" for r in rets)])
+                log.row(EVAL_LOG, [state.global_step, mode, len(eps), mean, std, mean_len, ";".join(f"{r:.6g}" for r in rets)])
                 log.scalar(f"eval/{mode}_return", mean, state.global_step)
                 out[mode] = mean
         if self.probe_env is not None and mate is not None:

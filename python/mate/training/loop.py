@@ -29,6 +29,7 @@ from mate.errors import NonFiniteLossError, TrainingError, TrainingInterrupted
 from mate.training import checkpoint as ckpt_io
 from mate.training.evaluation import Evaluator
 from mate.training.resume import checkpoint_payload, load_source, open_run_dir, read_source, restore
+from mate.training.rundir import SUMMARY_NAME
 from mate.training.signals import StopSignals
 from mate.training.state import RunLog, RunState, TrainResult
 
@@ -148,7 +149,7 @@ def _train(cfg: TrainConfig, run_dir: Path, saved: dict | None, source: dict | N
         recent_return=float(np.mean(state.recent[-20:])) if state.recent else None,
         final_eval=final_eval,
     )
-    files.atomic_write_text(run_dir / "summary.json", json.dumps(result.to_json(), indent=2) + "\n")
+    files.atomic_write_text(run_dir / SUMMARY_NAME, json.dumps(result.to_json(), indent=2) + "\n")
     return result
 
 

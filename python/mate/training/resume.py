@@ -21,7 +21,7 @@ from mate.algo.rollout import RolloutCollector
 from mate.config.train import TrainConfig
 from mate.errors import TrainingError
 from mate.training import checkpoint as ckpt_io
-from mate.training.rundir import RUN_ARTEFACTS
+from mate.training.rundir import CONFIG_NAME, RUN_ARTEFACTS
 from mate.training.state import RunLog, RunState
 
 
@@ -43,18 +43,18 @@ def open_run_dir(cfg: TrainConfig | None, run_dir: Path, resume: bool, total_ste
         cfg.total_steps = max(budget, cfg.total_steps)
         cfg.validate()
         return cfg, saved
-    if resume and (run_dir / "config.json").exists():
+    if resume and (run_dir / CONFIG_NAME).exists():
         try:
-            data = json.loads((run_dir / "config.json").read_text())
+            data = json.loads((run_dir / CONFIG_NAME).read_text())
         except (OSError, ValueError) as err:
             raise TrainingError(f"cannot resume {run_dir}: no checkpoint yet and its config.json is unreadable ({err})") from err
-        cfg = _config_from(data, run_dir / "config.json")
+        cfg = _config_from(data, run_dir / CONFIG_NAME)
         cfg.total_steps = max(budget, cfg.total_steps)
     if cfg is None:
         raise TrainingError(f"cannot resume {run_dir}: it holds neither a checkpoint nor a config.json")
     cfg.validate()
     if run_dir.exists() and any(run_dir.iterdir()):
-        if not resume and (run_dir / "config.json").exists():
+        if not resume and (run_dir / CONFIG_NAME).exists():
             raise TrainingError(f"run folder {run_dir} already holds a run; pass --resume to continue it or choose another folder")
         foreign = sorted(p.name for p in run_dir.iterdir() if p.name not in RUN_ARTEFACTS)
         if foreign:
@@ -65,7 +65,7 @@ def open_run_dir(cfg: TrainConfig | None, run_dir: Path, resume: bool, total_ste
             if p.name != files.LOCK_NAME:
                 shutil.rmtree(p) if p.is_dir() else p.unlink()
     run_dir.mkdir(parents=True, exist_ok=True)
-    files.atomic_write_text(run_dir / "config.json", cfg.to_json() + "\n")
+    files.atomic_write_text(run_dir / CONFIG_NAME, cfg.to_json() + "\n")
     return cfg, None
 
 

@@ -25,9 +25,14 @@ from mate.files import LOCK_NAME, describe_os_error
 __all__ = [
     "CHECKPOINT_NAME",
     "CONFIG_NAME",
+    "DIAGNOSTICS_LOG",
+    "EPISODES_LOG",
+    "EVAL_LOG",
     "LOG_FILES",
+    "METRICS_LOG",
     "RUN_ARTEFACTS",
     "SUMMARY_NAME",
+    "TENSORBOARD_DIR",
     "check_logs",
     "log_record",
     "truncate_logs",
@@ -39,9 +44,19 @@ SUMMARY_NAME = "summary.json"
 """Written last: a run folder with it holds a finished run."""
 CHECKPOINT_NAME = "checkpoint.pt"
 """The run's checkpoint (format: :mod:`mate.training.checkpoint`)."""
-LOG_FILES = ("episodes.csv", "eval.csv", "metrics.csv", "diagnostics.csv")
+EPISODES_LOG = "episodes.csv"
+"""One row per finished training episode (the learning curves are read from it)."""
+EVAL_LOG = "eval.csv"
+"""One row per evaluation (step, greedy/stochastic, returns)."""
+METRICS_LOG = "metrics.csv"
+"""Losses and optimiser statistics, one row per logged key and update."""
+DIAGNOSTICS_LOG = "diagnostics.csv"
+"""Embedding and mixer diagnostics."""
+TENSORBOARD_DIR = "tb"
+"""TensorBoard event files (only with the `tensorboard` extra)."""
+LOG_FILES = (EPISODES_LOG, EVAL_LOG, METRICS_LOG, DIAGNOSTICS_LOG)
 """The append-only logs, checked against the checkpoint's record on resume."""
-RUN_ARTEFACTS = {*LOG_FILES, CONFIG_NAME, SUMMARY_NAME, "tb", LOCK_NAME}
+RUN_ARTEFACTS = {*LOG_FILES, CONFIG_NAME, SUMMARY_NAME, TENSORBOARD_DIR, LOCK_NAME}
 """What a run folder may hold besides its checkpoint; a folder with only these is restarted cleanly."""
 _CHUNK = 1 << 20
 _SHA256 = re.compile(r"[0-9a-f]{64}")

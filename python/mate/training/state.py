@@ -19,7 +19,7 @@ from mate.algo.diagnostics import kl_diagnostics
 from mate.config.train import TrainConfig
 from mate.errors import TrainingError
 from mate.training import rundir
-from mate.training.rundir import LOG_FILES
+from mate.training.rundir import DIAGNOSTICS_LOG, EPISODES_LOG, EVAL_LOG, LOG_FILES, METRICS_LOG, SUMMARY_NAME, TENSORBOARD_DIR
 
 
 @dataclass
@@ -49,7 +49,7 @@ class RunState:
         self.episodes += 1
         self.recent = (self.recent + [ep["return"]])[-100:]
         step = self.global_step + steps_into_rollout
-        log.row("episodes.csv", [step, ep["env"], ep["variant"], ep["length"], ep["return"], *ep["agent_returns"]])
+        log.row(EPISODES_LOG, [step, ep["env"], ep["variant"], ep["length"], ep["return"], *ep["agent_returns"]])
 
     def checkpoint_due(self, cfg: TrainConfig) -> bool:
         """Every `save_interval` steps and every `save_seconds` of wall time (0 disables either)."""
@@ -78,14 +78,14 @@ class RunLog:
     so that a resumed run's logs equal an uninterrupted one's."""
 
     HEADERS = {
-        "eval.csv": ["step", "mode", "episodes", "mean_return", "std_return", "mean_length", "returns"],
-        "metrics.csv": ["step", "update", "key", "value"],
-        "diagnostics.csv": ["step", "key", "value"],
+        EVAL_LOG: ["step", "mode", "episodes", "mean_return", "std_return", "mean_length", "returns"],
+        METRICS_LOG: ["step", "update", "key", "value"],
+        DIAGNOSTICS_LOG: ["step", "key", "value"],
     }
 
     def __init__(self, run_dir: Path, n_agents: int, tensorboard: bool, record: dict | None = None):
         self.run_dir = run_dir
-        headers = {"episodes.csv": ["step", "env", "variant", "length", "return"] + [f"return_agent_{i}" for i in range(n_agents)]}
+        headers = {EPISODES_LOG: ["step", "env", "variant", "length", "return"] + [f"return_agent_{i}" for i in range(n_agents)]}
         headers.update(self.HEADERS)
         if record is not None:  # a mismatch is an error naming the file; rows after the checkpoint are cut
             rundir.check_logs(run_dir, record, LOG_FILES)
@@ -102,7 +102,7 @@ class RunLog:
             try:
                 from torch.utils.tensorboard import SummaryWriter
 
-                self.writer = SummaryWriter(str(run_dir / "tb"))
+                self.writer = SummaryWriter(str(run_dir / TENSORBOARD_DIR))
             except Exception:  # tensorboard not installed: the CSV logs are still written
                 self.writer = None
 
@@ -114,7 +114,7 @@ class RunLog:
             self.writer.add_scalar(key, value, step)
 
     def diagnostic(self, step: int, key: str, value: float) -> None:
-        self.row("diagnostics.csv", [step, key, repr(value)])
+        self.row(DIAGNOSTICS_LOG, [step, key, repr(value)])
         self.scalar(key, value, step)
 
     def metrics(
@@ -129,7 +129,7 @@ class RunLog:
                 values[f"agent_{i}/{key}"] = v
         values.update({k: v.item() for k, v in mate.items() if v.dim() == 0})
         for key, value in values.items():
-            self.row("metrics.csv", [step, state.updates, key, repr(value)])
+            self.row(METRICS_LOG, [step, state.updates, key, repr(value)])
             self.scalar(f"train/{key}", value, step)
         for key, value in kl_diagnostics(mate).items():
             self.diagnostic(step, key, value)
@@ -169,7 +169,7 @@ class TrainResult:
     @classmethod
     def finished(cls, run_dir: Path) -> TrainResult:
         """The result of a run that had already finished (read from its summary.json)."""
-        path = run_dir / "summary.json"
+        path = run_dir / SUMMARY_NAME
         try:
             data = json.loads(path.read_text())
         except (OSError, ValueError) as err:

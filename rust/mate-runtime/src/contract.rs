@@ -34,6 +34,9 @@ pub struct Contract {
     /// The `metadata_props` keys every exported model carries, in the order they are written
     /// (`mate.agent` only on per-agent models).
     pub metadata_keys: Vec<String>,
+    /// Every training algorithm a manifest may name, and the `variant` it trains (`none` for
+    /// plain MAA2C). The Python registry (`mate.config.registry.ALGORITHMS`) is tested against it.
+    pub algorithms: BTreeMap<String, String>,
     /// ONNX default-domain opsets.
     pub opsets: Opsets,
     /// Element type of every tensor.
@@ -147,6 +150,15 @@ mod tests {
         assert!(read.contains(export.start()) && read.contains(export.end()) && export.contains(&c.opsets.export_default));
         let roles: Vec<&str> = c.tensors.keys().map(String::as_str).collect();
         assert_eq!(roles, ["encoder", "joint_encoder", "mixer", "policy"]);
+        // Every variant an algorithm trains is one the runtime knows, and every variant is trained.
+        let mut trained: Vec<String> = c.algorithms.values().cloned().collect();
+        trained.sort();
+        let mut known: Vec<String> = [crate::Variant::None, crate::Variant::IndMate, crate::Variant::CenMate, crate::Variant::MixMate]
+            .iter()
+            .map(ToString::to_string)
+            .collect();
+        known.sort();
+        assert_eq!(trained, known);
         for (role, t) in &c.tensors {
             for tensor in t.inputs.iter().chain(&t.outputs) {
                 assert_eq!(tensor.shape.first(), Some(&ShapeDim::Symbol(c.batch_dim.clone())), "{role} {}", tensor.name);

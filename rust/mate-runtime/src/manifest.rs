@@ -263,16 +263,12 @@ impl Manifest {
                 versions.join(", ")
             ));
         }
-        let variant_of = |algorithm: &str| match algorithm {
-            "maa2c" => Some(Variant::None),
-            "ind-mate" => Some(Variant::IndMate),
-            "cen-mate" => Some(Variant::CenMate),
-            "mix-mate" => Some(Variant::MixMate),
-            _ => None,
-        };
-        match variant_of(&self.algorithm) {
-            None => return bad(format!("algorithm {:?} is not one of maa2c, ind-mate, cen-mate, mix-mate", self.algorithm)),
-            Some(v) if v != self.variant => {
+        match c.algorithms.get(&self.algorithm) {
+            None => {
+                let known: Vec<&str> = c.algorithms.keys().map(String::as_str).collect();
+                return bad(format!("algorithm {:?} is not one of {}", self.algorithm, known.join(", ")));
+            }
+            Some(v) if *v != self.variant.to_string() => {
                 return bad(format!("algorithm {} trains variant {v}, the manifest says variant {}", self.algorithm, self.variant))
             }
             Some(_) => {}

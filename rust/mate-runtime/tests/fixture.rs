@@ -417,7 +417,7 @@ fn manifest_that_breaks_the_contract() {
         ("version", Box::new(|v: &mut Value| v["format_version"] = 9.into()), "format_version 9"),
         ("renamed input", Box::new(|v: &mut Value| v["models"][0]["inputs"][0]["name"] = "observation".into()), "differ from the contract"),
         ("path escape", Box::new(|v: &mut Value| v["models"][0]["file"] = "../policy_0.onnx".into()), "plain file name"),
-        ("algorithm", Box::new(|v: &mut Value| v["algorithm"] = "ppo".into()), "algorithm \"ppo\" is not one of maa2c, ind-mate"),
+        ("algorithm", Box::new(|v: &mut Value| v["algorithm"] = "ppo".into()), "algorithm \"ppo\" is not one of cen-mate, ind-mate, maa2c"),
         (
             "algorithm of another variant",
             Box::new(|v: &mut Value| v["algorithm"] = "ind-mate".into()),

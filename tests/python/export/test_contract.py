@@ -71,3 +71,14 @@ def test_checksum_lists_round_trip_and_are_strict(tmp_path: Path) -> None:
     for bad in ("A" * 64 + "  x.onnx\n", "a" * 63 + "  x.onnx\n", "a" * 64 + " x.onnx\n", "a" * 64 + "  ../x.onnx\n", text + text):
         with pytest.raises(ExportError):
             bundle.parse_checksums(bad, tmp_path)
+
+
+def test_one_algorithm_list_in_both_languages() -> None:
+    """The registry's algorithms are the contract's, in order, and each trains the variant the
+    contract names (`none` for MAA2C, else the variant of the same name)."""
+    from mate.config.registry import ALGORITHMS, MATE_ALGORITHMS
+
+    algorithms = json.loads(_core.bundle_contract())["algorithms"]
+    assert tuple(algorithms) == ALGORITHMS
+    assert {a: v for a, v in algorithms.items() if v != "none"} == {a: a for a in MATE_ALGORITHMS}
+    assert [a for a, v in algorithms.items() if v == "none"] == ["maa2c"]

@@ -400,3 +400,11 @@ def test_variant_probe_finds_variant_information_and_only_that():
     assert variant_probe(noise[:25], variants[:25], episodes[:25], 4) == {}  # one episode: no held-out half
     m = {"mate/kl_per_dim": torch.tensor([0.5, 0.0, 2.0]), "mate/mu_variance": torch.tensor([[0.2, 0.001, 0.05], [0.0, 0.0, 0.5]])}
     assert kl_diagnostics(m) == {"mate/kl_dim_0": 0.5, "mate/kl_dim_1": 0.0, "mate/kl_dim_2": 2.0, "mate/active_units": 1.5}
+
+
+def test_every_mate_algorithm_has_its_torch_class() -> None:
+    from mate.algo.mate import MATE_VARIANTS
+    from mate.config.registry import MATE_ALGORITHMS
+
+    assert tuple(MATE_VARIANTS) == MATE_ALGORITHMS
+    assert all(cls.variant == name for name, cls in MATE_VARIANTS.items())
