@@ -105,7 +105,26 @@ class NonFiniteLossError(TrainingError):
 
 
 class TrainingInterrupted(TrainingError):
-    """SIGINT or SIGTERM arrived; a checkpoint was written and the run can be resumed."""
+    """SIGINT or SIGTERM arrived and the run stopped at a safe point.
+
+    `signum` is the signal (the CLI exits with 128 + signum), `run_dir` the run folder (None when
+    the signal came before a run began), `completed` whether the run had nevertheless finished
+    (the signal came during its final evaluation, which ends in the finished checkpoint and
+    summary.json anyway): then there is nothing to resume. The message says what was saved; the
+    CLI adds how to continue, which depends on the command that ran."""
+
+    def __init__(self, message: str, *, signum: int = 2, run_dir: object = None, completed: bool = False):
+        super().__init__(message)
+        self.signum = signum
+        self.run_dir = run_dir
+        self.completed = completed
+
+    def __reduce__(self) -> tuple:  # keeps the attributes across processes (grid workers)
+        return (_interrupted, (str(self), self.signum, self.run_dir, self.completed))
+
+
+def _interrupted(message: str, signum: int, run_dir: object, completed: bool) -> TrainingInterrupted:
+    return TrainingInterrupted(message, signum=signum, run_dir=run_dir, completed=completed)
 
 
 class CheckpointEncodeError(TrainingError, TypeError):

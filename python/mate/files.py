@@ -96,11 +96,22 @@ def _read_holder(fd: int) -> str:
     return f"pid {pid}" + (f" on {host}" if host and host != here else "")
 
 
+def _same_file(fd: int, path: Path) -> bool:
+    """`path` still names the file open as `fd` (not removed, not replaced)."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return False
+    own = os.fstat(fd)
+    return (st.st_dev, st.st_ino) == (own.st_dev, own.st_ino)
+
+
 class RunLock:
     """Exclusive lock of a run folder (or grid folder), as a context manager.
 
     ``with RunLock(run_dir): ...`` creates the folder if needed, takes a non-blocking exclusive
-    ``flock`` on ``run_dir/.lock`` and writes the holder's pid and host into it. Locks of
+    ``flock`` on ``run_dir/.lock`` and writes the holder's pid and host into it; releasing it
+    removes the file (a folder keeps no lock file after a command that ended normally). Locks of
     separate ``RunLock`` objects exclude each other also within one process. Raises
     `TrainingError` when another process holds the lock, or when the folder is not a writable
     folder.
@@ -138,6 +149,10 @@ class RunLock:
                 ) from None
             except OSError as err:
                 raise TrainingError(f"cannot lock {self.what} {self.folder}: {describe_os_error(err)}") from None
+            if not _same_file(fd, self.path):
+                # the holder we waited for removed the file as it released it: a newer lock file
+                # may be held by someone else now, so this one locks nothing
+                raise TrainingError(f"{self.what} {self.folder} was just released and taken again by another process; try again")
             info = json.dumps({"pid": os.getpid(), "host": socket.gethostname()}).encode() + b"\n"
             try:
                 os.ftruncate(fd, 0)
@@ -157,6 +172,12 @@ class RunLock:
         import fcntl
 
         try:
+            # removed while still held, so no folder is left with a lock file of a finished
+            # command (a process that opened this file before the unlink and locks it after
+            # sees, by `_same_file`, that it locks nothing)
+            with contextlib.suppress(OSError):
+                if _same_file(fd, self.path):
+                    os.unlink(self.path)
             fcntl.flock(fd, fcntl.LOCK_UN)
         finally:
             os.close(fd)

@@ -11,8 +11,9 @@ command whose optional dependencies are missing says which extra to install
 (`pip install 'mate-rl[analysis]'`), before anything starts.
 
 Errors: every expected failure (a bad option, a bad file, an I/O error, a full disk) is one
-``mate: error: ...`` line on stderr and exit code 2; an interrupt is ``mate: interrupted`` and exit
-code 130; a closed stdout (``mate tasks | head -1``) ends quietly with exit code 141, as a
+``mate: error: ...`` line on stderr and exit code 2; a stop asked for by SIGINT / SIGTERM is one
+plain ``mate: ...`` line saying what was saved and how to continue, and exit code 130 / 143
+(128 + the signal); a closed stdout (``mate tasks | head -1``) ends quietly with exit code 141, as a
 SIGPIPE would. ``mate --debug ...`` shows the Python traceback instead.
 """
 
@@ -28,7 +29,7 @@ from typing import NoReturn
 
 from mate._extras import extra_of, installed, missing_extra
 from mate.cli import types as ct
-from mate.errors import MateError
+from mate.errors import MateError, TrainingInterrupted
 
 DEFAULT_TASK = "rware-tiny-2ag"
 
@@ -245,9 +246,27 @@ def _flush_stdout() -> None:
         sys.stdout.flush()
 
 
+RESUMED_BY_TRAIN = ("train", "fine-tune")
+"""Commands whose interrupted run continues with `mate train --resume DIR`; the others (`table1-row`,
+`grid`) continue when the same command runs again."""
+
+
+def interrupted_message(err: TrainingInterrupted, command: str, argv: list[str]) -> str:
+    """What to print when a run stopped on a signal: what was saved, and the command that
+    continues it (the same command line for the commands that resume their phases themselves)."""
+    import shlex
+
+    if err.completed or err.run_dir is None:
+        return f"mate: {err}"
+    if command in RESUMED_BY_TRAIN:
+        return f"mate: {err}; continue with `mate train --resume {shlex.quote(str(err.run_dir))}`"
+    return f"mate: {err}; continue by running the same command again: `mate {shlex.join(argv)}`"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run `mate` with `argv` (default: the process's arguments); returns the exit code."""
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     debug = bool(getattr(args, "debug", False))
     try:
@@ -271,6 +290,12 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print("mate: interrupted", file=sys.stderr)
         return 130
+    except TrainingInterrupted as err:
+        if debug:
+            raise
+        _flush_stdout()
+        print(interrupted_message(err, args.command, argv), file=sys.stderr)
+        return 128 + err.signum
     except ModuleNotFoundError as err:
         extra = extra_of(err.name)
         if debug or extra is None:

@@ -67,9 +67,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         _check_budget(args, steps=args.steps)
     from mate.training.loop import train
 
+    if args.repair_config and not args.resume:
+        raise UsageError("argument --repair-config: only with --resume RUN_DIR")
     if args.resume:
         run_dir = Path(args.resume)
-        result = train(None, run_dir, resume=True, total_steps=args.steps, progress=not args.no_progress)
+        result = train(None, run_dir, resume=True, total_steps=args.steps, progress=not args.no_progress, repair_config=args.repair_config)
         if result.already_finished:
             print(f"run {run_dir} already finished at step {result.global_step}; nothing to do (pass a larger --steps to extend it)")
             return 0
@@ -262,7 +264,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--resume",
         metavar="RUN_DIR",
         default=None,
-        help="continue the run in RUN_DIR from its checkpoint (other options ignored; --steps may extend it)",
+        help="continue the run in RUN_DIR from its checkpoint (other options ignored; --steps sets the step budget)",
+    )
+    t.add_argument(
+        "--repair-config",
+        action="store_true",
+        help="with --resume: rewrite RUN_DIR/config.json from the checkpoint's config (when it was deleted or edited)",
     )
     _add_common(t)
     t.set_defaults(func=cmd_train)

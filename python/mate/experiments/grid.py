@@ -313,7 +313,7 @@ _in_phase = False
 
 
 def _interrupted_before_training(signum: int) -> TrainingInterrupted:
-    return TrainingInterrupted(f"{signal.Signals(signum).name} before the training loop began; nothing to save")
+    return TrainingInterrupted(f"{signal.Signals(signum).name} before the training loop began; nothing to save", signum=signum)
 
 
 def _init_worker(grid_pid: int) -> None:

@@ -18,8 +18,12 @@ state_dict's `_metadata`), non-finite floats, numpy arrays and scalars (raw byte
 and references to the tensors, which are stored by `safetensors` (raw bytes, so bit-exact). Any
 other type is refused at save time, with the path of the offending value in the payload.
 
-The hash is checked before anything is parsed: a flipped bit anywhere in the file is a
-`TrainingError` naming it. Files of formats 1 and 2 (`torch.save` pickles of earlier versions) are
+The hash is checked before anything is parsed, streaming over the file before it is read into
+memory: a flipped bit anywhere in the file is a `TrainingError` naming it, and a damaged file of
+any size costs one buffer. A hash proves a file whole, not sound: :func:`load_checkpoint` also
+checks the decoded payload against the schema `mate train` writes (:func:`check_payload`: every
+section's kind, the counters' types, ranges and consistency, the env spec naming the config's
+task, the carried rollout state's shapes), while :func:`read_checkpoint` is the codec alone. Files of formats 1 and 2 (`torch.save` pickles of earlier versions) are
 refused with a clear message rather than unpickled.
 
 Writes go through :func:`mate.files.atomic_write_bytes` (temp file in the same folder, fsync,
@@ -61,11 +65,13 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "check_logs",
+    "check_payload",
     "clean_stale_temps",
     "decode_checkpoint",
     "encode_checkpoint",
     "load_checkpoint",
     "log_record",
+    "read_checkpoint",
     "resolve_checkpoint",
     "save_checkpoint",
     "truncate_logs",
@@ -80,6 +86,7 @@ _MAGIC = b"MATE-CHECKPOINT "
 _HASH_PREFIX = b"sha256:"
 _TAG = "__t__"
 _MAX_JSON = 1 << 31
+_CHUNK = 1 << 20
 MAX_CHECKPOINT_BYTES = 1 << 32
 """Largest checkpoint file read (4 GiB; this project's checkpoints are a few MB): checked
 before reading, so a wrong path to a huge file fails at once instead of filling memory."""
@@ -288,9 +295,9 @@ def decode_checkpoint(data: bytes, path: str | Path = "<bytes>") -> dict[str, An
     header = _MAGIC + str(FORMAT_VERSION).encode() + b"\n"
     if not data.startswith(header):
         raise _format_error(path, data[:64])
-    rest = data[len(header) :]
+    rest = memoryview(data)[len(header) :]  # views, not copies: a checkpoint is held once
     if (
-        not rest.startswith(_HASH_PREFIX)
+        rest[: len(_HASH_PREFIX)] != _HASH_PREFIX
         or len(rest) < len(_HASH_PREFIX) + 65
         or rest[len(_HASH_PREFIX) + 64 : len(_HASH_PREFIX) + 65] != b"\n"
     ):
@@ -308,12 +315,12 @@ def decode_checkpoint(data: bytes, path: str | Path = "<bytes>") -> dict[str, An
     if n > min(len(body) - 8, _MAX_JSON):
         raise TrainingError(f"corrupt checkpoint {path}: its structure length {n} exceeds the file")
     try:
-        tree = json.loads(body[8 : 8 + n].decode("utf-8"))
+        tree = json.loads(bytes(body[8 : 8 + n]).decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
         raise TrainingError(f"corrupt checkpoint {path}: its structure is not valid JSON ({err})") from None
     blob = body[8 + n :]
     try:
-        tensors = st_load(bytes(blob)) if blob else {}
+        tensors = st_load(bytes(blob)) if len(blob) else {}
     except (SafetensorError, ValueError, RuntimeError, TypeError, OverflowError) as err:
         raise TrainingError(f"corrupt checkpoint {path}: its tensors cannot be read ({err})") from None
     dec = _Decoder(tensors, path)
@@ -393,9 +400,30 @@ def check_config(config: Any, path: str | Path) -> TrainConfig:
         raise TrainingError(f"checkpoint {path} holds a config this version of mate cannot read ({err})") from None
 
 
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Read and validate a checkpoint; a missing, damaged, old-format or foreign file raises
-    `TrainingError` naming it. Never unpickles: loading cannot run code."""
+def _check_hash_streaming(f: Any, path: Path) -> None:
+    """Check the SHA-256 of an open checkpoint file chunk by chunk, before the whole file is
+    read into memory: a damaged or foreign file of any size costs one buffer, not its size.
+    A file whose first lines are not a checkpoint's is left to `decode_checkpoint`'s message."""
+    head = f.read(len(_MAGIC) + len(str(FORMAT_VERSION)) + 1 + len(_HASH_PREFIX) + 65)
+    header = _MAGIC + str(FORMAT_VERSION).encode() + b"\n"
+    line = head[len(header) :]
+    if not head.startswith(header) or not line.startswith(_HASH_PREFIX) or line[-1:] != b"\n":
+        decode_checkpoint(head, path)  # raises the format error naming what the file is
+        return
+    h = hashlib.sha256()
+    while chunk := f.read(_CHUNK):
+        h.update(chunk)
+    if h.hexdigest().encode() != line[len(_HASH_PREFIX) : len(_HASH_PREFIX) + 64]:
+        raise TrainingError(
+            f"corrupt checkpoint {path}: its content does not match its SHA-256 (the file was damaged or edited); "
+            "restore it from a backup or start the run again"
+        )
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Read and decode any checkpoint file (the codec alone, no schema): a missing, damaged,
+    old-format or foreign file raises `TrainingError` naming it. Never unpickles: reading
+    cannot run code."""
     path = resolve_checkpoint(path)
     try:
         with open(path, "rb") as f:
@@ -406,12 +434,118 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
                 raise TrainingError(
                     f"checkpoint {path} is {st.st_size:,} bytes, more than any checkpoint of mate ({MAX_CHECKPOINT_BYTES:,}); is it the right file?"
                 )
+            _check_hash_streaming(f, path)
+            f.seek(0)
             data = f.read(MAX_CHECKPOINT_BYTES + 1)
     except OSError as err:
         raise TrainingError(f"cannot read checkpoint {path}: {err.strerror or err}") from None
-    payload = decode_checkpoint(data, path)
+    return decode_checkpoint(data, path)
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Read a training checkpoint (`read_checkpoint`) and check its payload against the schema
+    `mate train` writes (`check_payload`); whatever fails raises `TrainingError` naming it."""
+    path = resolve_checkpoint(path)
+    payload = read_checkpoint(path)
     missing = [k for k in REQUIRED_KEYS if k not in payload]
     if missing:
         raise TrainingError(f"checkpoint {path} is not a MATE training checkpoint (it lacks {', '.join(missing)})")
-    check_config(payload["config"], path)
+    check_payload(payload, path)
     return payload
+
+
+# ---------------------------------------------------------------------------------------------
+# the payload's schema
+
+
+def check_payload(payload: dict[str, Any], path: str | Path = "<payload>") -> TrainConfig:
+    """Check a decoded training checkpoint against the schema that `mate train` writes: every
+    section of the right kind, the counters of the right types, ranges and consistency with the
+    config, the env spec naming the config's task, the carried rollout state of the config's
+    shapes. A hash proves only that a file is whole, not that whoever hashed it wrote a sound
+    payload; this is what keeps a crafted or foreign payload from reaching the loop or an export.
+    Returns the config."""
+    from mate.config.train import MAX_STEPS
+    from mate.training.state import RunState
+
+    def bad(what: str) -> TrainingError:
+        return TrainingError(f"checkpoint {path} is not a sound training checkpoint: {what}")
+
+    cfg = check_config(payload["config"], path)
+    try:
+        cfg.validate()
+    except TrainingError as err:
+        raise bad(f"its config is invalid ({err})") from None
+
+    def is_int(v: Any, low: int = 0, high: int = MAX_STEPS) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool) and low <= v <= high
+
+    def kind(name: str, value: Any, want: type | tuple[type, ...], optional: bool = False) -> None:
+        if (value is None and optional) or isinstance(value, want):
+            return
+        names = want.__name__ if isinstance(want, type) else " or ".join(t.__name__ for t in want)
+        raise bad(f"{name} is a {type(value).__name__}, expected {names}{' or None' if optional else ''}")
+
+    spec = payload["env_spec"]
+    kind("env_spec", spec, dict)
+    if spec.get("task") != cfg.task:
+        raise bad(f"env_spec names task {spec.get('task')!r}, its config {cfg.task!r}")
+    for key in ("n_agents", "obs_dim", "n_actions"):
+        if not is_int(spec.get(key), 1, 1 << 31):
+            raise bad(f"env_spec.{key} is {spec.get(key)!r}, expected a positive int")
+    for name in ("agent", "mate"):
+        section = payload.get(name)
+        kind(name, section, dict, optional=name == "mate")
+        if section is not None and not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in section.items()):
+            raise bad(f"{name} is not a mapping of parameter names to tensors")
+    if (payload.get("mate") is None) == cfg.uses_mate:
+        raise bad(f"its config's algorithm is {cfg.algorithm} but it {'lacks' if cfg.uses_mate else 'holds'} MATE weights")
+    kind("optimiser", payload["optimiser"], dict)
+    if not isinstance(payload["optimiser"].get("state"), dict) or not isinstance(payload["optimiser"].get("param_groups"), list):
+        raise bad("optimiser is not an optimiser state (state, param_groups)")
+    kind("mate_optimiser", payload.get("mate_optimiser"), dict, optional=True)
+    kind("mate_frozen", payload.get("mate_frozen", False), bool)
+    kind("summary", payload.get("summary"), dict, optional=True)
+
+    counters = payload["counters"]
+    kind("counters", counters, dict)
+    types = {"recent": list, "last_eval": dict, "finished": bool}
+    for f in dataclasses.fields(RunState):
+        if not f.metadata.get("saved", True):
+            continue
+        if f.name not in counters:
+            raise bad(f"counters lack {f.name!r}")
+        v = counters[f.name]
+        if f.name in types:
+            kind(f"counters.{f.name}", v, types[f.name])
+        elif not is_int(v, -1 if f.name == "last_eval_step" else 0, 1 << 62):
+            raise bad(f"counters.{f.name} is {v!r}, expected a non-negative int")
+    if not all(isinstance(r, int | float) and not isinstance(r, bool) for r in counters["recent"]):
+        raise bad("counters.recent holds something other than numbers")
+    per_update = cfg.maa2c.num_envs * cfg.maa2c.n_steps
+    if counters["global_step"] != counters["updates"] * per_update:
+        raise bad(
+            f"counters.global_step {counters['global_step']} is not updates x {per_update} steps per update ({counters['updates']} updates)"
+        )
+    if counters["global_step"] > cfg.total_steps:
+        raise bad(f"counters.global_step {counters['global_step']} is past its budget of {cfg.total_steps} steps")
+
+    for name, keys in (
+        ("rng", ("torch", "numpy", "python")),
+        ("env", ("train", "rng")),
+        ("rollout", ("obs", "actor_hidden", "prev_done", "embedding")),
+        ("logs", ("sizes", "sha256")),
+    ):
+        section = payload.get(name)
+        kind(name, section, dict)
+        assert isinstance(section, dict)
+        lacking = [k for k in keys if k not in section]
+        if lacking:
+            raise bad(f"{name} lacks {', '.join(lacking)}")
+    e, n, d, h = cfg.maa2c.num_envs, spec["n_agents"], spec["obs_dim"], cfg.maa2c.actor_hidden
+    for key, want in (("obs", (e, n, d)), ("actor_hidden", (n, e, h)), ("prev_done", (e,))):
+        t = payload["rollout"][key]
+        if not isinstance(t, torch.Tensor) or tuple(t.shape) != want:
+            got = tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__
+            raise bad(f"rollout.{key} is {got}, expected a tensor of shape {want}")
+    return cfg

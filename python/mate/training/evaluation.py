@@ -33,7 +33,7 @@ class Evaluator:
     def run(self, agent: Maa2c, mate: TaskEmbedding | None, state: RunState, log: RunLog) -> dict[str, float]:
         """Evaluate now; rows go to eval.csv (and diagnostics.csv); returns the mean returns."""
         out: dict[str, float] = {}
-        seed = self.cfg.seed * 7919 + state.eval_count
+        seed = eval_seed(self.cfg.seed, state.eval_count)
         if self.env is not None:
             for mode, greedy in (("stochastic", False), ("greedy", True)):
                 eps = evaluate(agent, mate, self.env, self.cfg.profile_settings, greedy=greedy, seed=seed)
@@ -62,6 +62,13 @@ class Evaluator:
         state.eval_count += 1
         state.last_eval_step, state.last_eval = state.global_step, out
         return out
+
+
+def eval_seed(run_seed: int, eval_count: int) -> int:
+    """The seed of a run's `eval_count`-th evaluation: `run_seed · 7919 + eval_count`, reduced
+    modulo 2^63 so that every seed the config accepts (up to `MAX_SEED`) gives one that torch's
+    generator and the envs take (the same value as before for every seed below 10^15)."""
+    return (run_seed * 7919 + eval_count) % (1 << 63)
 
 
 @torch.inference_mode()

@@ -29,7 +29,7 @@ from mate.errors import NonFiniteLossError, TrainingError, TrainingInterrupted
 from mate.training import checkpoint as ckpt_io
 from mate.training.evaluation import Evaluator
 from mate.training.resume import checkpoint_payload, load_source, open_run_dir, read_source, restore
-from mate.training.rundir import SUMMARY_NAME
+from mate.training.rundir import CONFIG_NAME, SUMMARY_NAME
 from mate.training.signals import StopSignals
 from mate.training.state import RunLog, RunState, TrainResult
 
@@ -42,12 +42,14 @@ def train(
     total_steps: int | None = None,
     env_module: Any | None = None,
     progress: bool = False,
+    repair_config: bool = False,
 ) -> TrainResult:
     """Train `cfg` into `run_dir`, or continue the run there with `resume=True`.
 
     Resuming takes the config from the folder's checkpoint (or, when the run was killed before
     its first checkpoint, from its config.json, starting afresh; `cfg` may then be None), with the
-    step budget raised to `total_steps` or `cfg.total_steps` if larger. A finished run is left as
+    step budget `total_steps` where given, else the larger of `cfg.total_steps` and the run's
+    (`open_run_dir`). A finished run is left as
     it is and its result returned (`already_finished`)."""
     if cfg is None and not resume:
         raise TrainingError("train() needs a config unless it resumes a run folder")
@@ -59,10 +61,13 @@ def train(
     run_dir = Path(run_dir)
     if resume and not run_dir.is_dir():
         raise TrainingError(f"cannot resume {run_dir}: no such run folder")
+    if resume and cfg is None and not any((run_dir / name).exists() for name in (ckpt_io.CHECKPOINT_NAME, CONFIG_NAME)):
+        # checked before the lock, which would write into a folder that is no run of ours
+        raise TrainingError(f"cannot resume {run_dir}: it holds neither a checkpoint nor a {CONFIG_NAME}, so it is no run folder")
     with files.RunLock(run_dir):
-        cfg, saved = open_run_dir(cfg, run_dir, resume, total_steps)
-        if saved is not None and saved["counters"].get("finished") and saved["counters"]["global_step"] >= cfg.total_steps:
-            return TrainResult.finished(run_dir)
+        cfg, saved = open_run_dir(cfg, run_dir, resume, total_steps, repair_config=repair_config)
+        if saved is not None and saved["counters"]["finished"] and saved["counters"]["global_step"] >= cfg.total_steps:
+            return TrainResult.finished(run_dir, saved)
         return _train(cfg, run_dir, saved, source, env_module, progress)
 
 
@@ -71,6 +76,7 @@ def _train(cfg: TrainConfig, run_dir: Path, saved: dict | None, source: dict | N
     torch.set_num_threads(cfg.torch_threads)
     envs = _env_module(env_module)
     info = task_info(envs, cfg.task)
+    check_memory(cfg, info)  # a resumed config too, before anything is allocated
     seed_everything(cfg.seed)
     env = envs.VecEnv(cfg.task, cfg.maa2c.num_envs, seed=cfg.seed)
     agent, mate = build_models(cfg, env.n_agents, env.obs_dim, env.n_actions)
@@ -87,9 +93,11 @@ def _train(cfg: TrainConfig, run_dir: Path, saved: dict | None, source: dict | N
         restore(saved, agent, mate, env, collector, state)
     log = RunLog(run_dir, env.n_agents, cfg.tensorboard, record=saved["logs"] if saved else None)
 
-    def save(finished: bool = False) -> None:
+    def save(finished: bool = False, summary: dict[str, Any] | None = None) -> None:
         state.finished = finished
         payload = checkpoint_payload(cfg, agent, mate, env, collector, state, log)
+        if summary is not None:
+            payload["summary"] = summary
         ckpt_io.save_checkpoint(run_dir / ckpt_io.CHECKPOINT_NAME, payload)
         state.last_save_time = time.monotonic()
 
@@ -97,7 +105,6 @@ def _train(cfg: TrainConfig, run_dir: Path, saved: dict | None, source: dict | N
     bar = _progress_bar(cfg, state) if progress else None
     stop = StopSignals()
     start_time, start_step = time.perf_counter(), state.global_step
-    final_eval: dict[str, float] = {}
     trains_mate = mate is not None and not mate.frozen
     try:
         with _denormals_flushed(cfg.flush_denormal), stop:
@@ -121,14 +128,26 @@ def _train(cfg: TrainConfig, run_dir: Path, saved: dict | None, source: dict | N
                 if stop.signal is not None:
                     save()
                     raise TrainingInterrupted(
-                        f"{stop.signal} at step {state.global_step}: checkpoint saved in {run_dir}; "
-                        f"continue with `mate train --resume --run-dir {run_dir}`"
+                        f"{stop.signal} at step {state.global_step}: checkpoint saved in {run_dir}",
+                        signum=stop.signum or 2,
+                        run_dir=run_dir,
                     )
                 if bar is not None:
                     bar.update(steps_per_update)
             # the final evaluation (unless the last periodic one was at this very step)
             final_eval = state.last_eval if state.last_eval_step == state.global_step else evaluator.run(agent, mate, state, log)
-            save(finished=True)
+            result = TrainResult(
+                run_dir=run_dir,
+                global_step=state.global_step,
+                updates=state.updates,
+                episodes=state.episodes,
+                wall_time=time.perf_counter() - start_time,
+                steps_per_second=(state.global_step - start_step) / max(time.perf_counter() - start_time, 1e-9),
+                recent_return=state.recent_return,
+                final_eval=final_eval,
+            )
+            save(finished=True, summary=result.to_json())
+            files.atomic_write_text(run_dir / SUMMARY_NAME, json.dumps(result.to_json(), indent=2) + "\n")
     except (FloatingPointError, NonFiniteLossError) as err:
         kept = run_dir / ckpt_io.CHECKPOINT_NAME
         raise NonFiniteLossError(
@@ -138,18 +157,14 @@ def _train(cfg: TrainConfig, run_dir: Path, saved: dict | None, source: dict | N
         if bar is not None:
             bar.close()
         log.close()
-    wall = time.perf_counter() - start_time
-    result = TrainResult(
-        run_dir=run_dir,
-        global_step=state.global_step,
-        updates=state.updates,
-        episodes=state.episodes,
-        wall_time=wall,
-        steps_per_second=(state.global_step - start_step) / max(wall, 1e-9),
-        recent_return=float(np.mean(state.recent[-20:])) if state.recent else None,
-        final_eval=final_eval,
-    )
-    files.atomic_write_text(run_dir / SUMMARY_NAME, json.dumps(result.to_json(), indent=2) + "\n")
+    if stop.signal is not None:  # it came during the final evaluation, which finished the run anyway
+        raise TrainingInterrupted(
+            f"{stop.signal} during the final evaluation: the run had finished, its finished checkpoint and "
+            f"{SUMMARY_NAME} are written in {run_dir}; nothing to resume",
+            signum=stop.signum or 2,
+            run_dir=run_dir,
+            completed=True,
+        )
     return result
 
 
@@ -196,10 +211,53 @@ def compile_losses(agent: Maa2c, mate: TaskEmbedding | None) -> None:
         mate.loss = torch.compile(mate.loss)  # type: ignore[method-assign]
 
 
+MAX_TRAINING_MEMORY = 8 << 30
+"""Largest estimated memory of a run's buffers and networks (8 GiB; `memory_estimate`): a larger
+budget of envs × steps × widths is refused before anything is allocated. The paper's settings
+need a few MB."""
+
+
+def memory_estimate(cfg: TrainConfig, n_agents: int, obs_dim: int, n_actions: int) -> int:
+    """Bytes a run of `cfg` allocates for its rollout buffer, the update's activations and
+    gradients (counted as the forward of every network over the whole rollout, four floats per
+    hidden unit for the GRU gates and their backward), the env buffers and the parameters with
+    their Adam moments. An estimate, within a small factor: it exists to refuse budgets that
+    cannot fit, not to plan a machine."""
+    m, e, t, n, d, k = cfg.maa2c, cfg.maa2c.num_envs, cfg.maa2c.n_steps, n_agents, obs_dim, n_actions
+    emb = 2 * cfg.mate.latent_dim if cfg.uses_mate else 0
+    he = cfg.mate.encoder_hidden if cfg.uses_mate else 0
+    rows = t * e * n
+    floats = (2 * t + 1) * e * n * d + 2 * rows * emb + 2 * rows + rows * (m.actor_hidden + he)  # the buffer
+    floats += rows * (8 * m.actor_hidden + 4 * m.critic_hidden + k) * 3  # activations, gradients
+    if cfg.uses_mate:
+        floats += rows * (8 * he + 2 * cfg.mate.decoder_hidden + n * (d + 1) + cfg.mate.mixer_hidden) * 3
+    floats += 4 * (e + cfg.eval_episodes + cfg.probe_episodes) * n * d  # env buffers
+    params = n * ((d + emb) * m.actor_hidden + 3 * 2 * m.actor_hidden**2 + m.actor_hidden * k)
+    params += 2 * n * (n * (d + emb) * m.critic_hidden + m.critic_hidden**2 + m.critic_hidden)
+    if cfg.uses_mate:
+        params += n * ((d + k + 1) * he + 6 * he**2 + he * emb)
+        params += (emb + d + k) * cfg.mate.decoder_hidden + cfg.mate.decoder_hidden**2 + cfg.mate.decoder_hidden * n * (d + 1)
+    return 4 * (floats + 4 * params)
+
+
+def check_memory(cfg: TrainConfig, info: Any) -> None:
+    """Refuse a run whose `memory_estimate` exceeds `MAX_TRAINING_MEMORY`, naming what to lower."""
+    need = memory_estimate(cfg, info.n_agents, info.obs_dim, info.n_actions)
+    if need > MAX_TRAINING_MEMORY:
+        m = cfg.maa2c
+        raise TrainingError(
+            f"this run would need about {need / 2**30:.1f} GiB for its buffers and networks "
+            f"({m.num_envs} envs x {m.n_steps} steps x {info.n_agents} agents on {cfg.task}, actor width {m.actor_hidden}), "
+            f"more than the {MAX_TRAINING_MEMORY >> 30} GiB a run may use; lower --num-envs, --n-steps or the layer widths"
+        )
+
+
 def preflight(cfg: TrainConfig, env_module: Any | None = None) -> dict[str, Any] | None:
-    """The checks a fresh run can make before it writes anything: the task exists and a
-    fine-tune source fits it. Returns the source's checkpoint (None without `init_from`)."""
+    """The checks a fresh run can make before it writes anything: the task exists, its buffers
+    fit in memory and a fine-tune source fits it. Returns the source's checkpoint (None without
+    `init_from`)."""
     info = task_info(_env_module(env_module), cfg.task)
+    check_memory(cfg, info)
     if not cfg.init_from:
         return None
     return read_source(cfg, cfg.init_from, {"n_agents": info.n_agents, "obs_dim": info.obs_dim, "n_actions": info.n_actions})

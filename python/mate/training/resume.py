@@ -25,31 +25,53 @@ from mate.training.rundir import CONFIG_NAME, RUN_ARTEFACTS
 from mate.training.state import RunLog, RunState
 
 
-def open_run_dir(cfg: TrainConfig | None, run_dir: Path, resume: bool, total_steps: int | None = None) -> tuple[TrainConfig, dict | None]:
+def open_run_dir(
+    cfg: TrainConfig | None, run_dir: Path, resume: bool, total_steps: int | None = None, *, repair_config: bool = False
+) -> tuple[TrainConfig, dict | None]:
     """The config to run and the checkpoint to continue from (None: a fresh run); see `train`.
 
-    A folder whose checkpoint is missing (a run killed before its first checkpoint) but that
-    holds only run artefacts is cleared and started afresh; a non-empty folder is refused unless
-    resuming. Stale temporary files of killed writes are removed."""
+    The step budget is `total_steps` where given (a checkpointed run must not be past it), else
+    the larger of `cfg`'s and the folder's. A folder whose checkpoint is missing (a run killed
+    before its first checkpoint) but that holds only run artefacts is cleared and started
+    afresh; a non-empty folder is refused unless resuming. On resume, config.json must say what
+    the checkpoint's config says (the step budget aside), like the logs; `repair_config` rewrites
+    it from the checkpoint first. Stale temporary files
+    of killed writes are removed."""
     ckpt_path = run_dir / ckpt_io.CHECKPOINT_NAME
     if run_dir.exists():
         files.clean_stale_temps(run_dir)
-    budget = max(total_steps or 0, cfg.total_steps if cfg is not None else 0)
     if ckpt_path.exists():
         if not resume:
             raise TrainingError(f"run folder {run_dir} already holds a checkpoint; pass --resume to continue it or choose another folder")
         saved = ckpt_io.load_checkpoint(ckpt_path)
-        cfg = _config_from(saved["config"], ckpt_path)
-        cfg.total_steps = max(budget, cfg.total_steps)
-        cfg.validate()
-        return cfg, saved
+        cfg_saved = _config_from(saved["config"], ckpt_path)
+        if repair_config:
+            files.atomic_write_text(run_dir / CONFIG_NAME, cfg_saved.to_json() + "\n")
+        file_budget = check_config_file(run_dir, saved["config"])
+        step, finished = saved["counters"]["global_step"], saved["counters"]["finished"]
+        if total_steps is not None:
+            if total_steps < step and not finished:
+                raise TrainingError(
+                    f"cannot resume {run_dir} with a budget of {total_steps} steps: its checkpoint is at step {step}; "
+                    f"pass --steps {step} or more"
+                )
+            budget = total_steps
+        else:
+            budget = max(cfg.total_steps if cfg is not None else 0, cfg_saved.total_steps, file_budget)
+        if budget != cfg_saved.total_steps and budget > step:
+            cfg_saved.total_steps = budget
+            cfg_saved.validate()
+            files.atomic_write_text(run_dir / CONFIG_NAME, cfg_saved.to_json() + "\n")
+        return cfg_saved, saved
     if resume and (run_dir / CONFIG_NAME).exists():
         try:
             data = json.loads((run_dir / CONFIG_NAME).read_text())
         except (OSError, ValueError) as err:
             raise TrainingError(f"cannot resume {run_dir}: no checkpoint yet and its config.json is unreadable ({err})") from err
+        asked = total_steps if total_steps is not None else (cfg.total_steps if cfg is not None else None)
         cfg = _config_from(data, run_dir / CONFIG_NAME)
-        cfg.total_steps = max(budget, cfg.total_steps)
+        if asked is not None:
+            cfg.total_steps = asked
     if cfg is None:
         raise TrainingError(f"cannot resume {run_dir}: it holds neither a checkpoint nor a config.json")
     cfg.validate()
@@ -63,10 +85,39 @@ def open_run_dir(cfg: TrainConfig | None, run_dir: Path, resume: bool, total_ste
             )
         for p in run_dir.iterdir():  # an interrupted run that never checkpointed: start again
             if p.name != files.LOCK_NAME:
-                shutil.rmtree(p) if p.is_dir() else p.unlink()
+                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
     run_dir.mkdir(parents=True, exist_ok=True)
     files.atomic_write_text(run_dir / CONFIG_NAME, cfg.to_json() + "\n")
     return cfg, None
+
+
+def check_config_file(run_dir: Path, saved_config: dict[str, Any]) -> int:
+    """config.json of a checkpointed run must hold the checkpoint's config (the step budget may
+    differ: a resume that raised it rewrites config.json before its next checkpoint); returns
+    config.json's step budget. A missing,
+    unreadable or edited config.json is an error naming the first setting that differs; the
+    checkpoint's config is the one a resume would use."""
+    path = run_dir / CONFIG_NAME
+    fix = f"restore it, or rewrite it from the checkpoint with `mate train --resume {run_dir} --repair-config`"
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise TrainingError(f"cannot resume {run_dir}: its {CONFIG_NAME} is missing; {fix}") from None
+    except (OSError, ValueError) as err:
+        raise TrainingError(f"cannot resume {run_dir}: its {CONFIG_NAME} is unreadable ({err}); {fix}") from None
+    want = json.loads(json.dumps(saved_config))
+    if not isinstance(data, dict):
+        raise TrainingError(f"cannot resume {run_dir}: its {CONFIG_NAME} is not a config (a JSON {type(data).__name__}); {fix}")
+    for key in sorted(set(want) | set(data)):
+        if key != "total_steps" and data.get(key, "<missing>") != want.get(key, "<missing>"):
+            raise TrainingError(
+                f"cannot resume {run_dir}: its {CONFIG_NAME} differs from its checkpoint's config at {key!r} "
+                f"({data.get(key, '<missing>')!r} there, {want.get(key, '<missing>')!r} in the checkpoint); {fix}"
+            )
+    budget = data.get("total_steps")
+    if not isinstance(budget, int) or isinstance(budget, bool) or budget < 0:
+        raise TrainingError(f"cannot resume {run_dir}: its {CONFIG_NAME} holds no valid total_steps ({budget!r}); {fix}")
+    return budget
 
 
 def _config_from(data: Any, source: Path) -> TrainConfig:
@@ -93,8 +144,22 @@ def checkpoint_payload(cfg, agent: Maa2c, mate, env, collector: RolloutCollector
     }
 
 
+def check_env_spec(spec: dict[str, Any], task: str, have: dict[str, int], what: str) -> None:
+    """The checkpoint's env spec fits the task as registered now (agents, observation and action sizes)."""
+    differ = {k: (spec[k], v) for k, v in have.items() if spec[k] != v}
+    if differ:
+        details = ", ".join(f"{k} {a} in the checkpoint, {b} now" for k, (a, b) in differ.items())
+        raise TrainingError(f"{what} was written for a task {task!r} of other sizes than the registered one ({details})")
+
+
 def restore(saved: dict, agent: Maa2c, mate: TaskEmbedding | None, env: Any, collector: RolloutCollector, state: RunState) -> None:
     """Continue exactly where the checkpoint left off."""
+    check_env_spec(
+        saved["env_spec"],
+        saved["config"]["task"],
+        {"n_agents": agent.n_agents, "obs_dim": agent.obs_dim, "n_actions": agent.n_actions},
+        "the checkpoint",
+    )
     _load_state(agent, saved["agent"], "the agent")
     agent.optimiser.load_state_dict(saved["optimiser"])
     if mate is not None:

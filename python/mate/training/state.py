@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from mate import files
 from mate.algo.diagnostics import kl_diagnostics
 from mate.config.train import TrainConfig
-from mate.errors import TrainingError
 from mate.training import rundir
 from mate.training.rundir import DIAGNOSTICS_LOG, EPISODES_LOG, EVAL_LOG, LOG_FILES, METRICS_LOG, SUMMARY_NAME, TENSORBOARD_DIR
 
@@ -60,6 +60,11 @@ class RunState:
         if cfg.save_seconds and time.monotonic() - self.last_save_time >= cfg.save_seconds:
             due = True
         return due
+
+    @property
+    def recent_return(self) -> float | None:
+        """The summary's `recent_return`: the mean return of the last 20 training episodes."""
+        return float(np.mean(self.recent[-20:])) if self.recent else None
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.metadata.get("saved", True)}
@@ -167,16 +172,36 @@ class TrainResult:
         return {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(self).items() if k != "already_finished"}
 
     @classmethod
-    def finished(cls, run_dir: Path) -> TrainResult:
-        """The result of a run that had already finished (read from its summary.json)."""
+    def finished(cls, run_dir: Path, saved: dict[str, Any]) -> TrainResult:
+        """The result of a run that had already finished: its summary.json, or, where that is
+        missing or unreadable (a run killed between its finished checkpoint and the summary), the
+        summary its finished checkpoint `saved` holds, written to summary.json again."""
+        fields = {f.name for f in dataclasses.fields(cls)}
         path = run_dir / SUMMARY_NAME
         try:
             data = json.loads(path.read_text())
-        except (OSError, ValueError) as err:
-            raise TrainingError(
-                f"{run_dir} holds a finished checkpoint but no readable summary.json ({err}); remove the folder to rerun"
-            ) from err
-        fields = {f.name for f in dataclasses.fields(cls)}
+            if not isinstance(data, dict) or not fields - {"run_dir", "already_finished"} <= set(data):
+                raise ValueError("not a summary")
+        except (OSError, ValueError, UnicodeDecodeError):
+            data = _summary_of(saved)
+            files.atomic_write_text(path, json.dumps({**data, "run_dir": str(run_dir)}, indent=2) + "\n")
         data = {k: v for k, v in data.items() if k in fields}
         data["run_dir"] = run_dir
         return cls(**data, already_finished=True)
+
+
+def _summary_of(saved: dict[str, Any]) -> dict[str, Any]:
+    """The summary a finished checkpoint holds; checkpoints written before it held one give the
+    counters' figures, with wall time and speed 0 (not recorded)."""
+    if isinstance(saved.get("summary"), dict):
+        return dict(saved["summary"])
+    c = saved["counters"]
+    return {
+        "global_step": c["global_step"],
+        "updates": c["updates"],
+        "episodes": c["episodes"],
+        "wall_time": 0.0,
+        "steps_per_second": 0.0,
+        "recent_return": RunState(recent=list(c["recent"])).recent_return,
+        "final_eval": dict(c["last_eval"]),
+    }

@@ -32,6 +32,7 @@ from mate.training.checkpoint import (  # noqa: E402
     decode_checkpoint,
     encode_checkpoint,
     load_checkpoint,
+    read_checkpoint,
     resolve_checkpoint,
     save_checkpoint,
 )
@@ -146,7 +147,7 @@ def test_round_trip_is_bit_exact_with_types_and_dtypes(tmp_path: Path) -> None:
     payload = _payload()
     path = tmp_path / CHECKPOINT_NAME
     save_checkpoint(path, payload)
-    back = load_checkpoint(path)
+    back = read_checkpoint(path)
     expected = dict(payload)
     t = dict(payload["tensors"])
     t["transposed"] = t["transposed"].contiguous()  # stored with its own contiguous storage
@@ -192,7 +193,7 @@ def test_restored_rng_and_optimiser_continue_identically(tmp_path: Path) -> None
         step(net, opt)
     want = [p.detach().clone() for p in net.parameters()]
 
-    ckpt = load_checkpoint(tmp_path)
+    ckpt = read_checkpoint(tmp_path)
     net2 = _net()
     net2.load_state_dict(ckpt["agent"])
     opt2 = torch.optim.Adam(net2.parameters(), lr=1e-2)
@@ -264,7 +265,7 @@ def test_every_single_bit_flip_is_a_clear_error_naming_the_file(tmp_path: Path) 
         flipped[pos] ^= 0x10
         path.write_bytes(bytes(flipped))
         with pytest.raises(TrainingError, match=str(path)):
-            load_checkpoint(path)
+            read_checkpoint(path)
 
 
 def test_truncations_and_empty_files_are_errors(tmp_path: Path) -> None:
@@ -273,10 +274,10 @@ def test_truncations_and_empty_files_are_errors(tmp_path: Path) -> None:
     for cut in (0, 1, 16, 17, 30, 90, 100, len(data) // 2, len(data) - 1):
         path.write_bytes(data[:cut])
         with pytest.raises(TrainingError, match=str(path)):
-            load_checkpoint(path)
+            read_checkpoint(path)
     path.write_bytes(b"")
     with pytest.raises(TrainingError, match="empty"):
-        load_checkpoint(path)
+        read_checkpoint(path)
 
 
 class _Exploit:
@@ -308,12 +309,12 @@ def test_a_malicious_pickle_never_runs_its_payload(tmp_path: Path, how: str) -> 
     assert probe.exists()
 
     with pytest.raises(TrainingError, match=str(path)) as info:
-        load_checkpoint(path)
+        read_checkpoint(path)
     if how != "pickle-after-magic":
         assert "torch.save pickle" in str(info.value) and "never unpickles" in str(info.value)
     assert not marker.exists()
     with pytest.raises(TrainingError):
-        load_checkpoint(tmp_path)  # via the run folder
+        read_checkpoint(tmp_path)  # via the run folder
     assert not marker.exists()
 
 
@@ -327,7 +328,7 @@ def test_loading_never_calls_an_unpickler(tmp_path: Path, monkeypatch: pytest.Mo
     monkeypatch.setattr(pickle, "load", boom)
     monkeypatch.setattr(pickle, "loads", boom)
     monkeypatch.setattr(pickle, "Unpickler", boom)
-    load_checkpoint(tmp_path)
+    read_checkpoint(tmp_path)
 
 
 def test_format_version_is_checked(tmp_path: Path) -> None:
@@ -336,10 +337,10 @@ def test_format_version_is_checked(tmp_path: Path) -> None:
     header = f"MATE-CHECKPOINT {FORMAT_VERSION}\n".encode()
     path.write_bytes(b"MATE-CHECKPOINT 4\n" + data[len(header) :])
     with pytest.raises(TrainingError, match=f"format .4.*reads format {FORMAT_VERSION} only"):
-        load_checkpoint(path)
+        read_checkpoint(path)
     path.write_bytes(b"something else entirely")
     with pytest.raises(TrainingError, match="not a MATE checkpoint"):
-        load_checkpoint(path)
+        read_checkpoint(path)
 
 
 def test_unknown_config_keys_are_a_clear_error(tmp_path: Path) -> None:
@@ -369,7 +370,7 @@ def test_resolve_checkpoint(tmp_path: Path) -> None:
     with pytest.raises(TrainingError, match="not a regular file"):
         resolve_checkpoint(tmp_path)
     with pytest.raises(TrainingError, match="not a regular file"):
-        load_checkpoint(tmp_path / CHECKPOINT_NAME)
+        read_checkpoint(tmp_path / CHECKPOINT_NAME)
     (tmp_path / CHECKPOINT_NAME).unlink()
     save_checkpoint(tmp_path / CHECKPOINT_NAME, _payload())
     assert resolve_checkpoint(tmp_path) == tmp_path / CHECKPOINT_NAME
@@ -429,7 +430,7 @@ def test_fuzz_random_edits_are_always_training_errors(tmp_path: Path) -> None:
             continue
         path.write_bytes(mutated)
         with pytest.raises(TrainingError):
-            load_checkpoint(path)
+            read_checkpoint(path)
 
 
 def test_fuzz_edits_behind_a_valid_hash_never_raise_anything_else() -> None:
@@ -464,10 +465,10 @@ def test_oversized_and_device_files_are_refused_before_reading(tmp_path: Path, m
     save_checkpoint(path, _payload())
     monkeypatch.setattr(ck, "MAX_CHECKPOINT_BYTES", path.stat().st_size - 1)
     with pytest.raises(TrainingError, match="more than any checkpoint"):
-        load_checkpoint(path)
+        read_checkpoint(path)
     if Path("/dev/zero").exists():  # would be read forever
         link = tmp_path / "zero" / CHECKPOINT_NAME
         link.parent.mkdir()
         link.symlink_to("/dev/zero")
         with pytest.raises(TrainingError, match="not a regular file"):
-            load_checkpoint(link.parent)
+            read_checkpoint(link.parent)

@@ -206,8 +206,9 @@ def test_sigint_saves_a_checkpoint_and_the_run_resumes_exactly(tmp_path):
         VecEnv = Interrupting
         list_tasks = staticmethod(ENVS.list_tasks)
 
-    with pytest.raises(TrainingInterrupted, match="SIGINT at step .*--resume"):
+    with pytest.raises(TrainingInterrupted, match="SIGINT at step .*: checkpoint saved in") as info:
         train(cfg, tmp_path / "cut", env_module=Module)
+    assert info.value.run_dir == tmp_path / "cut" and info.value.signum == signal.SIGINT and not info.value.completed
     saved = load_checkpoint(tmp_path / "cut")
     assert 0 < saved["counters"]["global_step"] < 800
     resumed = train(None, tmp_path / "cut", resume=True, env_module=ENVS)
