@@ -17,8 +17,14 @@ use crate::mpe::MpeConfig;
 use crate::rware::{RwareConfig, RwareLayout};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+use std::io::Read;
 use std::path::Path;
 use std::sync::{Arc, OnceLock};
+
+/// Largest task file [`Registry::load_task_file`] reads, in bytes (1 MiB). Real task files are a
+/// few KiB; the cap keeps a wrong path (`/dev/zero`, a huge or growing file) from being read into
+/// memory. Larger definitions can be split over several files.
+pub const MAX_TASK_FILE_BYTES: u64 = 1 << 20;
 
 /// One variant of a task.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -152,9 +158,12 @@ impl Registry {
 
     /// Parse a task file (`.toml` or `.json`, by extension) and add all its tasks. Either every
     /// task is added or none (the registry is unchanged on error). Returns the new ids.
+    ///
+    /// The file must be a regular file (a link to one is fine) of at most
+    /// [`MAX_TASK_FILE_BYTES`]; a FIFO, a device, a folder or a larger file is refused without
+    /// blocking or reading it.
     pub fn load_task_file(&mut self, path: &Path) -> Result<Vec<String>> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| EnvError::TaskFile { location: Some(path.display().to_string()), message: format!("cannot read: {e}") })?;
+        let text = read_task_file(path)?;
         let format = match path.extension().and_then(|e| e.to_str()) {
             Some("json") => TaskFileFormat::Json,
             Some("toml") => TaskFileFormat::Toml,
@@ -180,6 +189,74 @@ impl Registry {
         }
         *self = next;
         Ok(ids)
+    }
+}
+
+/// The text of a task file: a regular file of at most [`MAX_TASK_FILE_BYTES`], in UTF-8.
+///
+/// The type is checked on the path before opening (opening a FIFO for reading blocks until a
+/// writer appears), the file is opened without blocking where the platform allows, checked again
+/// on the open handle (the path may have been swapped in between), and at most the cap plus one
+/// byte is read, so a file that grows while it is read is still bounded.
+fn read_task_file(path: &Path) -> Result<String> {
+    let refuse = |message: String| EnvError::TaskFile { location: Some(path.display().to_string()), message };
+    let cannot = |e: std::io::Error| refuse(format!("cannot read: {e}"));
+    let check = |meta: &std::fs::Metadata| {
+        if !meta.is_file() {
+            return Err(refuse(format!(
+                "a task file must be a regular file, this is {}; pass the path of a .toml or .json file",
+                file_kind(meta)
+            )));
+        }
+        if meta.len() > MAX_TASK_FILE_BYTES {
+            return Err(refuse(format!(
+                "the file is {} bytes, more than the limit of {MAX_TASK_FILE_BYTES} bytes for a task file; split its tasks over several files",
+                meta.len()
+            )));
+        }
+        Ok(())
+    };
+    check(&std::fs::metadata(path).map_err(cannot)?)?;
+    let mut options = std::fs::OpenOptions::new();
+    options.read(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        options.custom_flags(libc::O_NONBLOCK);
+    }
+    let file = options.open(path).map_err(cannot)?;
+    let meta = file.metadata().map_err(cannot)?;
+    check(&meta)?;
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    file.take(MAX_TASK_FILE_BYTES + 1).read_to_end(&mut bytes).map_err(cannot)?;
+    if bytes.len() as u64 > MAX_TASK_FILE_BYTES {
+        return Err(refuse(format!(
+            "the file grew while it was read, to more than the limit of {MAX_TASK_FILE_BYTES} bytes for a task file"
+        )));
+    }
+    String::from_utf8(bytes).map_err(|e| refuse(format!("not UTF-8 text: {e}")))
+}
+
+/// What a file that is not a regular file is, for error messages.
+fn file_kind(meta: &std::fs::Metadata) -> &'static str {
+    let t = meta.file_type();
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if t.is_fifo() {
+            return "a FIFO";
+        }
+        if t.is_char_device() || t.is_block_device() {
+            return "a device";
+        }
+        if t.is_socket() {
+            return "a socket";
+        }
+    }
+    if t.is_dir() {
+        "a folder"
+    } else {
+        "not a regular file"
     }
 }
 
