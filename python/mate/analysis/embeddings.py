@@ -45,8 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from mate.errors import AnalysisError, MateError
-from mate.report.figures import save_figure
+from mate.errors import AnalysisError, MateError, MateIOError
+from mate.report.figures import check_output_folder, check_outputs, save_figure
 
 __all__ = [
     "REQUIRED_COLUMNS",
@@ -474,17 +474,41 @@ def check_frames(frames: Sequence[np.ndarray], reference: Sequence[np.ndarray], 
 # figures
 
 
-def _save(fig: Any, out_dir: Path, name: str) -> tuple[Path, Path]:
+def _check_outputs(out_dir: str | os.PathLike[str], files: Sequence[str]) -> list[Path]:
+    """The paths of `files` in `out_dir`, after checking, before any work, that `out_dir` is (or
+    can become) a folder and that none of them is a link or other non-regular file."""
+    out = check_output_folder(out_dir, AnalysisError)
+    paths = [out / f for f in files]
+    try:
+        check_outputs(paths)
+    except MateIOError as err:
+        raise AnalysisError(str(err)) from None
+    return paths
+
+
+def _figure_paths(out_dir: str | os.PathLike[str], name: str) -> tuple[Path, Path]:
+    """`out_dir/NAME.png` and `.pdf`, checked (see `_check_outputs`); `name` must be a plain file
+    name, so a figure cannot land outside `out_dir`."""
+    if name in ("", ".", "..") or any(sep in name for sep in ("/", "\\", "\x00")):
+        raise AnalysisError(
+            f"figure name {name!r} must be a plain file name (no folder part, not empty, not '.' or '..'): "
+            "the figure is written into the output folder as NAME.png and NAME.pdf"
+        )
+    png, pdf = _check_outputs(out_dir, [f"{name}.png", f"{name}.pdf"])
+    return png, pdf
+
+
+def _save(fig: Any, png: Path, pdf: Path) -> tuple[Path, Path]:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    png, pdf = out_dir / f"{name}.png", out_dir / f"{name}.pdf"
     try:
+        png.parent.mkdir(parents=True, exist_ok=True)
+        check_outputs([png, pdf])  # again, both before either is written: the work took a while
         save_figure(fig, png, dpi=150, bbox_inches="tight")
         save_figure(fig, pdf, bbox_inches="tight")
     except OSError as err:
-        raise AnalysisError(f"cannot write the figure into {out_dir}: {err}") from None
+        raise AnalysisError(f"cannot write the figure into {png.parent}: {err}") from None
     return png, pdf
 
 
@@ -553,6 +577,7 @@ def tsne_figure(
     from matplotlib.lines import Line2D
     from sklearn.manifold import TSNE
 
+    png, pdf = _figure_paths(out_dir, name)
     sources = list(data) if isinstance(data, list | tuple) else [data]
     if not sources:
         raise AnalysisError("tsne_figure needs at least one embedding file")
@@ -633,7 +658,7 @@ def tsne_figure(
     unit = "agent-averaged steps" if per == "step" else "agent steps"
     ax.set_title(title or f"t-SNE of task embeddings {what}: {', '.join(dict.fromkeys(tasks))}", fontsize=10)
     ax.set_xlabel(f"{n} {unit}, perplexity {perp:g}; opacity = time step (later = more opaque)", fontsize=8)
-    png, pdf = _save(fig, Path(out_dir), name)
+    _save(fig, png, pdf)
     return TsneResult(coords, lab, label_names, stp, alpha, epi, agt, srcs, perp, png, pdf)
 
 
@@ -680,6 +705,7 @@ def mixing_figure(
     """
     from matplotlib.figure import Figure
 
+    png, pdf = _figure_paths(out_dir, name)
     d = _as_data(data)
     if d.mixing_weight is None:
         raise AnalysisError(f"{d.path} has no mixing_weight column: mixing weights exist only for Mix-MATE teams")
@@ -743,7 +769,7 @@ def mixing_figure(
         fa.set_title(f"t = {s}", fontsize=9)
         fa.set_xticks([])
         fa.set_yticks([])
-    png, pdf = _save(fig, Path(out_dir), name)
+    _save(fig, png, pdf)
     return MixingResult(episode, variant, steps, weights, frame_steps, source, png, pdf, notes)
 
 
@@ -847,7 +873,16 @@ def analyse_bundle(
     if not 0 <= episode < episodes:
         raise AnalysisError(f"episode {episode} is not among the {episodes} embedded episodes (0..{episodes - 1})")
     binary = find_mate_rt(mate_rt)
-    out.mkdir(parents=True, exist_ok=True)
+    # every output, before minutes of mate-rt work: a link or other non-regular file is refused
+    mixer = any(isinstance(m, dict) and m.get("role") == "mixer" for m in manifest.get("models", []))
+    outputs = ["embeddings.csv", "tsne.png", "tsne.pdf"]
+    if mixer:
+        outputs += [f"episode_{episode}.gif", "mixing.png", "mixing.pdf"]
+    _check_outputs(out, outputs)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise AnalysisError(f"cannot create the output folder {out}: {err.strerror or err}") from None
     notes: list[str] = []
 
     csv_path = out / "embeddings.csv"

@@ -50,7 +50,7 @@ from mate.files import atomic_write_text
 from mate.report.curves import COLUMNS as CURVE_COLUMNS
 from mate.report.curves import DIAGNOSTICS_COLUMNS as DIAGNOSTICS_FILE_COLUMNS
 from mate.report.curves import POINTS as CURVE_POINTS
-from mate.report.figures import save_figure
+from mate.report.figures import check_output_folder, check_outputs, save_figures
 from mate.report.stats import DEFAULT_DDOF, bin_curve, iqm, seed_std, stratified_bootstrap_ci
 from mate.training.rundir import CONFIG_NAME, DIAGNOSTICS_LOG, EPISODES_LOG, EVAL_LOG, SUMMARY_NAME
 
@@ -797,11 +797,10 @@ def plot_curves(
     fig.legend(handles, labels, loc="lower center", ncol=per_row, frameon=False, fontsize=8)
     fig.tight_layout(rect=(0, 0.07 * legend_rows / nrows, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
-    out = [path.with_suffix(".png"), path.with_suffix(".pdf")]
-    for p in out:
-        save_figure(fig, p, dpi=130)
-    plt.close(fig)
-    return out
+    try:
+        return save_figures(fig, [path.with_suffix(".png"), path.with_suffix(".pdf")], dpi=130)
+    finally:
+        plt.close(fig)
 
 
 def write_report(
@@ -834,10 +833,17 @@ def write_report(
     started = source == "train" and any(len(r.episodes) for g in groups for r in g.unfinished)
     if not reportable and not started:
         raise ReportError(f"none of the {len(runs)} runs has finished (no summary.json) or logged an episode; nothing to report")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    table = table_cells(reportable, source, bins, ddof)
+    out = check_output_folder(out_dir, ReportError)
     profiles = sorted({g.profile for g in groups})
+    # every file this report may write, before any is: a link or other non-regular file in the
+    # way is refused with nothing written (not figures beside an old report.md)
+    figure_files = [out / f"{phase}-{profile}.{ext}" for profile in profiles for phase in ("finetune", "train") for ext in ("png", "pdf")]
+    check_outputs([*figure_files, out / "curves.csv", out / "results.json", out / "report.md"])
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ReportError(f"cannot create the output folder {out}: {err.strerror or err}") from None
+    table = table_cells(reportable, source, bins, ddof)
     methods = [m for m in METHODS if any(g.method == m for g in reportable)]
     ylabel = "return (sum over agents)"
     lines = [f"# {title}", ""]
