@@ -42,5 +42,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=DEFAULT_OPSET,
         help=f"ONNX opset {MIN_OPSET}-{MAX_OPSET} (default {DEFAULT_OPSET})",
     )
-    p.add_argument("--force", action="store_true", help="replace a non-empty output folder")
+    p.add_argument("--force", action="store_true", help="replace a previous team bundle in --out (any other non-empty folder is refused)")
     p.set_defaults(func=cmd_export)

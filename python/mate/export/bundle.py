@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
+import stat
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -24,6 +26,7 @@ from typing import Any
 
 from mate import _core
 from mate.errors import ExportError
+from mate.files import LOCK_NAME
 
 __all__ = [
     "BUNDLE_FORMAT",
@@ -40,6 +43,7 @@ __all__ = [
     "load_manifest",
     "manifest_bytes",
     "parse_checksums",
+    "replaceable_bundle_files",
     "role_tensors",
     "sha256_bytes",
     "sha256_file",
@@ -177,3 +181,65 @@ def load_manifest(path: str | Path) -> TeamBundle:
         if digest != expected[name]:
             raise ExportError(f"{path / name}: SHA-256 {digest} does not match the recorded {expected[name]}")
     return TeamBundle(path, manifest, expected)
+
+
+def _plain_file_name(name: object) -> bool:
+    """A file name directly in the folder (what a manifest's `file` must be)."""
+    return isinstance(name, str) and name not in ("", ".", "..") and not any(c in name for c in "/\\\x00\n")
+
+
+def replaceable_bundle_files(folder: str | Path) -> list[str]:
+    """The file names of the previous team bundle in `folder`, which `mate export --force` may
+    replace; an `ExportError` saying why when `folder` is anything else.
+
+    A previous bundle is a folder holding a bundle manifest (`manifest.json` of this format,
+    any readable version) and nothing but bundle files: the manifest, `SHA256SUMS` and the model
+    files the manifest lists, each a regular file (not a link). A folder holding a run lock
+    (`mate.files.LOCK_NAME`: a run or grid folder, perhaps being written right now), a sub-folder
+    or any other file is refused: replacing it would lose what is not the bundle's. An empty
+    folder gives an empty list. The hashes are not checked: a damaged bundle may be replaced.
+    """
+    folder = Path(folder)
+    try:
+        entries = {e.name: e for e in os.scandir(folder)}
+    except OSError as err:
+        raise ExportError(f"cannot list {folder}: {err.strerror or err}") from None
+    if not entries:
+        return []
+    advice = "--force replaces only a previous bundle written by `mate export`; export into another folder, or empty this one yourself"
+    if LOCK_NAME in entries:
+        raise ExportError(f"{folder} holds a run lock ({LOCK_NAME}): it is a run or grid folder, not a team bundle; {advice}")
+    man_path = folder / MANIFEST_NAME
+    if MANIFEST_NAME not in entries:
+        raise ExportError(f"{folder} is not a team bundle (no {MANIFEST_NAME}); {advice}")
+    try:
+        if not entries[MANIFEST_NAME].is_file(follow_symlinks=False):
+            raise ExportError(f"{man_path} is not a regular file, so {folder} is not a team bundle; {advice}")
+        manifest = json.loads(man_path.read_bytes())
+    except OSError as err:
+        raise ExportError(f"cannot read {man_path}: {err.strerror or err}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise ExportError(f"{man_path} is not valid JSON, so {folder} is not a team bundle; {advice}") from None
+    models = manifest.get("models") if isinstance(manifest, dict) else None
+    model_files = [m.get("file") for m in models if isinstance(m, dict)] if isinstance(models, list) else None
+    if (
+        not isinstance(manifest, dict)
+        or manifest.get("format") != FORMAT_NAME
+        or manifest.get("format_version") not in READABLE_FORMATS
+        or model_files is None
+        or not all(_plain_file_name(f) for f in model_files)
+    ):
+        raise ExportError(f"{man_path} is not a team bundle's manifest (format {FORMAT_NAME!r}, a list of models); {advice}")
+    allowed = {MANIFEST_NAME, CHECKSUMS_NAME, *model_files}
+    others = sorted(name for name in entries if name not in allowed)
+    if others:
+        shown = ", ".join(others[:5]) + (f" and {len(others) - 5} more" if len(others) > 5 else "")
+        raise ExportError(f"{folder} is not only a team bundle: it also holds {shown}; {advice}")
+    for name, entry in sorted(entries.items()):
+        try:
+            regular = stat.S_ISREG(entry.stat(follow_symlinks=False).st_mode)
+        except OSError as err:
+            raise ExportError(f"cannot inspect {folder / name}: {err.strerror or err}") from None
+        if not regular:
+            raise ExportError(f"{folder / name} is not a regular file, so {folder} is not only a team bundle; {advice}")
+    return sorted(entries)

@@ -20,7 +20,9 @@ version and the bundle's manifest hash (`manifest_sha256`; the keys are in `mode
 
 A bundle appears whole or not at all: it is written into a temporary folder next to `out`, every
 file fsynced, and renamed into place; a failure (a full disk, a bad opset, Ctrl-C) removes the
-temporary folder and leaves an existing bundle as it was.
+temporary folder and leaves an existing bundle as it was. `overwrite` (`--force`) replaces only a
+previous bundle (`mate.export.bundle.replaceable_bundle_files`: no run lock, no file that is not
+the bundle's), and `export_run` never writes into, onto or above the run folder it exports.
 
 Speed: at acting sizes (batch 1, widths 64-128) ONNX Runtime's cost is per node and per weight
 byte read, not arithmetic. Traced with its agent axis of one, a module's `baddbmm` layers become
@@ -35,6 +37,7 @@ traced the 3-D way, as before.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import datetime
 import os
@@ -62,6 +65,7 @@ from mate.export.bundle import (
     checksums_text,
     load_manifest,
     manifest_bytes,
+    replaceable_bundle_files,
     role_tensors,
     sha256_bytes,
     sha256_file,
@@ -288,12 +292,41 @@ def _fsync(path: Path) -> None:
 _STALE_SECONDS = 3600
 
 
-def _prepare_out(out: Path, overwrite: bool) -> None:
-    """Fail early on an output that cannot be written, and clear what killed exports left."""
+def _check_out_and_run(out: Path, run_dir: Path) -> None:
+    """Refuse an output folder that is the run folder being exported, contains it or is inside it.
+
+    `run_dir` is the run folder or its checkpoint file. Compared as real paths, so a relative
+    path or a symbolic link to the same folder is caught too."""
+    run = Path(os.path.realpath(run_dir))
+    if run.is_file():
+        run = run.parent
+    target = Path(os.path.realpath(out))
+    fix = "write the bundle to a folder outside the run, e.g. models/NAME"
+    if target == run:
+        raise ExportError(f"--out {out} is the run folder being exported; {fix}")
+    if run.is_relative_to(target):
+        raise ExportError(f"--out {out} contains the run folder {run_dir}; {fix}")
+    if target.is_relative_to(run):
+        raise ExportError(f"--out {out} is inside the run folder {run_dir}; {fix}")
+
+
+def _existing_bundle(out: Path, overwrite: bool) -> list[str]:
+    """The files of what `out` holds now, which publishing replaces: none for a missing or empty
+    folder; with `overwrite`, the files of a previous bundle (`replaceable_bundle_files`, which
+    refuses anything else); without it, an error."""
     if out.is_symlink() or (out.exists() and not out.is_dir()):
         raise ExportError(f"output {out} exists and is not a folder")
-    if out.exists() and any(out.iterdir()) and not overwrite:
+    if not out.exists():
+        return []
+    files = replaceable_bundle_files(out) if overwrite else []
+    if not overwrite and any(out.iterdir()):
         raise ExportError(f"output folder {out} exists and is not empty; pass --force to replace it")
+    return files
+
+
+def _prepare_out(out: Path, overwrite: bool) -> None:
+    """Fail early on an output that cannot be written, and clear what killed exports left."""
+    _existing_bundle(out, overwrite)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -308,27 +341,34 @@ def _prepare_out(out: Path, overwrite: bool) -> None:
 
 
 def _publish(tmp: Path, out: Path, overwrite: bool) -> None:
-    """Move the finished bundle folder `tmp` to `out` (fsynced first), replacing `out` if allowed."""
+    """Move the finished bundle folder `tmp` to `out` (fsynced first), replacing `out` if allowed.
+
+    `out` is checked again first (it may have changed during the export): only a previous bundle
+    is replaced. The old folder is renamed aside, the new one renamed into place (the old one
+    renamed back if that fails), and then only the old bundle's own files are removed; should
+    anything else have appeared in it meanwhile, the old folder is left beside `out` as
+    `.NAME.old-*` rather than deleted."""
     for f in tmp.iterdir():
         _fsync(f)
     _fsync(tmp)
-    if out.is_symlink() or (out.exists() and not out.is_dir()):
-        raise ExportError(f"output {out} exists and is not a folder")
+    old_files = _existing_bundle(out, overwrite)
     old = None
-    if out.exists() and any(out.iterdir()):
-        if not overwrite:
-            raise ExportError(f"output folder {out} exists and is not empty; pass --force to replace it")
+    if out.exists():
         old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
         os.replace(out, old / out.name)
     try:
-        os.replace(tmp, out)  # also replaces an empty folder
+        os.replace(tmp, out)
     except OSError:
         if old is not None:
             os.replace(old / out.name, out)
-            shutil.rmtree(old, ignore_errors=True)
+            old.rmdir()
         raise
     if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+        with contextlib.suppress(OSError):
+            for name in old_files:
+                (old / out.name / name).unlink()
+            (old / out.name).rmdir()
+            old.rmdir()
     _fsync(out.parent)
 
 
@@ -422,7 +462,7 @@ def export_team(
     _prepare_out(out, overwrite)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
-        manifest = _write_bundle(agent, mate, cfg, tmp, provenance=provenance, opset=opset)
+        _write_bundle(agent, mate, cfg, tmp, provenance=provenance, opset=opset)
         _publish(tmp, out, overwrite)
     except OSError as err:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -534,6 +574,7 @@ def load_team(run_dir: str | Path) -> tuple[Maa2c, TaskEmbedding | None, TrainCo
 def export_run(run_dir: str | Path, out: str | Path, *, opset: int = DEFAULT_OPSET, overwrite: bool = False) -> TeamBundle:
     """Export the team of a training run folder (or checkpoint file) into the bundle folder `out`."""
     check_opset(opset)
+    _check_out_and_run(Path(out), Path(run_dir))
     _prepare_out(Path(out), overwrite)  # before the checkpoint is read: fail in a second, not a minute
     ckpt_path = resolve_checkpoint(run_dir)
     agent, mate, cfg, ckpt = load_team(ckpt_path)
