@@ -111,10 +111,13 @@ def make_adam(params: list[nn.Parameter], lr: float, eps: float) -> torch.optim.
 
 
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """`θ' ← (1 − τ) θ' + τ θ` for every parameter pair."""
+    """`θ' ← (1 − τ) θ' + τ θ` for every parameter pair, in one `torch._foreach_lerp_` (the same
+    `lerp` per tensor, bit for bit, without a Python-level call per parameter)."""
+    targets, sources = list(target.parameters()), list(source.parameters())
+    if len(targets) != len(sources):
+        raise ValueError(f"soft_update: {len(targets)} target parameters against {len(sources)} source parameters")
     with torch.no_grad():
-        for t, s in zip(target.parameters(), source.parameters(), strict=True):
-            t.lerp_(s, tau)
+        torch._foreach_lerp_(targets, sources, tau)
 
 
 # ---------------------------------------------------------------------------------------------
