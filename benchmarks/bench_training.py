@@ -199,6 +199,30 @@ def time_product(p: Product, reps: int = 200) -> float:
     return best
 
 
+def sequence_seconds(phases: dict[str, list[Product]], reps: int = 20) -> float:
+    """CPU seconds of the cycle's products run one after another in cycle order, each with its
+    own operands (as in the loop, where each layer reads its own weights: cold in L1/L2 after
+    the other layers ran), the update's three times. Best of 3 blocks of `reps` cycles."""
+    calls: list[Callable[[], Any]] = []
+    for phase, prods in phases.items():
+        for _ in range(3 if phase == "update" else 1):
+            for n, rows, i, o in prods:
+                if n == 0:
+                    x, w, b = torch.randn(rows, i), torch.randn(i, o), torch.randn(o)
+                    calls.append(lambda b=b, x=x, w=w: torch.addmm(b, x, w))
+                else:
+                    x, w, b = torch.randn(n, rows, i), torch.randn(n, i, o), torch.randn(n, 1, o)
+                    calls.append(lambda b=b, x=x, w=w: torch.baddbmm(b, x, w))
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.process_time()
+        for _ in range(reps):
+            for f in calls:
+                f()
+        best = min(best, (time.process_time() - t0) / reps)
+    return best
+
+
 def floor_seconds(phases: dict[str, list[Product]], cache: dict[Product, float] | None = None) -> dict[str, float]:
     """CPU seconds per cycle of the products: acting, bootstrap, update (forward x 3), total."""
     cache = {} if cache is None else cache
@@ -228,10 +252,11 @@ def measure(
         cycle()
     setup_s = time.perf_counter() - t0
     phases = cycle_products(agent, mate, cfg)
-    loops, floors = [], []
+    loops, floors, seqs = [], [], []
     for _ in range(blocks):
         loops.append(time_cycles(cycle, cycles))
         floors.append(floor_seconds(phases, {}))  # re-timed each block: the same load as the loop's
+        seqs.append(sequence_seconds(phases))
     best_floor = min(floors, key=lambda f: f["total"])
     macs = sum((max(n, 1)) * r * i * o for ph, prods in phases.items() for n, r, i, o in prods for _ in range(3 if ph == "update" else 1))
     return {
@@ -242,13 +267,17 @@ def measure(
         "loop_median_ms": 1e3 * statistics.median(loops),
         "floor_ms": 1e3 * best_floor["total"],
         "floor_parts_ms": {k: 1e3 * v for k, v in best_floor.items() if k != "total"},
+        "sequence_ms": 1e3 * min(seqs),
         "products": sum(len(v) * (3 if k == "update" else 1) for k, v in phases.items()),
         "mmacs": macs / 1e6,
         "setup_s": setup_s,
     }
 
 
-HEADER = f"{'task':<20} {'algorithm':<9} {'loop ms':>8} {'floor ms':>9} {'loop/floor':>10} {'vs MAA2C':>9} {'floor vs MAA2C':>14}"
+HEADER = (
+    f"{'task':<20} {'algorithm':<9} {'loop ms':>8} {'floor ms':>9} {'loop/floor':>10} {'vs MAA2C':>9} {'floor vs MAA2C':>14}"
+    f" {'seq ms':>7} {'loop/seq':>8}"
+)
 
 
 def print_rows(rows: list[dict[str, Any]]) -> None:
@@ -265,7 +294,8 @@ def print_rows(rows: list[dict[str, Any]]) -> None:
             r["floor_vs_maa2c"] = r["floor_ms"] / b["floor_ms"]
         r["ratio"] = r["loop_ms"] / r["floor_ms"]
         print(
-            f"{r['task']:<20} {r['algorithm']:<9} {r['loop_ms']:>8.2f} {r['floor_ms']:>9.2f} {r['ratio']:>9.2f}x {rel:>9} {frel:>14}",
+            f"{r['task']:<20} {r['algorithm']:<9} {r['loop_ms']:>8.2f} {r['floor_ms']:>9.2f} {r['ratio']:>9.2f}x {rel:>9} {frel:>14}"
+            f" {r['sequence_ms']:>7.2f} {r['loop_ms'] / r['sequence_ms']:>7.2f}x",
             flush=True,
         )
 
