@@ -50,6 +50,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from mate import envs
 from mate.algo.maa2c import Maa2c
 from mate.algo.mate import CenMate, MixMate, TaskEmbedding
 from mate.config.train import TrainConfig
@@ -72,6 +73,7 @@ from mate.export.bundle import (
 )
 from mate.training.checkpoint import load_checkpoint, resolve_checkpoint
 from mate.training.loop import build_models
+from mate.training.resume import check_env_spec
 
 __all__ = ["check_opset", "export_run", "export_team", "load_team"]
 
@@ -562,6 +564,10 @@ def load_team(run_dir: str | Path) -> tuple[Maa2c, TaskEmbedding | None, TrainCo
     ckpt = load_checkpoint(run_dir)
     cfg = TrainConfig.from_dict(ckpt["config"])
     spec = ckpt["env_spec"]
+    registered = {t.id: t for t in envs.list_tasks()}.get(cfg.task)
+    if registered is not None:  # a task of an unregistered task file is taken as the checkpoint says
+        have = {"n_agents": registered.n_agents, "obs_dim": registered.obs_dim, "n_actions": registered.n_actions}
+        check_env_spec(spec, cfg.task, have, f"the checkpoint of {run_dir}")
     agent, mate = build_models(cfg, spec["n_agents"], spec["obs_dim"], spec["n_actions"])
     agent.load_state_dict(ckpt["agent"])
     if mate is not None:

@@ -98,8 +98,8 @@ def log_record(run_dir: str | Path, names: Iterable[str]) -> dict[str, dict[str,
     for name in names:
         path = _log_path(run_dir, name)
         try:
-            if not stat.S_ISREG(os.stat(path).st_mode):
-                raise TrainingError(f"log {path} is not a regular file")
+            if not stat.S_ISREG(os.lstat(path).st_mode):
+                raise TrainingError(f"log {path} is not a regular file (a log must be a regular file, not a link)")
             size, digest = _hash_prefix(path, 1 << 62)
         except FileNotFoundError:
             raise TrainingError(f"log {path} is missing; it was deleted while the run was writing it") from None
@@ -144,8 +144,8 @@ def check_logs(run_dir: str | Path, record: Mapping[str, Any], names: Iterable[s
         path = _log_path(run_dir, name)
         hint = "restore the folder from a backup, or start a new run in another folder"
         try:
-            if not stat.S_ISREG(os.stat(path).st_mode):
-                raise TrainingError(f"log {path} is not a regular file; {hint}")
+            if not stat.S_ISREG(os.lstat(path).st_mode):
+                raise TrainingError(f"log {path} is not a regular file (a log must be a regular file, not a link); {hint}")
             total, got = _hash_prefix(path, size)
         except FileNotFoundError:
             raise TrainingError(f"log {path} is missing (the checkpoint recorded {size} bytes); {hint}") from None
@@ -166,7 +166,9 @@ def truncate_logs(run_dir: str | Path, record: Mapping[str, Any], names: Iterabl
         size, _ = _recorded(record, name, run_dir)
         path = _log_path(run_dir, name)
         try:
-            with open(path, "r+b") as f:
+            with os.fdopen(os.open(path, os.O_RDWR | os.O_NOFOLLOW | os.O_CLOEXEC), "r+b") as f:
+                if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                    raise TrainingError(f"log {path} is not a regular file")
                 if os.fstat(f.fileno()).st_size < size:
                     raise TrainingError(f"log {path} is shorter than the checkpoint recorded; run check_logs first")
                 f.truncate(size)

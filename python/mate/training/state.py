@@ -7,6 +7,8 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import os
+import stat
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +20,7 @@ import torch
 from mate import files
 from mate.algo.diagnostics import kl_diagnostics
 from mate.config.train import TrainConfig
+from mate.errors import TrainingError
 from mate.training import rundir
 from mate.training.rundir import DIAGNOSTICS_LOG, EPISODES_LOG, EVAL_LOG, LOG_FILES, METRICS_LOG, SUMMARY_NAME, TENSORBOARD_DIR
 
@@ -98,8 +101,8 @@ class RunLog:
         self.files = {}
         for name in LOG_FILES:
             path = run_dir / name
-            fresh = not path.exists() or path.stat().st_size == 0
-            self.files[name] = open(path, "a", newline="")  # noqa: SIM115 - open for the run, closed by close()
+            self.files[name] = _open_log(path)
+            fresh = os.fstat(self.files[name].fileno()).st_size == 0
             if fresh:
                 csv.writer(self.files[name]).writerow(headers[name])
         self.writer = None
@@ -152,6 +155,19 @@ class RunLog:
             f.close()
         if self.writer is not None:
             self.writer.close()
+
+
+def _open_log(path: Path) -> Any:
+    """Open a run log for appending: a regular file of the run folder, never through a symlink
+    (which would append the run's rows to whatever file it names)."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+    except OSError as err:
+        raise TrainingError(f"cannot open the log {path}: {files.describe_os_error(err)} (a log must be a regular file, not a link)") from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise TrainingError(f"the log {path} is not a regular file; remove it")
+    return os.fdopen(fd, "a", newline="")
 
 
 @dataclass

@@ -440,3 +440,21 @@ def test_a_sound_checkpoint_still_round_trips(tmp_path):
     assert ckpt_io.check_payload(payload).algorithm == "ind-mate"
     shutil.copy(tmp_path / "r" / "checkpoint.pt", tmp_path / "copy.pt")
     assert ckpt_io.load_checkpoint(tmp_path / "copy.pt")["counters"] == payload["counters"]
+
+
+def test_a_log_that_is_a_symlink_is_refused_and_its_target_untouched(tmp_path):
+    cut = _checkpointed(tmp_path)
+    target = tmp_path / "precious.csv"
+    (cut / "episodes.csv").rename(target)
+    (cut / "episodes.csv").symlink_to(target)
+    before = target.read_bytes()
+    with pytest.raises(TrainingError, match="episodes.csv.*regular file, not a link"):
+        train(None, cut, resume=True, env_module=ENVS)
+    assert target.read_bytes() == before
+    # a folder that never checkpointed is cleared: the link is removed, its target left alone
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    (fresh / "episodes.csv").symlink_to(target)
+    (fresh / CONFIG_NAME).write_text(_cfg("maa2c", steps=100).to_json())
+    assert train(None, fresh, resume=True, env_module=ENVS).global_step == 100
+    assert target.read_bytes() == before and not (fresh / "episodes.csv").is_symlink()
