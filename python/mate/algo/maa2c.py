@@ -113,7 +113,8 @@ def make_adam(params: list[nn.Parameter], lr: float, eps: float) -> torch.optim.
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """`θ' ← (1 − τ) θ' + τ θ` for every parameter pair, in one `torch._foreach_lerp_` (the same
     `lerp` per tensor, bit for bit, without a Python-level call per parameter)."""
-    targets, sources = list(target.parameters()), list(source.parameters())
+    targets: list[torch.Tensor] = list(target.parameters())
+    sources: list[torch.Tensor] = list(source.parameters())
     if len(targets) != len(sources):
         raise ValueError(f"soft_update: {len(targets)} target parameters against {len(sources)} source parameters")
     with torch.no_grad():
