@@ -11,6 +11,7 @@ the paper and the released code is selected by `cfg.profile_settings` (docs/trai
 from __future__ import annotations
 
 import json
+import os
 import random
 import time
 from pathlib import Path
@@ -198,6 +199,8 @@ def seed_everything(seed: int) -> None:
 
 
 def build_models(cfg: TrainConfig, n_agents: int, obs_dim: int, n_actions: int) -> tuple[Maa2c, TaskEmbedding | None]:
+    if cfg.compile:  # before the optimisers: creating one makes torch fix its cache folder
+        os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(compile_cache_dir()))
     mate = make_mate(cfg.algorithm, n_agents, obs_dim, n_actions, cfg.mate, cfg.profile_settings) if cfg.uses_mate else None
     agent = Maa2c(n_agents, obs_dim, n_actions, mate.emb_dim if mate is not None else 0, cfg.maa2c, cfg.profile_settings)
     return agent, mate
@@ -205,10 +208,22 @@ def build_models(cfg: TrainConfig, n_agents: int, obs_dim: int, n_actions: int) 
 
 def compile_losses(agent: Maa2c, mate: TaskEmbedding | None) -> None:
     """Replace the agents' and MATE's loss methods by their `torch.compile`d versions (the same
-    definitions; `update` calls whatever `loss` is)."""
+    definitions; `update` calls whatever `loss` is; AOTAutograd compiles each loss's forward and
+    backward). TorchInductor's cache goes to `compile_cache_dir()` unless TORCHINDUCTOR_CACHE_DIR
+    names one (set by `build_models`, or here if torch has not fixed its folder yet), so a machine
+    pays the C++ compilation once, not after every reboot."""
+    os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(compile_cache_dir()))
     agent.loss = torch.compile(agent.loss)  # type: ignore[method-assign]
     if mate is not None:
         mate.loss = torch.compile(mate.loss)  # type: ignore[method-assign]
+
+
+def compile_cache_dir() -> Path:
+    """`$XDG_CACHE_HOME/mate/torchinductor` (default `~/.cache/mate/torchinductor`): TorchInductor's
+    on-disk cache of compiled kernels and graphs for `compile=True`, kept across reboots (torch's
+    own default lives under /tmp)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "mate" / "torchinductor"
 
 
 MAX_TRAINING_MEMORY = 8 << 30
