@@ -27,7 +27,7 @@ from mate.cli import app as cli
 
 REPO = Path(__file__).resolve().parents[3]
 PYPROJECT = tomllib.loads((REPO / "pyproject.toml").read_text())
-IMPORT_TO_DIST = {"sklearn": "scikit-learn", "PIL": "pillow"}
+IMPORT_TO_DIST = {"sklearn": "scikit-learn", "PIL": "pillow", "stable_baselines3": "stable-baselines3"}
 
 
 def _name(req: str) -> str:
@@ -46,7 +46,7 @@ def _pins(path: Path) -> dict[str, str]:
 
 def test_extras_cover_what_each_command_imports() -> None:
     extras = PYPROJECT["project"]["optional-dependencies"]
-    assert {"train", "export", "analysis", "dev"} <= set(extras)
+    assert {"train", "export", "analysis", "interop", "dev"} <= set(extras)
     for extra, modules in _extras.EXTRA_MODULES.items():
         declared = {_name(r) for r in extras[extra]}
         for module in modules:
@@ -59,7 +59,7 @@ def test_requirement_files_pin_versions_that_satisfy_pyproject() -> None:
     from packaging.requirements import Requirement
 
     extras = PYPROJECT["project"]["optional-dependencies"]
-    for extra in ("train", "export", "analysis", "dev"):
+    for extra in ("train", "export", "analysis", "interop", "dev"):
         pins = _pins(REPO / "requirements" / f"{extra}.txt")
         for text in extras[extra]:
             req = Requirement(text)
