@@ -110,7 +110,7 @@ class MateVectorEnv(gymnasium.vector.VectorEnv):
             self.vec.pop_episodes()
         return obs.copy(), team, terminated.copy(), truncated.copy(), infos
 
-    def render(self) -> tuple[np.ndarray, ...] | None:
+    def render(self) -> tuple[Any, ...] | None:  # Gymnasium: one (H, W, 3) uint8 frame per instance
         if self.render_mode != "rgb_array":
             return None
         return tuple(self.vec.render(i) for i in range(self.num_envs))
