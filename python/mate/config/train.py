@@ -140,9 +140,10 @@ class TrainConfig:
     )
     compile: bool = option(
         False,
-        help="compile the MAA2C and MATE losses with torch.compile (the same definitions, fused by TorchInductor; needs a C++ "
-        "compiler): about 40 s per loss at start-up, then MATE updates about 2.4x and MAA2C's 1.1x faster (docs/training.md, "
-        "'Performance'): for runs of several million steps. Numerically close to, not bit-identical with, the eager run",
+        help="compile the MAA2C and MATE losses, forward and backward, with torch.compile (the same definitions, fused by "
+        "TorchInductor; needs a C++ compiler; cache in ~/.cache/mate/torchinductor): 20-90 s at start-up, then the MAA2C "
+        "update about 1.1x and the MATE update about 1.4x faster (docs/training.md, 'Performance'): for runs of several "
+        "million steps. Deterministic, but numerically close to, not bit-identical with, the eager run",
     )
 
     @property
