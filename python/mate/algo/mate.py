@@ -279,6 +279,14 @@ class MixMate(TaskEmbedding):
         return self.decoder(z_k, joint_obs, joint_act), None, kl_w
 
 
+def mate_valid(batch: Rollout, profile: ProfileConfig) -> torch.Tensor:
+    """(T, E) bool: the transitions the MATE loss uses (episode ends dropped as released, or kept
+    with `final_obs` as the decoder target)."""
+    if profile.mate_terminal_transitions == "include":
+        return torch.ones_like(batch.terminated)
+    return batch.done.logical_not()
+
+
 MATE_VARIANTS: dict[str, type[TaskEmbedding]] = {"ind-mate": IndMate, "cen-mate": CenMate, "mix-mate": MixMate}
 
 

@@ -12,6 +12,11 @@ through the per-agent dicts of the PettingZoo adapter:
 - :mod:`mate.interop.torchrl_env`: a TorchRL ``EnvBase`` with batch size (E,) and a multi-agent
   group ``agents`` (the layout of TorchRL's MAPPO/IPPO tutorials and BenchMARL).
 
+- :mod:`mate.interop.torchrl_mate`: MATE for any TorchRL trainer (MAPPO, IPPO, ...): the task
+  encoder as an env transform that adds the embedding to the policy's input without gradients,
+  and `MateLoss`, our `TaskEmbedding.loss` on a collector's batch (docs/examples/ has MAPPO +
+  Cen-MATE on rware-tiny-2ag).
+
 Every module imports its client lazily (the optional dependency of the `interop` extra), so
 ``import mate.interop`` costs nothing.
 """

@@ -22,9 +22,8 @@ import torch
 
 from mate import files
 from mate.algo.maa2c import Maa2c
-from mate.algo.mate import TaskEmbedding, make_mate
+from mate.algo.mate import TaskEmbedding, make_mate, mate_valid
 from mate.algo.rollout import RolloutCollector
-from mate.config.profile import ProfileConfig
 from mate.config.train import TrainConfig
 from mate.errors import NonFiniteLossError, TrainingError, TrainingInterrupted
 from mate.training import checkpoint as ckpt_io
@@ -167,14 +166,6 @@ def _train(cfg: TrainConfig, run_dir: Path, saved: dict | None, source: dict | N
             completed=True,
         )
     return result
-
-
-def mate_valid(batch: Any, profile: ProfileConfig) -> torch.Tensor:
-    """(T, E) bool: the transitions the MATE loss uses (episode ends dropped as released, or kept
-    with `final_obs` as the decoder target)."""
-    if profile.mate_terminal_transitions == "include":
-        return torch.ones_like(batch.terminated)
-    return batch.done.logical_not()
 
 
 def _env_module(env_module: Any | None) -> Any:
