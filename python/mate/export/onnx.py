@@ -23,6 +23,7 @@ file fsynced, and renamed into place; a failure (a full disk, a bad opset, Ctrl-
 temporary folder and leaves an existing bundle as it was. `overwrite` (`--force`) replaces only a
 previous bundle (`mate.export.bundle.replaceable_bundle_files`: no run lock, no file that is not
 the bundle's), and `export_run` never writes into, onto or above the run folder it exports.
+The folder and its files take the user's umask (0755/0644 under umask 022), not mkdtemp's 0700.
 
 Speed: at acting sizes (batch 1, widths 64-128) ONNX Runtime's cost is per node and per weight
 byte read, not arithmetic. Traced with its agent axis of one, a module's `baddbmm` layers become
@@ -445,6 +446,13 @@ def _check_model(path: Path, inputs: list[dict], outputs: list[dict]) -> None:
     onnx.save(model, str(path))
 
 
+def _umask() -> int:
+    """The process's umask (reading it means setting it: set back at once)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def export_team(
     agent: Maa2c,
     mate: TaskEmbedding | None,
@@ -464,6 +472,7 @@ def export_team(
     _prepare_out(out, overwrite)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
+        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it 0700; the bundle takes the user's umask
         _write_bundle(agent, mate, cfg, tmp, provenance=provenance, opset=opset)
         _publish(tmp, out, overwrite)
     except OSError as err:
