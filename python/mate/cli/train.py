@@ -8,7 +8,9 @@ Options are turned into a validated `TrainConfig` here and nowhere else. Errors 
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
+import hashlib
 import itertools
 import json
 import os
@@ -54,6 +56,30 @@ _profile_overrides = options.profile_overrides
 _overrides = options.config_overrides
 
 
+def _flat(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = value
+    return out
+
+
+def default_run_dir(name: str, cfg: TrainConfig, base: TrainConfig) -> Path:
+    """`runs/<name>`, plus `-<8 hex>` when `cfg` has settings that differ from `base` (the same
+    command without overrides): the first 8 hex digits of the SHA-256 of those settings (sorted
+    JSON), so two commands differing in one option get two folders, the same command the same one,
+    and a command without overrides keeps the plain name. The step budget is not a setting here
+    (`--resume --steps` extends a run)."""
+    have, plain = _flat(cfg.to_dict()), _flat(base.to_dict())
+    changed = {k: v for k, v in have.items() if k != "total_steps" and plain.get(k, object()) != v}
+    if not changed:
+        return Path("runs") / name
+    digest = hashlib.sha256(json.dumps(changed, sort_keys=True, default=str).encode()).hexdigest()[:8]
+    return Path("runs") / f"{name}-{digest}"
+
+
 def _print_result(result: Any) -> None:
     ret = "n/a" if result.recent_return is None else f"{result.recent_return:.4g}"
     print(
@@ -85,7 +111,11 @@ def cmd_train(args: argparse.Namespace) -> int:
             seed=args.seed,
             **_overrides(args),
         )
-        run_dir = Path(args.run_dir or f"runs/{cfg.task}-{cfg.algorithm}-{cfg.profile}-s{cfg.seed}")
+        if args.run_dir:
+            run_dir = Path(args.run_dir)
+        else:
+            base = make_config(cfg.task, cfg.algorithm, profile=cfg.profile, total_steps=cfg.total_steps, seed=cfg.seed)
+            run_dir = default_run_dir(f"{cfg.task}-{cfg.algorithm}-{cfg.profile}-s{cfg.seed}", cfg, base)
         result = train(cfg, run_dir, progress=not args.no_progress)
     _print_result(result)
     return 0
@@ -94,18 +124,24 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_fine_tune(args: argparse.Namespace) -> int:
     _check_budget(args, steps=args.steps)
     from mate.experiments.protocol import fine_tune_config
+    from mate.training.checkpoint import load_checkpoint
     from mate.training.loop import train
 
+    source = TrainConfig.from_dict(load_checkpoint(args.source)["config"])
+    common: dict[str, Any] = {"total_steps": args.steps, "seed": args.seed, "profile": args.profile}
     cfg = fine_tune_config(
         args.source,
         args.task,
-        total_steps=args.steps,
-        seed=args.seed,
-        profile=args.profile,
+        source_config=copy.deepcopy(source),
         profile_overrides=_profile_overrides(args),
+        **common,
         **_overrides(args),
     )
-    run_dir = Path(args.run_dir or f"runs/{cfg.task}-{cfg.algorithm}-finetune-s{cfg.seed}")
+    if args.run_dir:
+        run_dir = Path(args.run_dir)
+    else:
+        base = fine_tune_config(args.source, args.task, source_config=copy.deepcopy(source), **common)
+        run_dir = default_run_dir(f"{cfg.task}-{cfg.algorithm}-finetune-s{cfg.seed}", cfg, base)
     result = train(cfg, run_dir, progress=not args.no_progress)
     _print_result(result)
     return 0
@@ -259,7 +295,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     options.field_option(t, spec["task"], default=TrainConfig.task)
     options.field_option(t, spec["algorithm"], default=TrainConfig.algorithm)
     options.field_option(t, spec["total_steps"])
-    t.add_argument("--run-dir", default=None, help="run folder (default runs/<task>-<algorithm>-<profile>-s<seed>)")
+    t.add_argument(
+        "--run-dir",
+        default=None,
+        help="run folder (default runs/<task>-<algorithm>-<profile>-s<seed>, plus -<8 hex of the SHA-256 of the "
+        "settings that differ from the defaults> when options change any)",
+    )
     t.add_argument(
         "--resume",
         metavar="RUN_DIR",
@@ -278,7 +319,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     f.add_argument("--from", dest="source", required=True, help="finished training run folder (or checkpoint file)")
     f.add_argument("--task", required=True, help="testing task id")
     f.add_argument("--steps", type=ct.steps(1), default=100_000, help="fine-tuning env steps (default 100k)")
-    f.add_argument("--run-dir", default=None, help="run folder (default runs/<task>-<algorithm>-finetune-s<seed>)")
+    f.add_argument(
+        "--run-dir",
+        default=None,
+        help="run folder (default runs/<task>-<algorithm>-finetune-s<seed>, plus -<8 hex of the SHA-256 of the "
+        "settings that differ from the defaults> when options change any)",
+    )
     _add_common(f)
     f.set_defaults(func=cmd_fine_tune)
 
