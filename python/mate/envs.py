@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import json
+import sys
 from dataclasses import dataclass
 from os import PathLike
 from typing import Any
@@ -129,7 +130,7 @@ def make(task_id: str, seed: int | None = None, render_mode: str | None = None, 
 
     ``seed`` fixes the instance's generator (``reset(seed=...)`` re-seeds it); ``variant`` pins
     every episode to one variant instead of drawing one uniformly; ``render_mode`` is
-    ``"rgb_array"``, ``"ansi"`` or None.
+    ``"rgb_array"``, ``"ansi"``, ``"human"`` or None (see :class:`MateParallelEnv`).
     """
     return MateParallelEnv(task_id, seed=seed, render_mode=render_mode, variant=variant)
 
@@ -149,13 +150,20 @@ class MateParallelEnv(ParallelEnv):
     included, so a copy continues exactly as the original would (SuperSuit and multiprocessing
     vector envs rely on this). ``copy.copy`` makes the same independent copy: a shallow copy would
     share the native env, and stepping one would step the other.
+
+    **Rendering.** ``render()`` returns an (H, W, 3) uint8 frame under ``render_mode="rgb_array"``
+    and the text picture under ``"ansi"``. ``"human"`` prints that text picture to stdout and
+    returns None, as the text ``human`` modes of many PettingZoo envs do: no window library is a
+    dependency of the base install, and stdout needs no display, so it works over SSH and in CI
+    (for a window or a video, show the ``rgb_array`` frames, or write a GIF: :func:`save_gif`).
     """
 
-    metadata = {"render_modes": ["rgb_array", "ansi"], "name": "mate_v0", "is_parallelizable": True, "render_fps": 10}
+    RENDER_MODES = ("rgb_array", "ansi", "human")
+    metadata = {"render_modes": list(RENDER_MODES), "name": "mate_v0", "is_parallelizable": True, "render_fps": 10}
 
     def __init__(self, task_id: str, seed: int | None = None, render_mode: str | None = None, variant: int | None = None):
-        if render_mode not in (None, "rgb_array", "ansi"):
-            raise ConfigError(f"render_mode {render_mode!r} is not supported; use 'rgb_array', 'ansi' or None")
+        if render_mode not in (None, *self.RENDER_MODES):
+            raise ConfigError(f"render_mode {render_mode!r} is not supported; use 'rgb_array', 'ansi', 'human' or None")
         self.info = task_info(task_id)
         _check_index("seed", seed, 2**64)
         _check_index("variant", variant, self.info.n_variants)
@@ -223,6 +231,9 @@ class MateParallelEnv(ParallelEnv):
             return self._env.render_rgb()
         if self.render_mode == "ansi":
             return self._env.render_text()
+        if self.render_mode == "human":
+            text = self._env.render_text()
+            print(text, end="" if text.endswith("\n") else "\n", file=sys.stdout, flush=True)
         return None
 
     def state(self) -> np.ndarray:
