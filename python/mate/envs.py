@@ -125,14 +125,22 @@ def save_gif(path: str | PathLike[str], frames: list[np.ndarray], delay_cs: int 
     _core.save_gif(str(path), [np.ascontiguousarray(f, dtype=np.uint8) for f in frames], delay_cs)
 
 
-def make(task_id: str, seed: int | None = None, render_mode: str | None = None, variant: int | None = None) -> MateParallelEnv:
+def make(
+    task_id: str,
+    seed: int | None = None,
+    render_mode: str | None = None,
+    variant: int | None = None,
+    max_cycles: int | None = None,
+) -> MateParallelEnv:
     """A PettingZoo ``ParallelEnv`` for ``task_id``.
 
     ``seed`` fixes the instance's generator (``reset(seed=...)`` re-seeds it); ``variant`` pins
     every episode to one variant instead of drawing one uniformly; ``render_mode`` is
-    ``"rgb_array"``, ``"ansi"``, ``"human"`` or None (see :class:`MateParallelEnv`).
+    ``"rgb_array"``, ``"ansi"``, ``"human"`` or None (see :class:`MateParallelEnv`);
+    ``max_cycles`` (PettingZoo's name for an episode limit) truncates every episode after
+    min(``max_cycles``, the task's ``episode_limit``) steps.
     """
-    return MateParallelEnv(task_id, seed=seed, render_mode=render_mode, variant=variant)
+    return MateParallelEnv(task_id, seed=seed, render_mode=render_mode, variant=variant, max_cycles=max_cycles)
 
 
 class MateParallelEnv(ParallelEnv):
@@ -156,15 +164,34 @@ class MateParallelEnv(ParallelEnv):
     returns None, as the text ``human`` modes of many PettingZoo envs do: no window library is a
     dependency of the base install, and stdout needs no display, so it works over SSH and in CI
     (for a window or a video, show the ``rgb_array`` frames, or write a GIF: :func:`save_gif`).
+
+    **Episode limit.** ``max_cycles`` (a positive integer; default the task's ``episode_limit``)
+    truncates every episode after min(``max_cycles``, ``episode_limit``) steps: that step reports
+    ``truncated`` for every agent (unless the episode terminated), and the instance is then an
+    ended episode, in its state too, as at the task's own limit. The limit of the Rust task
+    itself cannot be raised from here; a longer episode needs a task with a larger limit (a task
+    file, ``max_steps``).
     """
 
     RENDER_MODES = ("rgb_array", "ansi", "human")
     metadata = {"render_modes": list(RENDER_MODES), "name": "mate_v0", "is_parallelizable": True, "render_fps": 10}
 
-    def __init__(self, task_id: str, seed: int | None = None, render_mode: str | None = None, variant: int | None = None):
+    def __init__(
+        self,
+        task_id: str,
+        seed: int | None = None,
+        render_mode: str | None = None,
+        variant: int | None = None,
+        max_cycles: int | None = None,
+    ):
         if render_mode not in (None, *self.RENDER_MODES):
             raise ConfigError(f"render_mode {render_mode!r} is not supported; use 'rgb_array', 'ansi', 'human' or None")
+        if max_cycles is not None and (isinstance(max_cycles, bool) or not isinstance(max_cycles, int | np.integer) or max_cycles < 1):
+            raise ConfigError(f"max_cycles must be a positive integer (steps per episode), got {max_cycles!r}")
         self.info = task_info(task_id)
+        self.max_cycles = self.info.episode_limit if max_cycles is None else int(max_cycles)
+        """The episode limit asked for; episodes end after min(max_cycles, info.episode_limit) steps."""
+        self._cut = min(self.max_cycles, self.info.episode_limit)
         _check_index("seed", seed, 2**64)
         _check_index("variant", variant, self.info.n_variants)
         self.task_id = task_id
@@ -213,6 +240,9 @@ class MateParallelEnv(ParallelEnv):
                 raise InvalidActionError(f"invalid action {value} for {a}: valid actions are 0..={self.info.n_actions - 1}")
             joint[self._index[a]] = value
         obs, rewards, terminated, truncated = self._env.step(joint)
+        if self._cut < self.info.episode_limit and not (terminated or truncated) and self._env.episode_length >= self._cut:
+            truncated = True
+            self._env.set_state(self._ended(self._env.get_state()))
         agents = self.agents
         info = {"variant": self._env.variant}
         out = (
@@ -250,8 +280,18 @@ class MateParallelEnv(ParallelEnv):
         """Everything needed to continue exactly (task, variant, generator, env state)."""
         return self._env.get_state()
 
+    def _ended(self, state: dict[str, Any]) -> dict[str, Any]:
+        """`state`, as an ended episode if it runs at or past ``max_cycles`` steps (a copy then)."""
+        length = state.get("episode_length")
+        if state.get("phase") == "running" and isinstance(length, int) and length >= self._cut:
+            return {**state, "phase": "done"}
+        return state
+
     def set_state(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`get_state` output; raises StateError and changes nothing if invalid."""
+        """Restore :meth:`get_state` output; raises StateError and changes nothing if invalid.
+        A running episode at or past ``max_cycles`` steps is restored as ended."""
+        if isinstance(state, dict):
+            state = self._ended(state)
         self._env.set_state(state)
         phase = state.get("phase")
         self.agents = list(self.possible_agents) if phase == "running" else []
