@@ -53,6 +53,9 @@ pub struct TaskEnv {
     task: Arc<TaskSpec>,
     /// One prebuilt env per variant: switching variants at reset allocates nothing.
     envs: Vec<DomainEnv>,
+    /// The variants' envs as built, before any episode: what a seeded reset starts from.
+    /// Shared by the copies and siblings of an instance (they are never changed).
+    pristine: Arc<Vec<DomainEnv>>,
     current: usize,
     fixed_variant: Option<usize>,
     rng: Rng,
@@ -65,11 +68,22 @@ pub struct TaskEnv {
 impl TaskEnv {
     /// A new instance whose randomness is fully determined by `rng`.
     pub fn new(task: Arc<TaskSpec>, rng: Rng) -> Result<Self> {
-        let envs = task.variants.iter().map(|v| v.config.build()).collect::<Result<Vec<_>>>()?;
+        let pristine = Arc::new(task.variants.iter().map(|v| v.config.build()).collect::<Result<Vec<_>>>()?);
+        Ok(TaskEnv::from_pristine(task, pristine, rng))
+    }
+
+    /// A fresh instance of the same task with its own generator, sharing this one's built
+    /// variant envs (the vector env's instances: building a task's envs once, not E times).
+    pub fn sibling(&self, rng: Rng) -> Self {
+        TaskEnv::from_pristine(self.task.clone(), self.pristine.clone(), rng)
+    }
+
+    fn from_pristine(task: Arc<TaskSpec>, pristine: Arc<Vec<DomainEnv>>, rng: Rng) -> Self {
         let n = task.dims.n_agents;
-        Ok(TaskEnv {
+        TaskEnv {
             task,
-            envs,
+            envs: pristine.as_ref().clone(),
+            pristine,
             current: 0,
             fixed_variant: None,
             rng,
@@ -77,7 +91,7 @@ impl TaskEnv {
             episode_returns: vec![0.0; n],
             episode_length: 0,
             rewards: vec![0.0; n],
-        })
+        }
     }
 
     /// The task this instance runs.
@@ -129,11 +143,16 @@ impl TaskEnv {
         Ok(())
     }
 
-    /// Re-seed the instance's generator (a new stream, as if freshly built with this seed).
-    pub fn reseed(&mut self, rng: Rng) -> Result<()> {
+    /// Start a new episode from `rng` alone: the instance becomes what a fresh one built with
+    /// `rng` (and the same pinned variant) is, then resets. Every variant's domain env goes back
+    /// to its state as built, because a domain env may keep state across episodes (LBF players
+    /// respawn away from their previous positions, as in the reference) and the variants not
+    /// drawn lately keep theirs; a seeded episode must not depend on any of it.
+    pub fn reset_seeded(&mut self, rng: Rng) -> Result<()> {
         self.check_open()?;
+        self.envs.clone_from(&self.pristine);
         self.rng = rng;
-        Ok(())
+        self.reset()
     }
 
     /// Start a new episode: draw its variant, then its initial state.
@@ -337,7 +356,15 @@ impl TaskEnv {
         }
         let mut rs = [0u64; 4];
         for (w, v) in rs.iter_mut().zip(words) {
-            *w = v.as_str().and_then(|s| u64::from_str_radix(s, 16).ok()).ok_or_else(|| bad(format!("bad rng word {v}")))?;
+            *w = v
+                .as_str()
+                .filter(|s| (1..=16).contains(&s.len()) && s.bytes().all(|b| b.is_ascii_hexdigit()))
+                .and_then(|s| u64::from_str_radix(s, 16).ok())
+                .ok_or_else(|| bad(format!("rng word {v} is not 1 to 16 hex digits")))?;
+        }
+        if rs == [0; 4] {
+            // the one state xoshiro cannot be in; `state()` never writes it
+            return Err(bad("\"rng\" is all zero, which is not a generator state".into()));
         }
         let phase = state
             .get("phase")
@@ -349,10 +376,14 @@ impl TaskEnv {
         let returns: Vec<f64> = state
             .get("episode_returns")
             .and_then(Value::as_array)
-            .map(|a| a.iter().filter_map(Value::as_f64).collect())
-            .filter(|v: &Vec<f64>| v.len() == n)
-            .ok_or_else(|| bad(format!("\"episode_returns\" must be {n} numbers")))?;
-        let length = state.get("episode_length").and_then(Value::as_u64).ok_or_else(|| bad("missing \"episode_length\"".into()))? as u32;
+            .filter(|a| a.len() == n)
+            .and_then(|a| a.iter().map(Value::as_f64).collect::<Option<Vec<f64>>>())
+            .ok_or_else(|| bad(format!("\"episode_returns\" must be a list of {n} numbers (one per agent)")))?;
+        let limit = self.task.dims.episode_limit;
+        let length = state.get("episode_length").and_then(Value::as_u64).filter(|&l| l <= u64::from(limit)).ok_or_else(|| {
+            let got = state.get("episode_length").map_or("nothing".to_string(), Value::to_string);
+            bad(format!("\"episode_length\" must be an integer in 0..={limit} (the task's episode limit), got {got}"))
+        })? as u32;
         let env_state = state.get("env").unwrap_or(&Value::Null);
         if matches!(phase, Phase::Running | Phase::Done) && env_state.is_null() {
             return Err(bad("missing \"env\" (the domain state of a running or finished episode)".into()));

@@ -107,7 +107,13 @@ impl VecEnv {
                 ),
             ));
         }
-        let envs = (0..num_envs).map(|i| TaskEnv::new(task.clone(), Rng::for_stream(seed, i as u64))).collect::<Result<Vec<_>>>()?;
+        // The task's variant envs are built once and shared by the instances.
+        let first = TaskEnv::new(task, Rng::for_stream(seed, 0))?;
+        let mut envs = Vec::with_capacity(num_envs);
+        for i in 1..num_envs {
+            envs.push(first.sibling(Rng::for_stream(seed, i as u64)));
+        }
+        envs.insert(0, first);
         Ok(VecEnv { envs, dims, autoreset, finished: Vec::new() })
     }
 
@@ -140,7 +146,8 @@ impl VecEnv {
         self.dims.n_agents * self.dims.obs_dim
     }
 
-    /// Reset every instance (re-seeding stream `i` of `seed` if given) and write observations.
+    /// Reset every instance and write observations. With a seed, instance `i` starts over from
+    /// stream `i` of `seed` as a fresh instance would ([`TaskEnv::reset_seeded`]).
     pub fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()> {
         check_len("obs", self.envs.len() * self.row(), obs.len())?;
         if self.envs.iter().any(|e| e.phase() == Phase::Closed) {
@@ -148,10 +155,10 @@ impl VecEnv {
         }
         let row = self.row();
         for (i, (env, o)) in self.envs.iter_mut().zip(obs.chunks_exact_mut(row)).enumerate() {
-            if let Some(s) = seed {
-                env.reseed(Rng::for_stream(s, i as u64))?;
+            match seed {
+                Some(s) => env.reset_seeded(Rng::for_stream(s, i as u64))?,
+                None => env.reset()?,
             }
-            env.reset()?;
             env.write_obs(o)?;
         }
         self.finished.clear();
@@ -307,11 +314,15 @@ impl VecEnv {
                 .ok_or_else(|| bad("bad finished \"env\"".into()))?;
             let agent_returns: Vec<f64> = field("agent_returns")?
                 .as_array()
-                .map(|a| a.iter().filter_map(Value::as_f64).collect())
-                .filter(|v: &Vec<f64>| v.len() == n)
+                .filter(|a| a.len() == n)
+                .and_then(|a| a.iter().map(Value::as_f64).collect::<Option<Vec<f64>>>())
                 .ok_or_else(|| bad(format!("finished \"agent_returns\" must be {n} numbers")))?;
-            let length =
-                field("length")?.as_u64().and_then(|l| u32::try_from(l).ok()).ok_or_else(|| bad("bad finished \"length\"".into()))?;
+            let limit = task.dims.episode_limit;
+            let length = field("length")?
+                .as_u64()
+                .filter(|&l| (1..=u64::from(limit)).contains(&l))
+                .ok_or_else(|| bad(format!("finished \"length\" must be an integer in 1..={limit} (the task's episode limit)")))?
+                as u32;
             let variant = field("variant")?
                 .as_u64()
                 .map(|v| v as usize)
