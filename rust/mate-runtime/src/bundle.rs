@@ -1,5 +1,6 @@
 //! A bundle folder on disk: its manifest, its model files and their hashes, and the checks
-//! every read of them makes (a regular file, under a size cap, with the recorded SHA-256).
+//! every read of them makes (a regular file of the folder itself, not a symbolic link, under a
+//! size cap, with the recorded SHA-256).
 //!
 //! Two format versions are read (`models/README.md`):
 //!
@@ -55,7 +56,7 @@ impl Bundle {
         let dir = dir.as_ref().to_path_buf();
         let c = contract();
         let path = dir.join(&c.manifest_file);
-        let bytes = read_capped(&path, MAX_MANIFEST_BYTES, "manifest")?;
+        let bytes = read_bundle_file(&dir, &c.manifest_file, MAX_MANIFEST_BYTES, "manifest")?;
         let bad = |message: String| RuntimeError::Manifest { path: path.clone(), message };
         let manifest: Manifest = serde_json::from_slice(&bytes).map_err(|e| bad(e.to_string()))?;
         manifest.validate(&path)?;
@@ -64,7 +65,7 @@ impl Bundle {
             let hashes = manifest.models.iter().map(|m| (m.file.clone(), m.sha256.clone().unwrap_or_default().to_ascii_lowercase()));
             (hashes.collect(), "the manifest's".to_string())
         } else {
-            (read_checksums(&dir.join(&c.checksums_file), &manifest)?, format!("{}'s", c.checksums_file))
+            (read_checksums(&dir, &c.checksums_file, &manifest)?, format!("{}'s", c.checksums_file))
         };
         let mut bundle = Bundle { dir, manifest, hashes, recorded_in, manifest_sha256: bytes_sha256, legacy_hash: false };
         let mut carried = None;
@@ -150,7 +151,7 @@ impl Bundle {
     /// Read a model file (a regular file, size-capped) and check that it has its recorded SHA-256.
     fn read_verified(&self, entry: &ModelEntry) -> Result<Vec<u8>> {
         let path = self.file(entry);
-        let bytes = read_capped(&path, MAX_MODEL_BYTES, "model file")?;
+        let bytes = read_bundle_file(&self.dir, &entry.file, MAX_MODEL_BYTES, "model file")?;
         let actual = sha256_hex(&bytes);
         let expected = self.sha256(entry);
         if actual != expected {
@@ -174,8 +175,9 @@ impl Bundle {
 /// Parse `SHA256SUMS` (`sha256sum` text format, strictly): one line per model file of the
 /// manifest, `<64 lower-case hex><two spaces><file name>\n`, sorted by file name, no other
 /// lines. Returns the hashes by file name.
-fn read_checksums(path: &Path, manifest: &Manifest) -> Result<BTreeMap<String, String>> {
-    let bytes = read_capped(path, MAX_MANIFEST_BYTES, "checksum file")?;
+fn read_checksums(dir: &Path, name: &str, manifest: &Manifest) -> Result<BTreeMap<String, String>> {
+    let path = &dir.join(name);
+    let bytes = read_bundle_file(dir, name, MAX_MANIFEST_BYTES, "checksum file")?;
     let fail = |line: Option<usize>, message: String| RuntimeError::Checksums { path: path.to_path_buf(), line, message };
     let text = std::str::from_utf8(&bytes).map_err(|e| fail(None, format!("not UTF-8 text ({e})")))?;
     let files: std::collections::BTreeSet<&str> = manifest.models.iter().map(|m| m.file.as_str()).collect();
@@ -220,15 +222,46 @@ pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
 
 /// Lower-case hex SHA-256 of a file: a regular file of at most [`MAX_MODEL_BYTES`].
 pub fn sha256_file(path: &Path) -> Result<String> {
-    Ok(sha256_hex(&read_capped(path, MAX_MODEL_BYTES, "model file")?))
+    Ok(sha256_hex(&read_capped(path, MAX_MODEL_BYTES, "model file", false)?))
+}
+
+/// Read file `name` of the bundle folder `dir` ([`read_capped`]), which must be the folder's
+/// own file: not a symbolic link (to a file elsewhere, or even to another file of the bundle),
+/// and resolving inside the folder. What a bundle holds is then exactly what its folder holds:
+/// its hashes vouch for the files there, and copying or archiving the folder copies the team.
+/// The folder itself may be reached through a link.
+fn read_bundle_file(dir: &Path, name: &str, limit: u64, what: &str) -> Result<Vec<u8>> {
+    let path = dir.join(name);
+    let io = |source: std::io::Error| RuntimeError::Io { path: path.clone(), source };
+    let refuse = |message: String| RuntimeError::NotInBundle { path: path.clone(), message };
+    if std::fs::symlink_metadata(&path).map_err(io)?.file_type().is_symlink() {
+        let target = std::fs::read_link(&path).map(|t| format!(" (to {})", t.display())).unwrap_or_default();
+        return Err(refuse(format!(
+            "the {what} is a symbolic link{target}; every file of a bundle must be a regular file inside the bundle folder: replace the link with a copy of the file"
+        )));
+    }
+    // `name` is one plain file name (the manifest's validation, the contract's file names), so
+    // this holds unless a folder on the way was swapped; checked all the same
+    let folder = std::fs::canonicalize(dir).map_err(|source| RuntimeError::Io { path: dir.to_path_buf(), source })?;
+    let resolved = std::fs::canonicalize(&path).map_err(io)?;
+    if !resolved.starts_with(&folder) {
+        return Err(refuse(format!(
+            "the {what} resolves to {}, outside the bundle folder {}; copy the file into the bundle folder",
+            resolved.display(),
+            folder.display()
+        )));
+    }
+    // opened without following a link, so a file swapped for one since the check is refused too
+    read_capped(&path, limit, what, true)
 }
 
 /// Read a whole file that must be a regular file of at most `limit` bytes.
 ///
 /// The type is checked before opening (a FIFO would block `open`, a device could be endless),
-/// opened without blocking where the platform allows, checked again on the open handle (the
-/// path may have been swapped), and at most `limit + 1` bytes are read.
-pub(crate) fn read_capped(path: &Path, limit: u64, what: &str) -> Result<Vec<u8>> {
+/// opened without blocking where the platform allows (and, with `no_follow`, without following
+/// a symbolic link), checked again on the open handle (the path may have been swapped), and at
+/// most `limit + 1` bytes are read.
+fn read_capped(path: &Path, limit: u64, what: &str, no_follow: bool) -> Result<Vec<u8>> {
     let io = |source: std::io::Error| RuntimeError::Io { path: path.to_path_buf(), source };
     let refuse = |message: String| RuntimeError::Io { path: path.to_path_buf(), source: std::io::Error::other(message) };
     let meta = std::fs::metadata(path).map_err(io)?;
@@ -243,8 +276,10 @@ pub(crate) fn read_capped(path: &Path, limit: u64, what: &str) -> Result<Vec<u8>
     #[cfg(unix)]
     {
         use std::os::unix::fs::OpenOptionsExt;
-        options.custom_flags(libc::O_NONBLOCK);
+        options.custom_flags(libc::O_NONBLOCK | if no_follow { libc::O_NOFOLLOW } else { 0 });
     }
+    #[cfg(not(unix))]
+    let _ = no_follow;
     let file = options.open(path).map_err(io)?;
     let meta = file.metadata().map_err(io)?;
     if !meta.is_file() {
@@ -289,16 +324,16 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let f = dir.path().join("m.onnx");
         std::fs::write(&f, [1u8; 100]).unwrap();
-        assert_eq!(read_capped(&f, 100, "model").unwrap().len(), 100);
-        let err = read_capped(&f, 99, "model").unwrap_err().to_string();
+        assert_eq!(read_capped(&f, 100, "model", false).unwrap().len(), 100);
+        let err = read_capped(&f, 99, "model", false).unwrap_err().to_string();
         assert!(err.contains("100 bytes, more than the limit of 99"), "{err}");
-        let err = read_capped(dir.path(), 99, "model").unwrap_err().to_string();
+        let err = read_capped(dir.path(), 99, "model", false).unwrap_err().to_string();
         assert!(err.contains("a folder"), "{err}");
         #[cfg(unix)]
         {
             let link = dir.path().join("zero.onnx");
             std::os::unix::fs::symlink("/dev/zero", &link).unwrap();
-            let err = read_capped(&link, MAX_MODEL_BYTES, "model").unwrap_err().to_string();
+            let err = read_capped(&link, MAX_MODEL_BYTES, "model", false).unwrap_err().to_string();
             assert!(err.contains("a device"), "{err}");
         }
     }

@@ -1,7 +1,8 @@
 //! The checks every model passes whichever backend builds it, written once:
 //!
 //! - [`check_file`], on the decoded file before either backend sees it: the opset it imports,
-//!   no NaN among its constants, and its own description (`metadata_props`) against the manifest;
+//!   its stored tensors in the file itself (no external data) and finite (no NaN, no ±inf), and
+//!   its own description (`metadata_props`) against the manifest;
 //! - [`check_signature`], on the graph inputs and outputs a backend declares (ONNX Runtime's
 //!   session, or the native backend's reading of the file): names in order, `float32`, shapes.
 
@@ -12,7 +13,9 @@ use crate::onnx;
 use std::path::Path;
 
 /// Checks made on every model file before either backend builds it: the default-domain opset
-/// it imports is the manifest's `opset`, no constant tensor holds a NaN, and, when the file
+/// it imports is the manifest's `opset`, every tensor it stores is held in the file itself
+/// ([`RuntimeError::ExternalData`] otherwise: a loader would resolve the external file's
+/// `location` against whatever folder it runs in) and is finite (no NaN, no ±inf), and, when the file
 /// describes itself (`metadata_props` of `mate export`, see `models/README.md`), that
 /// description is the manifest's: task, variant, role, agent, contract version, and the manifest
 /// hash `manifest_sha256` ([`crate::Bundle::manifest_sha256`]; `hash_source` says where that
@@ -34,7 +37,13 @@ pub(crate) fn check_file(
         }
         Some(_) => {}
     }
-    onnx::check_no_nan(proto).map_err(model_err)?;
+    match onnx::check_weights(proto) {
+        Ok(()) => {}
+        Err(onnx::WeightProblem::External { tensor, location }) => {
+            return Err(RuntimeError::ExternalData { path: path.to_path_buf(), tensor, location });
+        }
+        Err(onnx::WeightProblem::NonFinite(message)) => return Err(model_err(message)),
+    }
     let info = onnx::ModelInfo::of(proto);
     if !info.metadata.iter().any(|(k, _)| k.starts_with("mate.")) {
         return Ok(());

@@ -26,6 +26,30 @@ pub enum RuntimeError {
         /// The I/O error.
         source: std::io::Error,
     },
+    /// A file of the bundle (manifest, checksum file, model) is a symbolic link or resolves
+    /// outside the bundle folder: a bundle is the files in its folder, nothing a link points to.
+    #[error("{path}: refused: {message}")]
+    NotInBundle {
+        /// The file, as named in the bundle folder.
+        path: PathBuf,
+        /// What it is, and what to do.
+        message: String,
+    },
+    /// A model stores a tensor's data in an external file, which neither backend loads: its
+    /// `location` would be resolved against whatever folder the loader runs in.
+    #[error(
+        "{path}: {tensor} keeps its data in the external file {location:?}; external data is never loaded (it would be looked \
+         up relative to the working folder): export the model as one self-contained file (`mate export` does; with the onnx \
+         package, `onnx.save(model, path, save_as_external_data=False)`)"
+    )]
+    ExternalData {
+        /// The model file.
+        path: PathBuf,
+        /// `tensor NAME` (or `a constant tensor`).
+        tensor: String,
+        /// The `location` the tensor names.
+        location: String,
+    },
     /// The manifest is missing a field, malformed, or inconsistent with the contract.
     #[error("{path}: invalid manifest: {message}")]
     Manifest {

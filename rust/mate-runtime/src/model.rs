@@ -1,7 +1,7 @@
 //! One ONNX model of a bundle, loaded by one of two backends and run on caller-owned `f32`
 //! buffers: an `ort` session ([`Backend::OnnxRuntime`], see `onnxruntime/`, cargo feature `ort`)
 //! or the crate's own interpreter ([`Backend::Native`], see `native/`). Both build from the same
-//! checked bytes ([`Bundle`]'s read: hash, opset, NaN weights, self-description) and both check
+//! checked bytes ([`Bundle`]'s read: hash, opset, weights in the file and finite, self-description) and both check
 //! the model's inputs and outputs against the manifest entry at load ([`crate::check`]).
 
 use crate::bundle::Bundle;
@@ -165,8 +165,8 @@ fn has_nan(x: &[f32]) -> bool {
 
 #[cfg(all(test, feature = "ort"))]
 mod tests {
-    //! Regression tests of hostile model files: graphs `onnx.checker` rejects, NaN weights,
-    //! opsets and self-descriptions that disagree with the manifest. Each edits a real fixture
+    //! Regression tests of hostile model files: graphs `onnx.checker` rejects, non-finite or
+    //! external weights, opsets and self-descriptions that disagree with the manifest. Each edits a real fixture
     //! model with the `prost` types, re-hashes it, and loads it with both backends.
     use super::*;
     use crate::bundle::sha256_hex;
@@ -288,18 +288,51 @@ mod tests {
     }
 
     #[test]
-    fn nan_weights_are_refused_by_both_backends() {
-        let dir = copy_fixture("mix");
-        edit_model(dir.path(), "encoder_1.onnx", |m| {
-            let t = graph(m).initializer.iter_mut().find(|t| t.data_type() == onnx::FLOAT && t.dims.len() >= 2).unwrap();
-            match &mut t.raw_data {
-                Some(raw) => raw[..4].copy_from_slice(&f32::NAN.to_le_bytes()),
-                None => t.float_data[0] = f32::NAN,
+    fn non_finite_weights_are_refused_by_both_backends() {
+        for (value, what) in [(f32::NAN, "NaN"), (f32::INFINITY, "+inf"), (f32::NEG_INFINITY, "-inf")] {
+            let dir = copy_fixture("mix");
+            edit_model(dir.path(), "encoder_1.onnx", |m| {
+                let t = graph(m).initializer.iter_mut().find(|t| t.data_type() == onnx::FLOAT && t.dims.len() >= 2).unwrap();
+                match &mut t.raw_data {
+                    Some(raw) => raw[..4].copy_from_slice(&value.to_le_bytes()),
+                    None => t.float_data[0] = value,
+                }
+            });
+            for err in load_errors(dir.path()) {
+                assert!(matches!(err, RuntimeError::Model { .. }), "{err}");
+                let msg = err.to_string();
+                assert!(msg.contains("encoder_1.onnx") && msg.contains(&format!("holds {what} (element 0)")), "{msg}");
             }
+        }
+    }
+
+    #[test]
+    fn external_data_is_refused_by_both_backends_wherever_it_would_resolve() {
+        // One initializer's data moved out to `weights.bin` beside the model: a real external-data
+        // model, refused before either backend sees it (ONNX Runtime, given the bytes, would look
+        // for the file in the working folder).
+        let dir = copy_fixture("mix");
+        let mut name = String::new();
+        edit_model(dir.path(), "policy_0.onnx", |m| {
+            let t = graph(m).initializer.iter_mut().find(|t| t.data_type() == onnx::FLOAT && t.raw_data.is_some()).unwrap();
+            let raw = t.raw_data.take().unwrap();
+            std::fs::write(dir.path().join("weights.bin"), &raw).unwrap();
+            name = t.name().to_string();
+            t.data_location = Some(onnx::pb::tensor_proto::DataLocation::External as i32);
+            let entry = |k: &str, v: String| onnx::pb::StringStringEntryProto { key: Some(k.into()), value: Some(v) };
+            t.external_data =
+                vec![entry("location", "weights.bin".into()), entry("offset", "0".into()), entry("length", raw.len().to_string())];
         });
-        for err in load_errors(dir.path()) {
-            assert!(matches!(err, RuntimeError::Model { .. }), "{err}");
-            assert!(err.to_string().contains("encoder_1.onnx") && err.to_string().contains("holds NaN (element 0)"), "{err}");
+        let bundle = Bundle::open(dir.path()).unwrap();
+        let entry = bundle.manifest().models.iter().find(|e| e.file == "policy_0.onnx").unwrap().clone();
+        let errors = load_errors(dir.path()).into_iter().chain([bundle.model_info(&entry).unwrap_err()]);
+        for err in errors {
+            let msg = err.to_string();
+            assert!(
+                matches!(&err, RuntimeError::ExternalData { tensor, location, .. } if *tensor == format!("tensor {name}") && location == "weights.bin"),
+                "{msg}"
+            );
+            assert!(msg.contains("policy_0.onnx") && msg.contains("save_as_external_data=False"), "{msg}");
         }
     }
 
@@ -321,17 +354,25 @@ mod tests {
             let err = team.observe(&obs, &actions, &rewards, &[false]).unwrap_err();
             assert!(err.to_string().contains("encoder_1.onnx input reward"), "{backend}: {err}");
         }
-        // infinite weights (allowed: they are not NaN) of opposite signs in the logits layer make
-        // NaN logits from finite inputs: an error naming the output, not an argmax over NaN
+        // finite weights and finite inputs can still make NaN logits (here sqrt(-exp(x)) after
+        // the logits layer): an error naming the output, not an argmax over NaN
         let dir = copy_fixture("mix");
         edit_model(dir.path(), "policy_0.onnx", |model| {
             let g = graph(model);
-            let head = g.node.iter().rev().find(|n| matches!(n.op_type(), "MatMul" | "Gemm")).unwrap().input[1].clone();
-            let t = g.initializer.iter_mut().find(|t| t.name() == head).unwrap();
-            let n = t.dims.iter().product::<i64>() as usize;
-            let inf: Vec<f32> = (0..n).map(|i| if i % 2 == 0 { f32::INFINITY } else { f32::NEG_INFINITY }).collect();
-            t.raw_data = Some(inf.iter().flat_map(|v| v.to_le_bytes()).collect());
-            t.float_data.clear();
+            let logits = g.output[0].name().to_string();
+            let last = g.node.iter_mut().find(|n| n.output.contains(&logits)).unwrap();
+            last.output.iter_mut().filter(|o| **o == logits).for_each(|o| *o = "pre_logits".into());
+            let unary = |op: &str, input: &str, output: &str| onnx::pb::NodeProto {
+                op_type: Some(op.into()),
+                name: Some(format!("{op}_nan")),
+                domain: Some(String::new()),
+                input: vec![input.into()],
+                output: vec![output.into()],
+                ..Default::default()
+            };
+            g.node.push(unary("Exp", "pre_logits", "exp_logits"));
+            g.node.push(unary("Neg", "exp_logits", "neg_logits"));
+            g.node.push(unary("Sqrt", "neg_logits", &logits));
         });
         let bundle = Bundle::open(dir.path()).unwrap();
         for backend in Backend::ALL {
