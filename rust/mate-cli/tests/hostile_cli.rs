@@ -1,5 +1,5 @@
 //! `mate-rt` under hostile conditions: a closed or full standard output, outputs that are
-//! devices or folders, killed writes, model files that are links to devices or FIFOs, and
+//! devices or folders, killed writes, model files that are links (to devices) or FIFOs, and
 //! counts too large to allocate. Each must end with exit code 0 or 2 and at most one line of
 //! error, never a panic (exit code 101), a hang, or a destroyed device node.
 
@@ -135,14 +135,11 @@ fn a_killed_embed_leaves_no_partial_file() {
 #[test]
 fn model_files_that_are_devices_fifos_or_huge_are_refused_quickly() {
     let start = Instant::now();
-    // a link to /dev/zero used to be read until memory ran out
+    // a link to /dev/zero used to be read until memory ran out; no bundle file may be a link
     let dir = copy_fixture("mix");
     std::fs::remove_file(dir.path().join("policy_0.onnx")).unwrap();
     std::os::unix::fs::symlink("/dev/zero", dir.path().join("policy_0.onnx")).unwrap();
-    one_line_error(
-        bin().arg("inspect").arg(dir.path()),
-        "policy_0.onnx: cannot read: the model file must be a regular file, this is a device",
-    );
+    one_line_error(bin().arg("inspect").arg(dir.path()), "policy_0.onnx: refused: the model file is a symbolic link (to /dev/zero)");
     // a FIFO used to hang the reader forever
     let dir = copy_fixture("mix");
     std::fs::remove_file(dir.path().join("mixer.onnx")).unwrap();
@@ -153,7 +150,7 @@ fn model_files_that_are_devices_fifos_or_huge_are_refused_quickly() {
     let dir = copy_fixture("mix");
     std::fs::remove_file(dir.path().join("manifest.json")).unwrap();
     std::os::unix::fs::symlink("/dev/zero", dir.path().join("manifest.json")).unwrap();
-    one_line_error(bin().arg("inspect").arg(dir.path()), "manifest.json: cannot read: the manifest must be a regular file");
+    one_line_error(bin().arg("inspect").arg(dir.path()), "manifest.json: refused: the manifest is a symbolic link (to /dev/zero)");
     // sizes are checked before reading: a sparse file of 257 MiB costs nothing to refuse
     let dir = copy_fixture("mix");
     std::fs::File::create(dir.path().join("encoder_0.onnx")).unwrap().set_len(mate_runtime::MAX_MODEL_BYTES + 1).unwrap();

@@ -23,9 +23,9 @@ pub fn run(reg: &Registry, args: EmbedArgs) -> Result<()> {
         Some("parquet") => EmbedFormat::Parquet,
         _ => EmbedFormat::Csv,
     });
-    output::check_destination(&out)?;
+    output::check_destination(&out, &[&p.bundle])?;
     let mut team = Team::load_with(&bundle, p.episodes, selection(p.greedy, p.seed), p.backend.into())?;
-    let mut file = output::AtomicFile::create(&out)?;
+    let mut file = output::AtomicFile::create(&out, &[&p.bundle])?;
     let w = file.writer();
     let (n, l, e) = (m.n_agents, m.latent_dim, m.embedding_dim);
     let mix = team.has_mixer();

@@ -12,7 +12,8 @@ pub fn run(reg: &Registry, args: RenderArgs) -> Result<()> {
     let RenderArgs { task, bundle, greedy, backend, steps, seed, variant, out, delay, text } = args;
     let backend = Backend::from(backend);
     check_count("--steps", steps as usize, MAX_RENDER_STEPS as usize)?;
-    output::check_destination(&out)?;
+    let inputs: Vec<&std::path::Path> = bundle.iter().map(|b| b.as_path()).collect();
+    output::check_destination(&out, &inputs)?;
     let (mut team, spec, who) = match &bundle {
         Some(dir) => {
             let (b, spec) = open_team_task(reg, dir, task.as_deref())?;
@@ -49,7 +50,7 @@ pub fn run(reg: &Registry, args: RenderArgs) -> Result<()> {
             break;
         }
     }
-    let mut file = output::AtomicFile::create(&out)?;
+    let mut file = output::AtomicFile::create(&out, &inputs)?;
     output::write_gif(file.writer(), &frames, delay).with_context(|| format!("cannot write {}", out.display()))?;
     file.commit()?;
     if text {
