@@ -317,7 +317,7 @@ def test_bad_parameters_raise_config_error():
     with pytest.raises(ConfigError):
         envs.VecEnv("lbf-8x8-2p-2f", 0)
     with pytest.raises(ConfigError):
-        envs.make("lbf-8x8-2p-2f", render_mode="human")
+        envs.make("lbf-8x8-2p-2f", render_mode="window")
     vec = envs.VecEnv("lbf-8x8-2p-2f", 2, seed=0)
     with pytest.raises(ConfigError):
         vec.set_fixed_variant(1)
