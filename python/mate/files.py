@@ -13,6 +13,9 @@ export, reports and figures all write through it.
   after a crash) sees the old file or the new one, never a mix. They refuse to replace anything
   that is not a regular file (a device node, a FIFO, a symbolic link, a folder).
 - :func:`clean_stale_temps` removes the ``*.tmp`` files that killed atomic writes leave behind.
+- :func:`shown_path` and :func:`repo_hint` word errors about a path that is not there: the path
+  as given and the absolute path it was read from, and the repository's file a relative path
+  meant when the working directory is not the repository root (:data:`REPO_ROOT`).
 """
 
 from __future__ import annotations
@@ -38,6 +41,9 @@ __all__ = [
     "atomic_write_text",
     "check_writable_folder",
     "clean_stale_temps",
+    "REPO_ROOT",
+    "shown_path",
+    "repo_hint",
 ]
 
 LOCK_NAME = ".lock"
@@ -46,6 +52,33 @@ TMP_SUFFIX = ".tmp"
 """Suffix of the temporary files of atomic writes (``<name>.<random>.tmp``)."""
 _CHUNK = 1 << 20
 _SHA256 = re.compile(r"[0-9a-f]{64}")
+
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+"""The source checkout this package is imported from (``python/mate/files.py``, two folders up):
+the folder of ``docs/`` and ``models/``. In an installed wheel it is not a checkout, and the files
+below it that a command looks for are not there."""
+
+
+def shown_path(path: str | os.PathLike[str]) -> str:
+    """``path`` as given, then the absolute path it resolves to when that reads differently:
+    ``models/x (/home/u/models/x)``, so an error shows where the file was looked for."""
+    given = os.fspath(path)
+    absolute = os.path.abspath(given)
+    return given if absolute == given else f"{given} ({absolute})"
+
+
+def repo_hint(path: str | os.PathLike[str]) -> str:
+    """For a relative ``path`` that is not there from the working directory but is from the
+    repository root: ``"; relative paths start at the working directory ..., did you mean ...?"``,
+    else an empty string (append it to the error)."""
+    given = Path(path)
+    if given.is_absolute() or os.path.lexists(given):
+        return ""
+    meant = REPO_ROOT / given
+    if Path.cwd().resolve() == REPO_ROOT or not meant.exists():
+        return ""
+    return f"; relative paths start at the working directory {Path.cwd()}, not the repository: did you mean {meant}?"
 
 
 def describe_os_error(err: OSError) -> str:

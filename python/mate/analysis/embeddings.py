@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from mate.errors import AnalysisError, MateError, MateIOError
+from mate.files import repo_hint, shown_path
 from mate.report.figures import check_output_folder, check_outputs, save_figure
 
 __all__ = [
@@ -327,8 +328,10 @@ def load_embeddings(path: str | os.PathLike[str], fmt: str | None = None) -> Emb
     "parquet"; by default from the extension, as mate-rt picks it, or else from the contents)."""
     path = Path(path)
     if not path.is_file():
-        what = "is a folder, not a file" if path.is_dir() else "does not exist"
-        raise AnalysisError(f"embedding file {path} {what}; write one with `mate-rt embed BUNDLE --out {path}`")
+        if path.is_dir():
+            raise AnalysisError(f"embedding file {shown_path(path)} is a folder, not a file; write one with `mate-rt embed BUNDLE --out FILE`")
+        hint = repo_hint(path) or f"; write one with `mate-rt embed BUNDLE --out {path}`"
+        raise AnalysisError(f"embedding file {shown_path(path)} does not exist{hint}")
     if fmt is not None and fmt not in ("csv", "jsonl", "parquet"):
         raise AnalysisError(f"unknown embedding format {fmt!r}: use 'csv', 'jsonl' or 'parquet'")
     if path.stat().st_size == 0:
@@ -448,7 +451,8 @@ def read_gif_frames(path: str | os.PathLike[str]) -> list[np.ndarray]:
 
     path = Path(path)
     if not path.is_file():
-        raise AnalysisError(f"frames file {path} does not exist; write it with `mate-rt render --bundle BUNDLE --greedy --out {path}`")
+        hint = repo_hint(path) or f"; write it with `mate-rt render --bundle BUNDLE --greedy --out {path}`"
+        raise AnalysisError(f"frames file {shown_path(path)} does not exist{hint}")
     try:
         with Image.open(path) as im:
             return [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(im)]
@@ -784,7 +788,8 @@ def find_mate_rt(explicit: str | os.PathLike[str] | None = None) -> Path:
     if explicit is not None:
         p = Path(explicit)
         if not p.is_file():
-            raise AnalysisError(f"mate-rt binary {p} does not exist; build it with `cargo build --release -p mate-cli`")
+            hint = repo_hint(p) or "; build it with `cargo build --release -p mate-cli`"
+            raise AnalysisError(f"mate-rt binary {shown_path(p)} does not exist{hint}")
         return p
     if os.environ.get("MATE_RT"):
         return find_mate_rt(os.environ["MATE_RT"])
@@ -858,8 +863,14 @@ def analyse_bundle(
     bundle = Path(bundle)
     out = Path(out_dir)
     manifest_path = bundle / "manifest.json"
+    if not bundle.is_dir():
+        what = "is not a folder" if os.path.lexists(bundle) else "does not exist"
+        hint = repo_hint(bundle) or "; pass the folder of a team bundle (`mate export RUN --out DIR` writes one)"
+        raise AnalysisError(f"team bundle {shown_path(bundle)} {what}{hint}")
     if not manifest_path.is_file():
-        raise AnalysisError(f"{bundle} is not a team bundle (no manifest.json); write one with `mate export RUN --out {bundle}`")
+        raise AnalysisError(
+            f"{shown_path(bundle)} is not a team bundle (no manifest.json); pass a bundle's folder, or write one with `mate export RUN --out {bundle}`"
+        )
     try:
         manifest = json.loads(manifest_path.read_text())
     except (OSError, json.JSONDecodeError) as err:

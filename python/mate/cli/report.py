@@ -100,7 +100,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     r.add_argument("--strict", action="store_true", help="fail on unfinished runs instead of a report marked partial")
     r.add_argument(
-        "--compare", metavar="CSV", default=None, help="a published table to set beside ours (e.g. docs/results/paper-table1.csv)"
+        "--compare",
+        metavar="CSV",
+        default=None,
+        help="a published table to set beside ours: a CSV path, or `paper` for the paper's Table 1 "
+        "(docs/results/paper-table1.csv of the repository, from any working directory)",
     )
     r.add_argument(
         "--ddof",

@@ -46,7 +46,7 @@ from mate.config.steps import format_steps
 from mate.config.table1 import TABLE1_ROWS
 from mate.errors import ReportError, TrainingError
 from mate.experiments.layout import find_run_dirs, identify
-from mate.files import atomic_write_text
+from mate.files import REPO_ROOT, atomic_write_text, repo_hint, shown_path
 from mate.report.curves import COLUMNS as CURVE_COLUMNS
 from mate.report.curves import DIAGNOSTICS_COLUMNS as DIAGNOSTICS_FILE_COLUMNS
 from mate.report.curves import POINTS as CURVE_POINTS
@@ -126,7 +126,7 @@ def read_run(path: str | Path) -> Run:
     path = Path(path)
     cfg_path = path / CONFIG_NAME
     if not cfg_path.exists():
-        raise ReportError(f"{path} is not a run folder (no config.json)")
+        raise ReportError(f"{shown_path(path)} is not a run folder (no config.json)")
     try:
         config = json.loads(cfg_path.read_text())
     except json.JSONDecodeError as err:
@@ -328,7 +328,7 @@ def find_runs(paths: Iterable[str | Path]) -> list[Run]:
     for given in paths:
         p = Path(given)
         if not p.exists():
-            raise ReportError(f"{p} does not exist")
+            raise ReportError(f"{shown_path(p)} does not exist{repo_hint(p)}")
         if p.is_file() and p.suffix == ".csv":
             header = _csv_header(p)
             if header is not None and tuple(header) == DIAGNOSTICS_FILE_COLUMNS:
@@ -341,7 +341,7 @@ def find_runs(paths: Iterable[str | Path]) -> list[Run]:
             continue
         found = find_run_dirs([p])
         if not found:
-            raise ReportError(f"no run folders (with config.json) found under {p}")
+            raise ReportError(f"no run folders (with config.json) found under {shown_path(p)}")
         for d in found:
             key = d.resolve()
             if key not in seen:
@@ -674,12 +674,31 @@ class PaperCell:
     """Printed in bold in the publication (transcribed, not re-derived)."""
 
 
+PAPER_TABLE = REPO_ROOT / "docs" / "results" / "paper-table1.csv"
+"""The paper's Table 1 (transcribed), `--compare paper`: found from the package, so from any
+working directory of a source checkout or an editable install."""
+
+
+def comparison_path(compare: str | Path) -> Path:
+    """The file of `--compare`: `paper` is :data:`PAPER_TABLE`, anything else a path."""
+    if str(compare) != "paper":
+        return Path(compare)
+    if not PAPER_TABLE.is_file():
+        raise ReportError(
+            f"`--compare paper` is docs/results/paper-table1.csv of the source repository, which this installation "
+            f"({REPO_ROOT}) does not hold; pass the path of a copy of that file"
+        )
+    return PAPER_TABLE
+
+
 def read_paper_table(path: str | Path) -> dict[tuple[str, str], dict[str, PaperCell]]:
     """A published table (CSV: train_task, test_task, method, iqm, std, bold; `#` comments), e.g.
-    docs/results/paper-table1.csv. `bold` is 1 for the cells the publication prints in bold."""
-    path = Path(path)
+    docs/results/paper-table1.csv (`paper`: :data:`PAPER_TABLE`). `bold` is 1 for the cells the
+    publication prints in bold."""
+    path = comparison_path(path)
     if not path.exists():
-        raise ReportError(f"comparison table {path} does not exist")
+        paper = f"; the paper's Table 1 is `--compare paper` ({PAPER_TABLE})" if PAPER_TABLE.is_file() else ""
+        raise ReportError(f"comparison table {shown_path(path)} does not exist{repo_hint(path)}{paper}")
     try:
         with open(path, newline="", encoding="utf-8") as f:
             rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
@@ -867,7 +886,7 @@ def write_report(
             if paper is not None:
                 lines += [
                     "",
-                    f"### Against the published Table 1 ({Path(str(compare)).name})",
+                    f"### Against the published Table 1 ({comparison_path(compare).name})",
                     "",
                     comparison_table(table, paper, profile, methods),
                 ]
