@@ -121,8 +121,9 @@ def register_tasks(text: str, format: str = "toml") -> list[str]:  # noqa: A002
 
 
 def save_gif(path: str | PathLike[str], frames: list[np.ndarray], delay_cs: int = 10) -> None:
-    """Write (H, W, 3) uint8 frames as a looping GIF (encoded in Rust)."""
-    _core.save_gif(str(path), [np.ascontiguousarray(f, dtype=np.uint8) for f in frames], delay_cs)
+    """Write (H, W, 3) uint8 frames as a looping GIF (encoded in Rust). ``path`` is a ``str`` or
+    an ``os.PathLike`` (anything else, ``None`` included, is a ConfigError, not a file named "None")."""
+    _core.save_gif(path, [np.ascontiguousarray(f, dtype=np.uint8) for f in frames], delay_cs)
 
 
 def make(

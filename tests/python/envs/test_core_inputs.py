@@ -320,6 +320,7 @@ def test_a_path_that_is_not_a_path_is_a_config_error(tmp_path, monkeypatch) -> N
     monkeypatch.chdir(tmp_path)
     for call in (
         lambda: _core.save_gif(None, [np.zeros((8, 8, 3), np.uint8)]),
+        lambda: envs.save_gif(None, [np.zeros((8, 8, 3), np.uint8)]),  # type: ignore[arg-type]
         lambda: _core.register_task_file(None),
         lambda: _core.register_task_file(3),
     ):
