@@ -143,3 +143,53 @@ def test_every_opset_end_runs_in_rust_and_models_describe_the_bundle(tmp_path, m
     first = next(iter(returns.values()))
     for key, r in returns.items():
         np.testing.assert_allclose(r, first, atol=1e-5, err_msg=str(key))
+
+
+@pytest.mark.parametrize("task,algorithm", [("mpe-navigation-pen1", "mix-mate"), ("lbf-8x8-2p-2f", "maa2c")])
+def test_mate_eval_of_bundle_and_run_equals_mate_rt_eval(tmp_path, mate_rt, task, algorithm, capsys):
+    """`mate eval` (Python: ONNX Runtime on the bundle, torch on the run folder) and `mate-rt
+    eval` give the same greedy episodes and statistics on the same seeds."""
+    from mate.cli import main
+
+    torch.set_num_threads(1)
+    run = tmp_path / "run"
+    cfg = make_config(task, algorithm, total_steps=2000, seed=1, eval_episodes=0, tensorboard=False)
+    train(cfg, run)
+    bundle = tmp_path / "team"
+    export_run(run, bundle)
+    results = {}
+    for name, target in (("bundle", bundle), ("run", run)):
+        assert main(["eval", str(target), "--episodes", str(EPISODES), "--seed", str(SEED), "--greedy", "--json"]) == 0
+        results[name] = json.loads(capsys.readouterr().out)
+    env = dict(os.environ)
+    rust = subprocess.run(
+        [str(mate_rt), "eval", str(bundle), "--episodes", str(EPISODES), "--seed", str(SEED), "--greedy", "--json", "--backend", "native"],
+        capture_output=True, text=True, env=env, check=True,
+    )
+    results["mate-rt"] = json.loads(rust.stdout)
+    # `mate rt ...` is mate-rt: found through MATE_RT, its ONNX Runtime the wheel's with no
+    # ORT_DYLIB_PATH or virtualenv set, from a folder with no .venv above it
+    for key in ("ORT_DYLIB_PATH", "VIRTUAL_ENV"):
+        env.pop(key, None)
+    env["MATE_RT"] = str(mate_rt)
+    via_mate = subprocess.run(
+        [sys.executable, "-m", "mate", "rt", "eval", str(bundle), "--episodes", str(EPISODES), "--seed", str(SEED), "--greedy", "--json"],
+        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300,
+    )
+    assert via_mate.returncode == 0, via_mate.stderr
+    results["mate rt"] = json.loads(via_mate.stdout)
+    np.testing.assert_allclose(results["mate rt"]["returns"], results["mate-rt"]["returns"], atol=1e-5)
+    for name in ("bundle", "run"):
+        r = results[name]
+        np.testing.assert_allclose(r["returns"], results["mate-rt"]["returns"], rtol=1e-5, atol=1e-5, err_msg=name)
+        assert r["lengths"] == results["mate-rt"]["lengths"], name
+        assert r["variants"] == results["mate-rt"]["variants"], name
+        assert r["iqm"] == pytest.approx(results["mate-rt"]["iqm"], abs=1e-4) and r["mean"] == pytest.approx(results["mate-rt"]["mean"], abs=1e-4)
+    assert results["bundle"]["source"] == "bundle" and results["run"]["source"] == "run"
+
+
+def test_mate_eval_text_output_and_bad_targets(tmp_path, capsys):
+    from mate.cli import main
+
+    assert main(["eval", str(tmp_path / "nothing")]) == 2
+    assert "neither a team bundle" in capsys.readouterr().err

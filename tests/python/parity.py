@@ -1,11 +1,10 @@
 """Parity helpers for the export tests: the same acting loop over the torch training modules
-(`TorchTeam`) and over onnxruntime sessions of a bundle (`OnnxTeam`), and a rollout that runs both
-and returns their largest difference. Test code: the product's own runtime is Rust (`mate-rt`)."""
+(`TorchTeam`) and over onnxruntime sessions of a bundle (`OnnxTeam`, the product's
+`mate.export.team.Team`), and a rollout that runs both and returns their largest difference."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -15,7 +14,7 @@ from mate.algo.maa2c import Maa2c
 from mate.algo.mate import MixMate, TaskEmbedding
 from mate.algo.rollout import EmbeddingRollout
 from mate.config.train import TrainConfig
-from mate.export.bundle import TeamBundle, load_manifest
+from mate.export.team import Team
 
 
 class TorchTeam:
@@ -51,77 +50,9 @@ class TorchTeam:
         return self.rollout.state["emb"].numpy().copy()
 
 
-class OnnxTeam:
-    """A bundle acting under onnxruntime in Python: the reference the Rust runtime is held to."""
-
-    def __init__(self, bundle: TeamBundle | str | Path, batch: int):
-        import onnxruntime as ort
-
-        self.bundle = bundle if isinstance(bundle, TeamBundle) else load_manifest(bundle)
-        man = self.bundle.manifest
-        self.batch = batch
-        self.n, self.k = man["n_agents"], man["n_actions"]
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = 1
-        opts.inter_op_num_threads = 1
-
-        def session(entry: dict[str, Any]) -> Any:
-            return ort.InferenceSession(str(self.bundle.file(entry["file"])), opts, providers=["CPUExecutionProvider"])
-
-        self.policies = [session(m) for m in sorted(self.bundle.models("policy"), key=lambda m: m["agent"])]
-        self.encoders = [session(m) for m in sorted(self.bundle.models("encoder"), key=lambda m: m["agent"])]
-        joint = self.bundle.models("joint_encoder")
-        self.joint = session(joint[0]) if joint else None
-        mixer = self.bundle.models("mixer")
-        self.mixer = session(mixer[0]) if mixer else None
-        self.semantics = man["runtime"]
-        self.reset()
-
-    def reset(self) -> None:
-        man, b, n = self.bundle.manifest, self.batch, self.n
-        self.actor_h = np.zeros((n, b, man["actor_hidden"]), np.float32)
-        self.emb = np.zeros((b, n, man["embedding_dim"]), np.float32)
-        n_enc = 1 if self.joint is not None else n
-        self.enc_h = np.zeros((n_enc, b, man["encoder_hidden"]), np.float32)
-
-    def logits(self, obs: np.ndarray) -> np.ndarray:
-        out = np.empty((obs.shape[0], self.n, self.k), np.float32)
-        for i, sess in enumerate(self.policies):
-            feeds = {"obs": obs[:, i], "state_in": self.actor_h[i]}
-            if self.emb.shape[-1]:
-                feeds["task_embedding"] = np.ascontiguousarray(self.emb[:, i])
-            out[:, i], self.actor_h[i] = sess.run(None, feeds)
-        return out
-
-    def observe(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, done: np.ndarray) -> None:
-        done = done.astype(bool)
-        onehot = np.eye(self.k, dtype=np.float32)[actions]
-        carried = self.semantics["encoder_state"] == "carried"
-        h_in = self.enc_h if carried else np.zeros_like(self.enc_h)
-        if self.joint is not None:
-            mu, logvar, h = self.joint.run(None, {"obs": obs, "action": onehot, "reward": rewards, "state_in": h_in[0]})
-            self.emb = np.repeat(np.concatenate([mu, logvar], -1)[:, None], self.n, axis=1)
-            self.enc_h = h[None].copy()
-        elif self.encoders:
-            new_h = np.empty_like(self.enc_h)
-            for i, sess in enumerate(self.encoders):
-                mu, logvar, new_h[i] = sess.run(
-                    None, {"obs": obs[:, i], "action": onehot[:, i], "reward": rewards[:, i : i + 1], "state_in": h_in[i]}
-                )
-                self.emb[:, i] = np.concatenate([mu, logvar], -1)
-            self.enc_h = new_h
-        if self.emb.shape[-1] and self.semantics["embedding_after_done"] == "prior":
-            self.emb[done] = 0.0
-        self.enc_h[:, done] = 0.0
-        self.actor_h[:, done] = 0.0
-
-    def mixing_weights(self, obs: np.ndarray) -> np.ndarray | None:
-        if self.mixer is None:
-            return None
-        return self.mixer.run(None, {"obs": obs})[0]
-
-    def embeddings(self) -> np.ndarray:
-        return self.emb.copy()
+OnnxTeam = Team
+"""A bundle acting under onnxruntime in Python: the documented `mate.export.team.Team`, the
+reference the Rust runtime is held to."""
 
 
 def parity_rollout(
@@ -146,10 +77,11 @@ def parity_rollout(
         worst["logits"] = max(worst["logits"], float(np.abs(lt - lo).max()))
         actions = lt.argmax(-1)
         same += int((lo.argmax(-1) == actions).sum())
-        if onnx_team.mixer is not None:
+        w_o = onnx_team.mixing_weights(obs)
+        if w_o is not None:
             assert isinstance(torch_team.mate, MixMate)
             w_t = torch_team.mate.mixing_weights(torch.from_numpy(obs)).detach().numpy()
-            worst["mixing_weights"] = max(worst["mixing_weights"], float(np.abs(w_t - onnx_team.mixing_weights(obs)).max()))
+            worst["mixing_weights"] = max(worst["mixing_weights"], float(np.abs(w_t - w_o).max()))
         next_obs, rewards, term, trunc = env.step(actions.astype(np.int64))
         done = np.logical_or(term, trunc)
         rew = np.array(rewards, dtype=np.float32)

@@ -36,7 +36,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import shutil
 import subprocess
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -46,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from mate.errors import AnalysisError, MateError, MateIOError
+from mate.export.runtime import find_mate_rt, runtime_environment
 from mate.files import repo_hint, shown_path
 from mate.report.figures import check_output_folder, check_outputs, save_figure
 
@@ -71,7 +71,6 @@ REQUIRED_COLUMNS = ("episode", "step", "agent", "variant", "action")
 """Integer columns every embedding file has, before ``mu_*`` and ``logvar_*``."""
 
 _MASK64 = (1 << 64) - 1
-_REPO = Path(__file__).resolve().parents[2]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -781,39 +780,10 @@ def mixing_figure(
 # running mate-rt
 
 
-def find_mate_rt(explicit: str | os.PathLike[str] | None = None) -> Path:
-    """The ``mate-rt`` binary: ``explicit``, else ``$MATE_RT``, else ``target/release/mate-rt``
-    then ``target/debug/mate-rt`` (of ``$CARGO_TARGET_DIR``, the repository, the working
-    directory), else ``mate-rt`` on ``PATH``."""
-    if explicit is not None:
-        p = Path(explicit)
-        if not p.is_file():
-            hint = repo_hint(p) or "; build it with `cargo build --release -p mate-cli`"
-            raise AnalysisError(f"mate-rt binary {shown_path(p)} does not exist{hint}")
-        return p
-    if os.environ.get("MATE_RT"):
-        return find_mate_rt(os.environ["MATE_RT"])
-    targets = [Path(os.environ["CARGO_TARGET_DIR"])] if os.environ.get("CARGO_TARGET_DIR") else []
-    targets += [_REPO / "target", Path.cwd() / "target"]
-    looked = []
-    for target in targets:
-        for profile in ("release", "debug"):
-            p = target / profile / "mate-rt"
-            looked.append(str(p))
-            if p.is_file():
-                return p
-    on_path = shutil.which("mate-rt")
-    if on_path:
-        return Path(on_path)
-    raise AnalysisError(
-        f"the mate-rt binary is not built (looked for {', '.join(dict.fromkeys(looked))} and on PATH); build it with `cargo build --release -p mate-cli`"
-    )
-
-
 def _run_mate_rt(binary: Path, args: list[str], timeout: float) -> str:
     cmd = [str(binary), *args]
     try:
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False, env=runtime_environment())
     except OSError as err:
         raise AnalysisError(f"cannot run {binary}: {err}") from None
     except subprocess.TimeoutExpired:

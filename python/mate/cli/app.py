@@ -133,6 +133,7 @@ COMMAND_NEEDS: dict[str, tuple[str, tuple[str, ...]]] = {
     "grid": ("train", ("torch", "safetensors")),
     "train-bench": ("train", ("torch", "safetensors")),
     "export": ("export", ("torch", "safetensors", "onnx", "onnxruntime")),
+    "eval": ("export", ("onnxruntime",)),
     "report": ("analysis", ("scipy", "matplotlib")),
     "tsne": ("analysis", ("sklearn", "matplotlib")),
     "mixing": ("analysis", ("matplotlib", "PIL")),
@@ -168,8 +169,10 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     """The `mate` parser; imports only the `*_cli` modules (no torch, no scipy)."""
     from mate.cli import analysis as analysis_cli
+    from mate.cli import eval as eval_cli
     from mate.cli import export as export_cli
     from mate.cli import report as report_cli
+    from mate.cli import rt as rt_cli
     from mate.cli import train as train_cli
 
     p = _Parser(prog="mate", description="MATE-RL: multi-agent task embeddings for teamwork adaptation.")
@@ -203,8 +206,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     train_cli.register(sub)
     export_cli.register(sub)
+    eval_cli.register(sub)
     report_cli.register(sub)
     analysis_cli.register(sub)
+    rt_cli.register(sub)
     for name, sp in sub.choices.items():
         # `mate train --debug ...` works too; SUPPRESS keeps a flag given before the command
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
@@ -265,9 +270,14 @@ def interrupted_message(err: TrainingInterrupted, command: str, argv: list[str])
 
 def main(argv: list[str] | None = None) -> int:
     """Run `mate` with `argv` (default: the process's arguments); returns the exit code."""
+    from mate.cli.rt import split_argv
+
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
+    argv, rt_args = split_argv(argv)  # `mate rt ...`: the rest is mate-rt's, unparsed
     args = parser.parse_args(argv)
+    if rt_args is not None:
+        args.rt_args = rt_args
     debug = bool(getattr(args, "debug", False))
     try:
         check_extra(args.command)

@@ -883,7 +883,7 @@ def write_report(
                 (g.profile, g.train_task, str(g.test_task), g.method): len(g.unfinished) for g in groups if g.phase == "test" and not g.runs
             }
             lines.append(markdown_table(table, profile, methods, unstarted))
-            if paper is not None:
+            if paper is not None and compare is not None:
                 lines += [
                     "",
                     f"### Against the published Table 1 ({comparison_path(compare).name})",

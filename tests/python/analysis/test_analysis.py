@@ -21,7 +21,7 @@ envs = pytest.importorskip("mate.envs")
 
 from mate.analysis import embeddings as analysis  # noqa: E402
 from mate.cli import analysis as analysis_cli  # noqa: E402
-from mate.errors import AnalysisError, MateError  # noqa: E402
+from mate.errors import AnalysisError, ExportError, MateError  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[3]
 MULTI = "rware-tiny-2ag"  # 2 agents, 8 variants (layouts)
@@ -492,10 +492,10 @@ def test_cli_errors_exit_2(tmp_path: Path, capsys):
 
 
 def test_missing_binary_says_how_to_build(tmp_path: Path, monkeypatch):
-    with pytest.raises(AnalysisError, match="cargo build --release -p mate-cli"):
+    with pytest.raises(ExportError, match="cargo build --release -p mate-cli"):
         analysis.find_mate_rt(tmp_path / "mate-rt")
     monkeypatch.setenv("MATE_RT", str(tmp_path / "nothing"))
-    with pytest.raises(AnalysisError, match="cargo build --release -p mate-cli"):
+    with pytest.raises(ExportError, match="cargo build --release -p mate-cli"):
         analysis.find_mate_rt()
 
 

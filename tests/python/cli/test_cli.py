@@ -83,6 +83,8 @@ def test_cli_answers_in_under_half_a_second(argv: list[str]) -> None:
 
 def test_every_command_has_help(capsys: pytest.CaptureFixture[str]) -> None:
     for command in _commands():
+        if command == "rt":
+            continue  # `mate rt --help` is mate-rt's own help (tests/python/cli/test_rt.py)
         with pytest.raises(SystemExit) as info:
             main([command, "--help"])
         assert info.value.code == 0
