@@ -74,7 +74,7 @@ from mate.export.bundle import (
 )
 from mate.training.checkpoint import load_checkpoint, resolve_checkpoint
 from mate.training.loop import build_models
-from mate.training.resume import check_env_spec
+from mate.training.resume import check_env_spec, check_optimiser_state, load_weights
 
 __all__ = ["check_opset", "export_run", "export_team", "load_team"]
 
@@ -578,11 +578,14 @@ def load_team(run_dir: str | Path) -> tuple[Maa2c, TaskEmbedding | None, TrainCo
         have = {"n_agents": registered.n_agents, "obs_dim": registered.obs_dim, "n_actions": registered.n_actions}
         check_env_spec(spec, cfg.task, have, f"the checkpoint of {run_dir}")
     agent, mate = build_models(cfg, spec["n_agents"], spec["obs_dim"], spec["n_actions"])
-    agent.load_state_dict(ckpt["agent"])
+    load_weights(agent, ckpt["agent"], f"the agent of {run_dir}", ExportError)
+    check_optimiser_state(agent.optimiser, ckpt["optimiser"], f"the optimiser of {run_dir}'s checkpoint", ExportError)
     if mate is not None:
         if ckpt.get("mate") is None:
             raise ExportError(f"checkpoint of {run_dir} uses {cfg.algorithm} but holds no MATE weights")
-        mate.load_state_dict(ckpt["mate"])
+        load_weights(mate, ckpt["mate"], f"MATE of {run_dir}", ExportError)
+        if mate.optimiser is not None and ckpt.get("mate_optimiser") is not None:
+            check_optimiser_state(mate.optimiser, ckpt["mate_optimiser"], f"the MATE optimiser of {run_dir}'s checkpoint", ExportError)
     return agent.eval(), (mate.eval() if mate is not None else None), cfg, ckpt
 
 

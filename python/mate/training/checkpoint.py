@@ -457,6 +457,30 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 # the payload's schema
 
+PAYLOAD_KEYS = frozenset({*REQUIRED_KEYS, "mate", "mate_optimiser", "mate_frozen", "rng", "env", "rollout", "logs", "summary"})
+"""Every section a training checkpoint's payload may hold (`resume.checkpoint_payload` and the
+final summary); any other is refused."""
+
+
+def _check_torch_rng(state: Any) -> None:
+    if not isinstance(state, torch.Tensor):
+        raise TypeError(f"a {type(state).__name__}, not a tensor")
+    torch.Generator().set_state(state)
+
+
+def _check_numpy_rng(state: Any) -> None:
+    np.random.RandomState().set_state(state)
+
+
+def _check_python_rng(state: Any) -> None:
+    import random
+
+    random.Random().setstate(state)
+
+
+_RNG_CHECKS = {"torch": _check_torch_rng, "numpy": _check_numpy_rng, "python": _check_python_rng}
+"""Each random stream's state tried on a fresh generator of its kind (nothing global changes)."""
+
 
 def check_payload(payload: dict[str, Any], path: str | Path = "<payload>") -> TrainConfig:
     """Check a decoded training checkpoint against the schema that `mate train` writes: every
@@ -476,6 +500,9 @@ def check_payload(payload: dict[str, Any], path: str | Path = "<payload>") -> Tr
         cfg.validate()
     except TrainingError as err:
         raise bad(f"its config is invalid ({err})") from None
+    unknown = sorted(str(k) for k in payload if k not in PAYLOAD_KEYS)
+    if unknown:
+        raise bad(f"it holds sections mate train does not write: {', '.join(unknown)}")
 
     def is_int(v: Any, low: int = 0, high: int = MAX_STEPS) -> bool:
         return isinstance(v, int) and not isinstance(v, bool) and low <= v <= high
@@ -498,6 +525,9 @@ def check_payload(payload: dict[str, Any], path: str | Path = "<payload>") -> Tr
         kind(name, section, dict, optional=name == "mate")
         if section is not None and not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in section.items()):
             raise bad(f"{name} is not a mapping of parameter names to tensors")
+        for key, t in (section or {}).items():
+            if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+                raise bad(f"{name}.{key} holds non-finite values (NaN or +-inf)")
     if (payload.get("mate") is None) == cfg.uses_mate:
         raise bad(f"its config's algorithm is {cfg.algorithm} but it {'lacks' if cfg.uses_mate else 'holds'} MATE weights")
     kind("optimiser", payload["optimiser"], dict)
@@ -543,6 +573,18 @@ def check_payload(payload: dict[str, Any], path: str | Path = "<payload>") -> Tr
         if lacking:
             raise bad(f"{name} lacks {', '.join(lacking)}")
     e, n, d, h = cfg.maa2c.num_envs, spec["n_agents"], spec["obs_dim"], cfg.maa2c.actor_hidden
+    train_states = payload["env"]["train"]
+    if not isinstance(train_states, list) or len(train_states) != e or not all(isinstance(x, dict) for x in train_states):
+        got = f"{len(train_states)} entries" if isinstance(train_states, list) else f"a {type(train_states).__name__}"
+        raise bad(f"env.train is {got}, expected the states of its config's {e} training envs")
+    emb = payload["rollout"]["embedding"]
+    if not isinstance(emb, dict) or not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in emb.items()):
+        raise bad("rollout.embedding is not a mapping of names to tensors")
+    for key, check in _RNG_CHECKS.items():
+        try:
+            check(payload["rng"][key])
+        except (TypeError, ValueError, IndexError, KeyError, RuntimeError, OverflowError) as err:
+            raise bad(f"rng.{key} is not a {key} random state ({str(err).splitlines()[0] if str(err) else type(err).__name__})") from None
     for key, want in (("obs", (e, n, d)), ("actor_hidden", (n, e, h)), ("prev_done", (e,))):
         t = payload["rollout"][key]
         if not isinstance(t, torch.Tensor) or tuple(t.shape) != want:

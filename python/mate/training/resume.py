@@ -40,6 +40,11 @@ def open_run_dir(
     ckpt_path = run_dir / ckpt_io.CHECKPOINT_NAME
     if run_dir.exists():
         files.clean_stale_temps(run_dir)
+    if ckpt_path.is_symlink():
+        raise TrainingError(
+            f"{ckpt_path} is a symbolic link; a run's checkpoint must be a regular file of its folder, which mate train replaces "
+            "at every save (replace the link with a copy of its target to continue this run)"
+        )
     if ckpt_path.exists():
         if not resume:
             raise TrainingError(f"run folder {run_dir} already holds a checkpoint; pass --resume to continue it or choose another folder")
@@ -161,29 +166,90 @@ def restore(saved: dict, agent: Maa2c, mate: TaskEmbedding | None, env: Any, col
         "the checkpoint",
     )
     _load_state(agent, saved["agent"], "the agent")
-    agent.optimiser.load_state_dict(saved["optimiser"])
+    load_optimiser(agent.optimiser, saved["optimiser"], "the checkpoint's optimiser")
     if mate is not None:
         _load_state(mate, saved["mate"], "MATE")
         if saved["mate_frozen"]:
             mate.freeze()
         elif saved["mate_optimiser"] is not None:
             assert mate.optimiser is not None
-            mate.optimiser.load_state_dict(saved["mate_optimiser"])
+            load_optimiser(mate.optimiser, saved["mate_optimiser"], "the checkpoint's MATE optimiser")
     env.set_state(saved["env"]["train"])
     env.set_rng_state(saved["env"]["rng"])
+    live_emb, saved_emb = collector.state_dict()["embedding"], saved["rollout"]["embedding"]
+    if {k: (v.shape, v.dtype) for k, v in live_emb.items()} != {k: (v.shape, v.dtype) for k, v in saved_emb.items()}:
+        raise TrainingError(
+            "the checkpoint's rollout.embedding does not fit its config: "
+            f"{ {k: tuple(v.shape) for k, v in saved_emb.items()} }, expected { {k: tuple(v.shape) for k, v in live_emb.items()} }"
+        )
     collector.load_state_dict(saved["rollout"])
     state.load(saved["counters"])
     set_rng_states(saved["rng"])
 
 
-def _load_state(module: torch.nn.Module, state: dict[str, torch.Tensor], what: str) -> None:
+def load_optimiser(optimiser: torch.optim.Optimizer, saved: dict[str, Any], what: str) -> None:
+    """`optimiser.load_state_dict(saved)` once `check_optimiser_state` passed."""
+    check_optimiser_state(optimiser, saved, what)
+    try:
+        optimiser.load_state_dict(saved)
+    except (ValueError, TypeError, KeyError, RuntimeError) as err:
+        raise TrainingError(
+            f"{what} does not fit the optimiser of its config: {str(err).splitlines()[0] if str(err) else type(err).__name__}"
+        ) from None
+
+
+def check_optimiser_state(optimiser: torch.optim.Optimizer, saved: Any, what: str, error: type[TrainingError] = TrainingError) -> None:
+    """`saved` fits `optimiser`: the same parameter groups of the same sizes, every state entry a
+    tensor, its moments of its parameter's shape and dtype, its step one number. torch checks
+    the group sizes only; a moment of another shape reaches the fused Adam kernel, which reads
+    out of bounds (SIGSEGV)."""
+
+    def bad(why: str) -> TrainingError:
+        return error(f"{what} does not fit the optimiser of its config: {why}")
+
+    groups = saved.get("param_groups") if isinstance(saved, dict) else None
+    state = saved.get("state") if isinstance(saved, dict) else None
+    if not isinstance(groups, list) or not isinstance(state, dict):
+        raise bad("it is not an optimiser state (state, param_groups)")
+    if len(groups) != len(optimiser.param_groups):
+        raise bad(f"{len(groups)} parameter groups, the optimiser has {len(optimiser.param_groups)}")
+    params: dict[Any, torch.Tensor] = {}
+    for i, (group, live) in enumerate(zip(groups, optimiser.param_groups, strict=True)):
+        ids = group.get("params") if isinstance(group, dict) else None
+        if not isinstance(ids, list) or len(ids) != len(live["params"]):
+            got = len(ids) if isinstance(ids, list) else type(ids).__name__
+            raise bad(f"parameter group {i} holds {got} parameters, the optimiser's {len(live['params'])}")
+        params.update(zip(ids, live["params"], strict=True))
+    for key, entry in state.items():
+        if key not in params:
+            raise bad(f"state for parameter {key!r}, which no parameter group holds")
+        p = params[key]
+        if not isinstance(entry, dict) or not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in entry.items()):
+            raise bad(f"the state of parameter {key!r} is not a mapping of names to tensors")
+        for name, value in entry.items():
+            if name == "step":
+                if value.numel() != 1 or not value.is_floating_point():
+                    raise bad(f"the step of parameter {key!r} is a tensor of shape {tuple(value.shape)}, expected one number")
+            elif value.shape != p.shape or value.dtype != p.dtype:
+                raise bad(f"{name} of parameter {key!r} is {value.dtype} {tuple(value.shape)}, the parameter {p.dtype} {tuple(p.shape)}")
+
+
+def load_weights(module: torch.nn.Module, state: dict[str, torch.Tensor], what: str, error: type[TrainingError] = TrainingError) -> None:
+    """`module.load_state_dict(state)` with a checkpoint's mismatches as `error` naming `what`:
+    missing, unexpected or reshaped parameters, and parameters of another dtype (which
+    load_state_dict would cast silently)."""
+    live = module.state_dict()
+    for key, value in state.items():
+        if key in live and isinstance(value, torch.Tensor) and value.dtype != live[key].dtype:
+            raise error(f"the checkpoint's parameter {key} of {what} is {value.dtype}, the network's {live[key].dtype}")
     try:
         module.load_state_dict(state)
     except RuntimeError as err:
-        raise TrainingError(
-            f"the checkpoint's parameters of {what} do not fit this version's networks (they changed in checkpoint format "
-            f"{ckpt_io.FORMAT_VERSION}): {str(err).splitlines()[0]}"
-        ) from err
+        details = " ".join(line.strip() for line in str(err).splitlines())[:400]
+        raise error(f"the checkpoint's parameters of {what} do not fit the networks of its config: {details}") from None
+
+
+_load_state = load_weights
 
 
 def rng_states() -> dict[str, Any]:
@@ -224,9 +290,9 @@ def load_source(agent: Maa2c, mate: TaskEmbedding | None, cfg: TrainConfig, sour
     _load_state(agent.actors, _prefixed(state, "actors."), "the actors")
     _load_state(agent.critics, _prefixed(state, "critics."), "the critics")
     if cfg.profile_settings.finetune_load_targets:
-        agent.target_critics.load_state_dict(_prefixed(state, "target_critics."))
+        _load_state(agent.target_critics, _prefixed(state, "target_critics."), "the target critics")
     if cfg.profile_settings.finetune_load_optimiser:
-        agent.optimiser.load_state_dict(saved["optimiser"])
+        load_optimiser(agent.optimiser, saved["optimiser"], f"the optimiser of fine-tune source {source}")
         for group in agent.optimiser.param_groups:  # keep the configured lr and eps
             group["lr"], group["eps"] = cfg.maa2c.lr, cfg.profile_settings.adam_eps
     if mate is not None:

@@ -59,6 +59,7 @@ def _checkpointed(tmp_path: Path, name: str = "cut", **kw) -> Path:
 # ---------------------------------------------------------------------------------------------
 # 1. resume equals the uninterrupted run on the real envs of every family, evaluation included
 
+
 def _signal_once_at(env_module, env_steps: int):
     """An env module like `env_module` whose first VecEnv (the training envs) sends this process
     one SIGINT after `env_steps` env steps: the run stops at its next safe point, checkpointed."""
@@ -355,12 +356,104 @@ def _swap(p: dict, a: str, b: str) -> None:
         (lambda p: p["env_spec"].__setitem__("n_agents", True), "env_spec.n_agents is True"),
         (lambda p: p["rollout"].__setitem__("obs", torch.zeros(3)), r"rollout.obs is \(3,\)"),
         (lambda p: p["config"]["maa2c"].__setitem__("lr", -1.0), "lr"),
+        # found by the probes of round 2's closing rerun (tests/probes)
+        (lambda p: p.__setitem__("surprise", {"a": 1}), "sections mate train does not write: surprise"),
+        (lambda p: p["env"].__setitem__("train", p["env"]["train"][:1]), "env.train is 1 entries"),
+        (lambda p: p["env"].__setitem__("train", "x"), "env.train is a str"),
+        (lambda p: p["rng"].__setitem__("torch", torch.zeros(3, dtype=torch.uint8)), "rng.torch is not a torch random state"),
+        (lambda p: p["rng"].__setitem__("torch", [1, 2]), "rng.torch is not a torch random state"),
+        (lambda p: p["rng"].__setitem__("numpy", ("MT19937", [1, 2, 3], 0, 0, 0.0)), "rng.numpy is not a numpy random state"),
+        (lambda p: p["rng"].__setitem__("python", (3, (1, 2), None)), "rng.python is not a python random state"),
+        (lambda p: p["rollout"].__setitem__("embedding", {"emb": 5}), "rollout.embedding is not a mapping of names to tensors"),
+        (lambda p: p["agent"][sorted(p["agent"])[0]].view(-1).__setitem__(0, float("nan")), "holds non-finite values"),
+        (lambda p: p["mate"][sorted(p["mate"])[0]].view(-1).__setitem__(0, float("-inf")), "holds non-finite values"),
     ],
 )
 def test_crafted_checkpoints_with_a_valid_hash_are_refused(tmp_path, change, match):
     path = _crafted(tmp_path, change)
     with pytest.raises(TrainingError, match=match):
         ckpt_io.load_checkpoint(path)
+
+
+def _float64_weight(p: dict) -> None:
+    key = sorted(p["agent"])[0]
+    p["agent"][key] = p["agent"][key].double()
+
+
+def _embedding_reshaped(p: dict) -> None:
+    emb = p["rollout"]["embedding"]
+    key = sorted(emb)[0]
+    emb[key] = torch.zeros(1)
+
+
+def _wrong_moment_shapes(p: dict) -> None:
+    for state in p["optimiser"]["state"].values():
+        for k, v in list(state.items()):
+            if v.dim() > 0:
+                state[k] = torch.zeros(3)
+
+
+@pytest.mark.parametrize(
+    "change,match",
+    [
+        # moments of another shape reached the fused Adam kernel: SIGSEGV
+        (_wrong_moment_shapes, r"exp_avg of parameter 0 is torch.float32 \(3,\)"),
+        (lambda p: p["optimiser"].__setitem__("state", {0: {"step": "x", "exp_avg": 5}}), "not a mapping of names to tensors"),
+        (lambda p: p["optimiser"].__setitem__("state", {10**6: {}}), "which no parameter group holds"),
+        (lambda p: p["optimiser"]["param_groups"][0].__setitem__("params", [0, 1]), "parameter group 0 holds 2 parameters"),
+        (lambda p: p["optimiser"].__setitem__("param_groups", []), "0 parameter groups"),
+        (lambda p: p["mate_optimiser"].__setitem__("state", {0: {"step": torch.zeros(2), "exp_avg": torch.zeros(1)}}), "one number"),
+        # load_state_dict casts silently: a float64 weight trained on as float32
+        (_float64_weight, "is torch.float64, the network's torch.float32"),
+        (_embedding_reshaped, "rollout.embedding does not fit its config"),
+    ],
+)
+def test_a_crafted_state_is_refused_on_resume_and_the_run_is_untouched(tmp_path, change, match):
+    cut = _checkpointed(tmp_path)
+    payload = ckpt_io.load_checkpoint(cut)
+    change(payload)
+    (cut / "checkpoint.pt").write_bytes(ckpt_io.encode_checkpoint(payload))
+    before = {p.name: p.read_bytes() for p in cut.iterdir() if p.is_file()}
+    with pytest.raises(TrainingError, match=match):
+        train(None, cut, resume=True, env_module=ENVS)
+    assert {p.name: p.read_bytes() for p in cut.iterdir() if p.is_file()} == before
+
+
+@pytest.mark.parametrize(
+    "change,match",
+    [
+        (lambda p: p["agent"].__setitem__("surprise.weight", torch.zeros(2)), "do not fit the networks of its config: .*Unexpected key"),
+        (lambda p: p["agent"].pop(sorted(p["agent"])[0]), "do not fit the networks of its config: .*Missing key"),
+        (
+            lambda p: p["mate"].__setitem__(sorted(p["mate"])[0], torch.zeros(7, 1)),
+            "do not fit the networks of its config: .*size mismatch",
+        ),
+        (_float64_weight, "is torch.float64"),
+        (_wrong_moment_shapes, "optimiser of its config: exp_avg of parameter 0"),
+    ],
+)
+def test_export_refuses_weights_that_do_not_fit_the_networks(tmp_path, change, match):
+    """mate export loaded them with a bare load_state_dict: a traceback."""
+    from mate.errors import ExportError
+    from mate.export.onnx import load_team
+
+    path = _crafted(tmp_path, change)
+    with pytest.raises(ExportError, match=match):
+        load_team(path)
+
+
+def test_a_checkpoint_that_is_a_link_is_refused_on_resume_before_any_training(tmp_path):
+    """It was read through the link, trained on (the logs appended to) and then refused at the
+    first save."""
+    cut = _checkpointed(tmp_path)
+    sound = tmp_path / "sound.pt"
+    (cut / "checkpoint.pt").rename(sound)
+    (cut / "checkpoint.pt").symlink_to(sound)
+    before = _logs(cut)
+    with pytest.raises(TrainingError, match="checkpoint.pt is a symbolic link"):
+        train(None, cut, resume=True, env_module=ENVS)
+    assert _logs(cut) == before
+    assert (cut / "checkpoint.pt").is_symlink()
 
 
 def test_a_checkpoint_of_other_task_sizes_is_refused_on_resume(tmp_path):
@@ -411,8 +504,10 @@ def test_budgets_that_cannot_fit_in_memory_are_refused_before_anything_is_writte
 def test_the_cli_refuses_an_oversized_budget_cleanly(tmp_path, capsys):
     from mate.cli import main
 
-    code = main(["train", "--task", "lbf-8x8-2p-2f", "--algorithm", "maa2c", "--num-envs", "65536", "--n-steps", "10000"]
-                + ["--steps", "1000000000", "--run-dir", str(tmp_path / "r"), "--no-progress"])
+    code = main(
+        ["train", "--task", "lbf-8x8-2p-2f", "--algorithm", "maa2c", "--num-envs", "65536", "--n-steps", "10000"]
+        + ["--steps", "1000000000", "--run-dir", str(tmp_path / "r"), "--no-progress"]
+    )
     assert code == 2
     assert "mate: error: this run would need about" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
