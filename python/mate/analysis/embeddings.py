@@ -328,7 +328,9 @@ def load_embeddings(path: str | os.PathLike[str], fmt: str | None = None) -> Emb
     path = Path(path)
     if not path.is_file():
         if path.is_dir():
-            raise AnalysisError(f"embedding file {shown_path(path)} is a folder, not a file; write one with `mate-rt embed BUNDLE --out FILE`")
+            raise AnalysisError(
+                f"embedding file {shown_path(path)} is a folder, not a file; write one with `mate-rt embed BUNDLE --out FILE`"
+            )
         hint = repo_hint(path) or f"; write one with `mate-rt embed BUNDLE --out {path}`"
         raise AnalysisError(f"embedding file {shown_path(path)} does not exist{hint}")
     if fmt is not None and fmt not in ("csv", "jsonl", "parquet"):
@@ -837,14 +839,16 @@ def analyse_bundle(
         what = "is not a folder" if os.path.lexists(bundle) else "does not exist"
         hint = repo_hint(bundle) or "; pass the folder of a team bundle (`mate export RUN --out DIR` writes one)"
         raise AnalysisError(f"team bundle {shown_path(bundle)} {what}{hint}")
-    if not manifest_path.is_file():
+    if not os.path.lexists(manifest_path):
         raise AnalysisError(
             f"{shown_path(bundle)} is not a team bundle (no manifest.json); pass a bundle's folder, or write one with `mate export RUN --out {bundle}`"
         )
-    try:
-        manifest = json.loads(manifest_path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise AnalysisError(f"cannot read {manifest_path}: {err}") from None
+    from mate.export.bundle import read_manifest
+
+    try:  # a regular file under the manifest size cap, a JSON object (not a list: a traceback)
+        manifest = read_manifest(bundle)
+    except MateError as err:
+        raise AnalysisError(f"cannot read the manifest of {shown_path(bundle)}: {err}") from None
     task = task or str(manifest.get("task", ""))
     if not task:
         raise AnalysisError(f"{manifest_path} names no task; pass one")
@@ -855,7 +859,8 @@ def analyse_bundle(
         raise AnalysisError(f"episode {episode} is not among the {episodes} embedded episodes (0..{episodes - 1})")
     binary = find_mate_rt(mate_rt)
     # every output, before minutes of mate-rt work: a link or other non-regular file is refused
-    mixer = any(isinstance(m, dict) and m.get("role") == "mixer" for m in manifest.get("models", []))
+    models = manifest.get("models")
+    mixer = any(isinstance(m, dict) and m.get("role") == "mixer" for m in (models if isinstance(models, list) else []))
     outputs = ["embeddings.csv", "tsne.png", "tsne.pdf"]
     if mixer:
         outputs += [f"episode_{episode}.gif", "mixing.png", "mixing.pdf"]

@@ -14,6 +14,7 @@ bundles (model hashes inside the manifest) are still read.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -35,6 +36,8 @@ __all__ = [
     "EXPORT_OPSETS",
     "FORMAT_NAME",
     "MANIFEST_NAME",
+    "MAX_MANIFEST_BYTES",
+    "MAX_MODEL_BYTES",
     "METADATA_KEYS",
     "READABLE_FORMATS",
     "TeamBundle",
@@ -43,6 +46,7 @@ __all__ = [
     "load_manifest",
     "manifest_bytes",
     "parse_checksums",
+    "read_manifest",
     "replaceable_bundle_files",
     "role_tensors",
     "sha256_bytes",
@@ -126,7 +130,9 @@ def checksums_text(hashes: dict[str, str]) -> str:
 def parse_checksums(text: str, where: Path) -> dict[str, str]:
     """File name -> SHA-256 from a `SHA256SUMS` text; strict (the Rust reader's rules)."""
     out: dict[str, str] = {}
-    for number, line in enumerate(text.split("\n")[:-1] if text.endswith("\n") else text.split("\n"), start=1):
+    if text and not text.endswith("\n"):
+        raise ExportError(f"{where}: line {text.count(chr(10)) + 1}: the last line does not end with a newline")
+    for number, line in enumerate(text.split("\n")[:-1], start=1):
         m = _LINE.fullmatch(line)
         if m is None:
             raise ExportError(f"{where}: line {number} is not '<64 lowercase hex>  <file name>': {line[:80]!r}")
@@ -152,32 +158,116 @@ class TeamBundle:
         return [m for m in self.manifest["models"] if m["role"] == role]
 
 
-def load_manifest(path: str | Path) -> TeamBundle:
-    """Read a bundle's manifest and verify every model file's SHA-256 (format 1 or 2)."""
+MAX_MANIFEST_BYTES = 16 << 20
+"""The largest manifest or SHA256SUMS file a bundle may hold (mate-runtime's MAX_MANIFEST_BYTES)."""
+MAX_MODEL_BYTES = 256 << 20
+"""The largest model file a bundle may hold (mate-runtime's MAX_MODEL_BYTES)."""
+
+
+def _open_bundle_file(folder: Path, name: str, cap: int, what: str) -> tuple[int, int]:
+    """(fd, size) of the bundle file `name`, which must be a regular file directly in `folder`
+    (not a link: a bundle is the files in its folder, as mate-runtime reads it) of at most `cap`
+    bytes. Opened without following links and without blocking, so a FIFO or a device is refused
+    at once instead of read."""
+    p = folder / name
+    try:
+        fd = os.open(p, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise ExportError(f"{p}: missing (the {what} of the bundle {folder})") from None
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            raise ExportError(f"{p} is a symbolic link; a bundle's files must be regular files in its folder") from None
+        raise ExportError(f"cannot read {p}: {err.strerror or err}") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        raise ExportError(f"{p} is not a regular file (the {what} of a bundle must be one)")
+    if st.st_size > cap:
+        os.close(fd)
+        raise ExportError(f"{p} is {st.st_size} bytes, over the {cap}-byte limit of a bundle's {what}")
+    return fd, st.st_size
+
+
+def _read_bundle_file(folder: Path, name: str, what: str) -> bytes:
+    fd, _ = _open_bundle_file(folder, name, MAX_MANIFEST_BYTES, what)
+    with os.fdopen(fd, "rb") as f:
+        data = f.read(MAX_MANIFEST_BYTES + 1)
+    if len(data) > MAX_MANIFEST_BYTES:
+        raise ExportError(f"{folder / name} grew past the {MAX_MANIFEST_BYTES}-byte limit of a bundle's {what} while it was read")
+    return data
+
+
+def _hash_bundle_file(folder: Path, name: str) -> str:
+    fd, _ = _open_bundle_file(folder, name, MAX_MODEL_BYTES, "model file")
+    h, total = hashlib.sha256(), 0
+    with os.fdopen(fd, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            total += len(chunk)
+            if total > MAX_MODEL_BYTES:
+                raise ExportError(f"{folder / name} grew past the {MAX_MODEL_BYTES}-byte limit of a model file while it was read")
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def read_manifest(path: str | Path) -> dict[str, Any]:
+    """A bundle folder's manifest as a dict, read like `load_manifest` reads it (a regular file
+    of at most MAX_MANIFEST_BYTES, never a link, FIFO or device), without checking hashes or the
+    contract; an `ExportError` when it is missing, unreadable, not JSON or not a JSON object."""
     path = Path(path)
     man_path = path / MANIFEST_NAME
     try:
-        manifest = json.loads(man_path.read_bytes())
-    except FileNotFoundError as err:
-        raise ExportError(f"{man_path}: no manifest; is {path} a team bundle?") from err
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise ExportError(f"{man_path}: not valid JSON: {err}") from err
-    version = manifest.get("format_version") if isinstance(manifest, dict) else None
-    if version not in READABLE_FORMATS:
+        raw = _read_bundle_file(path, MANIFEST_NAME, "manifest")
+    except ExportError as err:
+        if not man_path.exists() and not man_path.is_symlink():
+            raise ExportError(f"{man_path}: no manifest; is {path} a team bundle?") from None
+        raise err from None
+    try:
+        manifest = json.loads(raw)
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as err:
+        raise ExportError(f"{man_path}: not valid JSON: {err}") from None
+    if not isinstance(manifest, dict):
+        raise ExportError(f"{man_path}: a manifest is a JSON object, this is a {type(manifest).__name__}")
+    return manifest
+
+
+def load_manifest(path: str | Path) -> TeamBundle:
+    """Read a bundle's manifest and verify every model file's SHA-256 (format 1 or 2).
+
+    Every file read is a regular file in the folder under a size cap (`MAX_MANIFEST_BYTES`,
+    `MAX_MODEL_BYTES`), never a link, FIFO or device; a manifest whose model list is not a list
+    of plain file names is refused. The contract (shapes, task, sizes) is not checked here:
+    mate-runtime checks it when the models load."""
+    path = Path(path)
+    man_path = path / MANIFEST_NAME
+    manifest = read_manifest(path)
+    version = manifest.get("format_version")
+    if version not in READABLE_FORMATS or type(version) is not int:
         raise ExportError(f"{man_path}: bundle format {version!r}; this version reads {', '.join(map(str, READABLE_FORMATS))}")
-    files = [m["file"] for m in manifest.get("models", [])]
+    models = manifest.get("models")
+    if not isinstance(models, list) or not all(isinstance(m, dict) and _plain_file_name(m.get("file")) for m in models):
+        raise ExportError(f"{man_path}: 'models' must be a list of models, each with a 'file' directly in the bundle folder")
+    files = [m["file"] for m in models]
+    if len(set(files)) != len(files):
+        raise ExportError(f"{man_path}: a model file is listed twice")
     if version == 1:
-        expected = {m["file"]: m["sha256"] for m in manifest["models"]}
+        expected = {m["file"]: m.get("sha256") for m in models}
+        if not all(isinstance(v, str) for v in expected.values()):
+            raise ExportError(f"{man_path}: a format-1 manifest gives every model's 'sha256'")
     else:
         sums = path / CHECKSUMS_NAME
         try:
-            expected = parse_checksums(sums.read_text(encoding="utf-8"), sums)
-        except FileNotFoundError as err:
-            raise ExportError(f"{sums}: missing; a format-{version} bundle lists its model hashes there") from err
+            text = _read_bundle_file(path, CHECKSUMS_NAME, "checksum file").decode("utf-8")
+        except UnicodeDecodeError:
+            raise ExportError(f"{sums}: not UTF-8 text") from None
+        except ExportError as err:
+            if not sums.exists() and not sums.is_symlink():
+                raise ExportError(f"{sums}: missing; a format-{version} bundle lists its model hashes there") from None
+            raise err from None
+        expected = parse_checksums(text, sums)
         if set(expected) != set(files):
             raise ExportError(f"{sums}: lists {sorted(expected)}, the manifest's models are {sorted(files)}")
     for name in files:
-        digest = sha256_file(path / name)
+        digest = _hash_bundle_file(path, name)
         if digest != expected[name]:
             raise ExportError(f"{path / name}: SHA-256 {digest} does not match the recorded {expected[name]}")
     return TeamBundle(path, manifest, expected)

@@ -104,3 +104,31 @@ def test_analyse_checks_its_outputs_before_running_mate_rt(tmp_path):
         with pytest.raises(AnalysisError, match=f"{name}: it is a symbolic link"):
             analysis.analyse_bundle(bundle, None, out, episodes=2, mate_rt=fake)
         assert not marker.exists(), f"mate-rt ran although {name} was refused"
+
+
+@pytest.mark.parametrize(
+    "manifest,match",
+    [
+        ("[1]", "a manifest is a JSON object, this is a list"),  # was AttributeError: 'list' object has no attribute 'get'
+        ('"x"', "a manifest is a JSON object, this is a str"),
+        (b"\xff\xfe{}", "not valid JSON"),
+        ("{", "not valid JSON"),
+    ],
+)
+def test_analyse_refuses_a_manifest_that_is_not_a_json_object(tmp_path, manifest, match):
+    bundle = tmp_path / "bundle"
+    bundle.mkdir()
+    (bundle / "manifest.json").write_bytes(manifest if isinstance(manifest, bytes) else manifest.encode())
+    with pytest.raises(AnalysisError, match=match):
+        analysis.analyse_bundle(bundle, None, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+def test_analyse_refuses_a_manifest_that_is_a_fifo_at_once(tmp_path):
+    import os
+
+    bundle = tmp_path / "bundle"
+    bundle.mkdir()
+    os.mkfifo(bundle / "manifest.json")
+    with pytest.raises(AnalysisError, match="is not a regular file"):
+        analysis.analyse_bundle(bundle, None, tmp_path / "out")

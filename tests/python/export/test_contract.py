@@ -71,6 +71,79 @@ def test_checksum_lists_round_trip_and_are_strict(tmp_path: Path) -> None:
     for bad in ("A" * 64 + "  x.onnx\n", "a" * 63 + "  x.onnx\n", "a" * 64 + " x.onnx\n", "a" * 64 + "  ../x.onnx\n", text + text):
         with pytest.raises(ExportError):
             bundle.parse_checksums(bad, tmp_path)
+    # like the Rust reader: every line ends with a newline (it was accepted without the last one)
+    with pytest.raises(ExportError, match="line 2: the last line does not end with a newline"):
+        bundle.parse_checksums(text[:-1], tmp_path)
+
+
+def _sealed_bundle(folder: Path) -> Path:
+    """A bundle folder whose hashes load_manifest checks (the contract is not its business)."""
+    folder.mkdir()
+    models = {"policy_0.onnx": b"model zero", "policy_1.onnx": b"model one"}
+    for name, data in models.items():
+        (folder / name).write_bytes(data)
+    manifest = {"format": bundle.FORMAT_NAME, "format_version": bundle.BUNDLE_FORMAT, "models": [{"file": n} for n in models]}
+    (folder / bundle.MANIFEST_NAME).write_bytes(bundle.manifest_bytes(manifest))
+    (folder / bundle.CHECKSUMS_NAME).write_text(bundle.checksums_text({n: bundle.sha256_bytes(d) for n, d in models.items()}))
+    return folder
+
+
+def test_load_manifest_reads_regular_files_of_the_folder_only(tmp_path: Path) -> None:
+    """A FIFO blocked load_manifest forever, a link to /dev/zero was read until memory ran out, a
+    folder or a missing model file was a traceback (IsADirectoryError, FileNotFoundError)."""
+    import os
+
+    import pytest
+
+    from mate.errors import ExportError
+
+    assert bundle.load_manifest(_sealed_bundle(tmp_path / "ok")).hashes.keys() == {"policy_0.onnx", "policy_1.onnx"}
+    damages = {
+        "fifo": (lambda p: os.mkfifo(p), "is not a regular file"),
+        "folder": (lambda p: p.mkdir(), "is not a regular file"),
+        "link to /dev/zero": (lambda p: p.symlink_to("/dev/zero"), "is a symbolic link"),
+        "link to a copy": (lambda p: p.symlink_to(tmp_path / "ok" / p.name), "is a symbolic link"),
+        "deleted": (lambda p: None, "missing"),
+    }
+    for name in (bundle.MANIFEST_NAME, bundle.CHECKSUMS_NAME, "policy_1.onnx"):
+        for i, (damage, match) in enumerate(damages.values()):
+            b = _sealed_bundle(tmp_path / f"{name}-{i}")
+            (b / name).unlink()
+            damage(b / name)
+            with pytest.raises(ExportError, match=match if name != bundle.MANIFEST_NAME or i != 4 else "no manifest"):
+                bundle.load_manifest(b)
+    big = _sealed_bundle(tmp_path / "big")
+    with open(big / bundle.MANIFEST_NAME, "r+b") as f:
+        f.truncate(bundle.MAX_MANIFEST_BYTES + 1)
+    with pytest.raises(ExportError, match="over the .*-byte limit"):
+        bundle.load_manifest(big)
+
+
+def test_load_manifest_refuses_manifests_whose_model_list_is_not_plain_files(tmp_path: Path) -> None:
+    import pytest
+
+    from mate.errors import ExportError
+
+    for i, (models, match) in enumerate(
+        [
+            ({"file": "policy_0.onnx"}, "must be a list of models"),
+            ([1], "must be a list of models"),
+            ([{"file": "../policy_0.onnx"}], "directly in the bundle folder"),
+            ([{"file": "/etc/passwd"}], "directly in the bundle folder"),
+            ([{"file": 5}], "directly in the bundle folder"),
+            ([{"file": "policy_0.onnx"}, {"file": "policy_0.onnx"}], "listed twice"),
+        ]
+    ):
+        b = _sealed_bundle(tmp_path / str(i))
+        manifest = json.loads((b / bundle.MANIFEST_NAME).read_text())
+        manifest["models"] = models
+        (b / bundle.MANIFEST_NAME).write_bytes(bundle.manifest_bytes(manifest))
+        with pytest.raises(ExportError, match=match):
+            bundle.load_manifest(b)
+    b = _sealed_bundle(tmp_path / "list")
+    (b / bundle.MANIFEST_NAME).write_text("[1]")
+    with pytest.raises(ExportError, match="a manifest is a JSON object, this is a list"):
+        bundle.read_manifest(b)
 
 
 def test_one_algorithm_list_in_both_languages() -> None:
