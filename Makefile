@@ -46,8 +46,10 @@ demo: setup ## the main job: random play (returns, steps/s, GIF), then train Mix
 
 test: setup lint test-rust test-python ## every test: lints, Rust unit/golden/property tests, Python tests, stub check
 
-test-rust: ## Rust tests (golden replays, rules, properties); the native-only runtime builds
+test-rust: ## Rust tests (golden replays, rules, properties); the closed-loop example runs; the native-only runtime builds
 	cargo test --workspace --exclude mate-py --quiet
+	cargo run --profile test -p mate-runtime --example closed_loop --quiet -- models/lbf-8x8-2p-2f-mix-mate 8
+	cargo run --profile test -p mate-runtime --example closed_loop --quiet -- models/lbf-8x8-2p-2f-mix-mate 8 --native
 	cargo check -p mate-runtime --no-default-features --quiet
 
 test-python: setup ## Python tests and the stub check

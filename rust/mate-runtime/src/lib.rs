@@ -34,6 +34,44 @@
 //! # Ok(())
 //! # }
 //! ```
+//!
+//! ## A closed loop with `mate-envs`
+//!
+//! The crate takes no environment, but the project's `mate-envs` gives the bundle's task. The
+//! loop `mate-rt eval` runs, in full (with argument parsing and printing) in
+//! `examples/closed_loop.rs` (`cargo run -p mate-runtime --example closed_loop -- BUNDLE
+//! EPISODES [--native]`, run by `make test-rust`); the [`Team`] carries each agent's policy and
+//! encoder states between calls and zeroes them where an episode ends:
+//!
+//! ```no_run
+//! use mate_envs::{vector::StepBuffers, AutoReset, Registry, VecEnv};
+//! use mate_runtime::{ActionSelection, Backend, Bundle, Team};
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let bundle = Bundle::open("models/lbf-8x8-2p-2f-mix-mate")?;
+//! let task = Registry::builtin().get(&bundle.manifest().task)?;
+//! let (e, d) = (8, task.dims); // 8 environments, one batch
+//! let mut team = Team::load_with(&bundle, e, ActionSelection::Greedy, Backend::Native)?;
+//! let mut env = VecEnv::new(task.clone(), e, 0, AutoReset::SameStep)?;
+//! let mut obs = vec![0f32; e * d.n_agents * d.obs_dim];
+//! let (mut next_obs, mut final_obs) = (obs.clone(), obs.clone());
+//! let (mut actions, mut rewards) = (vec![0i64; e * d.n_agents], vec![0f32; e * d.n_agents]);
+//! let (mut term, mut trunc) = (vec![false; e], vec![false; e]);
+//! env.reset(Some(0), &mut obs)?;
+//! for _ in 0..d.episode_limit {
+//!     team.act(&obs, &mut actions)?;
+//!     let out = StepBuffers { obs: &mut next_obs, rewards: &mut rewards, terminated: &mut term, truncated: &mut trunc, final_obs: &mut final_obs };
+//!     env.step(&actions, out)?; // an env that ends resets in the same step
+//!     let done: Vec<bool> = term.iter().zip(&trunc).map(|(t, u)| t | u).collect();
+//!     team.observe(&obs, &actions, &rewards, &done)?;
+//!     std::mem::swap(&mut obs, &mut next_obs);
+//! }
+//! // every env has finished its first episode (what `mate-rt eval` averages); some a second
+//! for ep in env.pop_episodes() {
+//!     println!("env {}: return {}", ep.env, ep.agent_returns.iter().sum::<f64>());
+//! }
+//! # Ok(())
+//! # }
+//! ```
 
 mod bundle;
 mod check;
