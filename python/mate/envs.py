@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import json
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass
 from os import PathLike
 from typing import Any
@@ -227,6 +228,8 @@ class MateParallelEnv(ParallelEnv):
     def step(
         self, actions: dict[str, Any]
     ) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]]:
+        if not isinstance(actions, Mapping):
+            raise InvalidActionError(f"actions must be a dict of agent name -> action, got {type(actions).__name__}")
         missing = [a for a in self.agents if a not in actions]
         unknown = [a for a in actions if a not in self._index]
         if missing or unknown:
@@ -405,7 +408,7 @@ class VecEnv:
             raise StateError(f"rng state must be the bytes returned by rng_state(), got {type(blob).__name__}")
         try:
             words = json.loads(bytes(blob))
-        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
             raise StateError(f"rng state is not the output of VecEnv.rng_state() ({e})") from None
         states = self.get_state()
         if not isinstance(words, list) or len(words) != len(states):

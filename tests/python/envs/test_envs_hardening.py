@@ -206,6 +206,7 @@ def test_vec_env_seed_none_works_like_make_seed_none():
         b'[["zz", "0", "0", "0"], ["0", "0", "0", "0"], ["0", "0", "0", "0"]]',
         "text",
         None,
+        b"[" * 100_000,  # json's RecursionError escaped as itself
     ],
 )
 def test_malformed_rng_state_is_a_state_error_and_changes_nothing(blob):
@@ -286,3 +287,12 @@ def test_exception_classes_are_resolved_once_not_looked_up_per_raise(monkeypatch
     monkeypatch.setattr(errors, "LifecycleError", Impostor)
     with pytest.raises(LifecycleError):
         _core.Env(TASK, 0).obs()
+
+
+@pytest.mark.parametrize("actions", [None, [0, 0], 3, "agent_0"])
+def test_pettingzoo_step_with_actions_that_are_not_a_dict_is_an_invalid_action_error(actions):
+    """step(None) was a bare TypeError ('argument of type NoneType is not iterable')."""
+    env = envs.make(TASK)
+    env.reset(seed=0)
+    with pytest.raises(InvalidActionError, match="actions must be a dict of agent name -> action"):
+        env.step(actions)
