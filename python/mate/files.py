@@ -21,6 +21,7 @@ export, reports and figures all write through it.
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
 import re
@@ -51,6 +52,61 @@ LOCK_NAME = ".lock"
 TMP_SUFFIX = ".tmp"
 """Suffix of the temporary files of atomic writes (``<name>.<random>.tmp``)."""
 _CHUNK = 1 << 20
+
+MAX_CONFIG_BYTES = 16 << 20
+"""The largest config.json or summary.json that mate reads (they are a few KB)."""
+MAX_LOG_BYTES = 1 << 30
+"""The largest run log (episodes.csv, metrics.csv, ...) that mate reads: a 20M-step run writes
+some 20 MB. A larger file is refused before it is read, not loaded into memory."""
+MAX_TABLE_BYTES = 1 << 30
+"""The largest CSV / JSON-lines input table mate reads (embedding files, comparison tables)."""
+
+
+def open_capped(path: str | Path, cap: int, what: str, encoding: str | None = None) -> io.TextIOWrapper:
+    """`path` opened for reading text (newline=""), once it is known to be a regular file of at
+    most `cap` bytes: a FIFO, device or folder (opened without blocking) or a larger file is a
+    `MateIOError` (an OSError) naming `what`, before anything is read. A missing file raises
+    FileNotFoundError as `open` does."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise MateIOError(f"{path} is not a regular file (a {what} must be one)")
+        if st.st_size > cap:
+            raise MateIOError(f"{path} is {st.st_size:,} bytes, more than any {what} of mate ({cap:,} bytes); is it the right file?")
+        os.set_blocking(fd, True)
+        return open(fd, newline="", encoding=encoding, closefd=True)  # noqa: SIM115 (the caller's with block closes it)
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def missing_folders(folder: str | Path) -> list[Path]:
+    """The folders of `folder`'s path that do not exist yet, deepest first (what a
+    `mkdir(parents=True)` of it would create)."""
+    out, p = [], Path(folder)
+    while not os.path.lexists(p) and p.parent != p:
+        out.append(p)
+        p = p.parent
+    return out
+
+
+def remove_empty_folders(folders: list[Path]) -> None:
+    """Remove `folders` (deepest first, as `missing_folders` gives them) while they are empty: a
+    command that failed takes back the output folders it created and left empty."""
+    for f in folders:
+        try:
+            os.rmdir(f)
+        except OSError:
+            return
+
+
+def read_text_capped(path: str | Path, cap: int, what: str, encoding: str | None = None) -> str:
+    """The text of `path`, read through `open_capped`."""
+    with open_capped(path, cap, what, encoding) as f:
+        return f.read()
+
+
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 
 

@@ -33,7 +33,9 @@ Errors are :class:`mate.errors.AnalysisError`.
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import json
 import os
 import subprocess
@@ -46,7 +48,7 @@ import numpy as np
 
 from mate.errors import AnalysisError, MateError, MateIOError
 from mate.export.runtime import find_mate_rt, runtime_environment
-from mate.files import repo_hint, shown_path
+from mate.files import MAX_TABLE_BYTES, missing_folders, open_capped, remove_empty_folders, repo_hint, shown_path
 from mate.report.figures import check_output_folder, check_outputs, save_figure
 
 __all__ = [
@@ -168,8 +170,17 @@ def _numbered_columns(path: Path, header: Sequence[str], prefix: str) -> list[st
     return expected
 
 
+def _open_table(path: Path) -> io.TextIOWrapper:
+    """An embedding file opened for reading, once it is a regular file under MAX_TABLE_BYTES
+    (a 2 GB sparse file was read whole, then a MemoryError traceback)."""
+    try:
+        return open_capped(path, MAX_TABLE_BYTES, "embedding file")
+    except MateIOError as err:
+        raise AnalysisError(str(err)) from None
+
+
 def _load_csv(path: Path) -> dict[str, Any]:
-    with path.open(newline="") as f:
+    with _open_table(path) as f:
         reader = csv.reader(f)
         header = next(reader, None)
         if header is None or not any(h.strip() for h in header):
@@ -215,7 +226,7 @@ def _load_jsonl(path: Path) -> dict[str, Any]:
     weights: list[float] = []
     has_w: bool | None = None
     latent: int | None = None
-    with path.open() as f:
+    with _open_table(path) as f:
         for line_no, line in enumerate(f, start=1):
             if not line.strip():
                 continue
@@ -507,12 +518,20 @@ def _save(fig: Any, png: Path, pdf: Path) -> tuple[Path, Path]:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)
+    created = missing_folders(png.parent)
+    wrote_png = False
     try:
         png.parent.mkdir(parents=True, exist_ok=True)
         check_outputs([png, pdf])  # again, both before either is written: the work took a while
         save_figure(fig, png, dpi=150, bbox_inches="tight")
+        wrote_png = True
         save_figure(fig, pdf, bbox_inches="tight")
     except OSError as err:
+        # neither file, nor a folder this made (a full disk left an empty folder, or a PNG without its PDF)
+        if wrote_png:
+            with contextlib.suppress(OSError):
+                png.unlink()
+        remove_empty_folders(created)
         raise AnalysisError(f"cannot write the figure into {png.parent}: {err}") from None
     return png, pdf
 

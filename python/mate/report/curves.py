@@ -35,6 +35,7 @@ from typing import Any
 
 from mate.errors import TrainingError
 from mate.experiments.layout import find_run_dirs, identify
+from mate.files import MAX_CONFIG_BYTES, MAX_LOG_BYTES, open_capped, read_text_capped
 from mate.training.rundir import CONFIG_NAME, DIAGNOSTICS_LOG, EPISODES_LOG
 
 COLUMNS = ("phase", "train_task", "test_task", "method", "profile", "seed", "step", "return")
@@ -49,7 +50,7 @@ def find_runs(roots: Iterable[str | Path]) -> list[Path]:
 
 def _read_config(run_dir: Path) -> dict[str, Any]:
     try:
-        cfg = json.loads((run_dir / CONFIG_NAME).read_text())
+        cfg = json.loads(read_text_capped(run_dir / CONFIG_NAME, MAX_CONFIG_BYTES, "run config"))
         int(cfg["total_steps"])
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise TrainingError(f"{run_dir}/config.json is not a run config ({err})") from err
@@ -87,7 +88,7 @@ def run_curve(run_dir: str | Path, points: int = POINTS) -> list[dict[str, Any]]
     base = _identity(run_dir, cfg)
     sums, counts = [0.0] * points, [0] * points
     width = total / points
-    with open(run_dir / EPISODES_LOG, newline="") as f:
+    with open_capped(run_dir / EPISODES_LOG, MAX_LOG_BYTES, "run log") as f:
         for row in csv.DictReader(f):
             try:
                 step, ret = int(row["step"]), float(row["return"])

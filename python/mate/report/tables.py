@@ -46,7 +46,19 @@ from mate.config.steps import format_steps
 from mate.config.table1 import TABLE1_ROWS
 from mate.errors import ReportError, TrainingError
 from mate.experiments.layout import find_run_dirs, identify
-from mate.files import REPO_ROOT, atomic_write_text, repo_hint, shown_path
+from mate.files import (
+    MAX_CONFIG_BYTES,
+    MAX_LOG_BYTES,
+    MAX_TABLE_BYTES,
+    REPO_ROOT,
+    atomic_write_text,
+    missing_folders,
+    open_capped,
+    read_text_capped,
+    remove_empty_folders,
+    repo_hint,
+    shown_path,
+)
 from mate.report.curves import COLUMNS as CURVE_COLUMNS
 from mate.report.curves import DIAGNOSTICS_COLUMNS as DIAGNOSTICS_FILE_COLUMNS
 from mate.report.curves import POINTS as CURVE_POINTS
@@ -102,7 +114,7 @@ class Run:
 def _read_csv(path: Path, required: Sequence[str]) -> list[dict[str, str]]:
     if not path.exists():
         raise ReportError(f"{path} is missing; is {path.parent} a complete run folder?")
-    with open(path, newline="") as f:
+    with open_capped(path, MAX_LOG_BYTES, "run log") as f:
         reader = csv.DictReader(f)
         missing = [c for c in required if c not in (reader.fieldnames or [])]
         if missing:
@@ -128,7 +140,7 @@ def read_run(path: str | Path) -> Run:
     if not cfg_path.exists():
         raise ReportError(f"{shown_path(path)} is not a run folder (no config.json)")
     try:
-        config = json.loads(cfg_path.read_text())
+        config = json.loads(read_text_capped(cfg_path, MAX_CONFIG_BYTES, "run config"))
     except json.JSONDecodeError as err:
         raise ReportError(f"{cfg_path} is not valid JSON ({err})") from None
     for key in ("task", "algorithm", "seed", "total_steps"):
@@ -700,7 +712,7 @@ def read_paper_table(path: str | Path) -> dict[tuple[str, str], dict[str, PaperC
         paper = f"; the paper's Table 1 is `--compare paper` ({PAPER_TABLE})" if PAPER_TABLE.is_file() else ""
         raise ReportError(f"comparison table {shown_path(path)} does not exist{repo_hint(path)}{paper}")
     try:
-        with open(path, newline="", encoding="utf-8") as f:
+        with open_capped(path, MAX_TABLE_BYTES, "comparison table", encoding="utf-8") as f:
             rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
     except (OSError, UnicodeDecodeError, csv.Error) as err:
         raise ReportError(f"cannot read comparison table {path}: {err}") from None
@@ -836,7 +848,30 @@ def write_report(
 ) -> Path:
     """Read runs, write `report.md`, `results.json`, `curves.csv` and the figures into `out_dir`
     (each file atomically: a reader never sees a half-written one). `ddof` of the std across
-    seeds (0: the population std, as the paper)."""
+    seeds (0: the population std, as the paper). A report that fails removes the output folders
+    it created while they are still empty (a full disk left an empty `out_dir`)."""
+    created = missing_folders(out_dir)
+    try:
+        return _write_report(
+            paths, out_dir, source=source, bins=bins, n_resamples=n_resamples, strict=strict, title=title, compare=compare, ddof=ddof
+        )
+    except BaseException:
+        remove_empty_folders(created)
+        raise
+
+
+def _write_report(
+    paths: Sequence[str | Path],
+    out_dir: str | Path,
+    *,
+    source: str,
+    bins: int,
+    n_resamples: int,
+    strict: bool,
+    title: str,
+    compare: str | Path | None,
+    ddof: int,
+) -> Path:
     if source not in SOURCES:
         raise ReportError(f"unknown source {source!r}; valid sources: {', '.join(SOURCES)}")
     if bins < 1:

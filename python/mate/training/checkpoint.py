@@ -436,7 +436,7 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
                 )
             _check_hash_streaming(f, path)
             f.seek(0)
-            data = f.read(MAX_CHECKPOINT_BYTES + 1)
+            data = f.read(st.st_size + 1)  # not MAX_CHECKPOINT_BYTES + 1: read(n) allocates n bytes up front
     except OSError as err:
         raise TrainingError(f"cannot read checkpoint {path}: {err.strerror or err}") from None
     return decode_checkpoint(data, path)

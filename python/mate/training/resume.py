@@ -70,7 +70,7 @@ def open_run_dir(
         return cfg_saved, saved
     if resume and (run_dir / CONFIG_NAME).exists():
         try:
-            data = json.loads((run_dir / CONFIG_NAME).read_text())
+            data = json.loads(files.read_text_capped(run_dir / CONFIG_NAME, files.MAX_CONFIG_BYTES, "run config"))
         except (OSError, ValueError) as err:
             raise TrainingError(f"cannot resume {run_dir}: no checkpoint yet and its config.json is unreadable ({err})") from err
         asked = total_steps if total_steps is not None else (cfg.total_steps if cfg is not None else None)
@@ -105,7 +105,7 @@ def check_config_file(run_dir: Path, saved_config: dict[str, Any]) -> int:
     path = run_dir / CONFIG_NAME
     fix = f"restore it, or rewrite it from the checkpoint with `mate train --resume {run_dir} --repair-config`"
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(files.read_text_capped(path, files.MAX_CONFIG_BYTES, "run config"))
     except FileNotFoundError:
         raise TrainingError(f"cannot resume {run_dir}: its {CONFIG_NAME} is missing; {fix}") from None
     except (OSError, ValueError) as err:

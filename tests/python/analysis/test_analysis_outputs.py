@@ -132,3 +132,31 @@ def test_analyse_refuses_a_manifest_that_is_a_fifo_at_once(tmp_path):
     os.mkfifo(bundle / "manifest.json")
     with pytest.raises(AnalysisError, match="is not a regular file"):
         analysis.analyse_bundle(bundle, None, tmp_path / "out")
+
+
+def test_tsne_that_cannot_write_its_figure_leaves_no_folder_or_half_figure(embed_csv, tmp_path, monkeypatch, capsys):
+    """On a full disk `mate tsne` left an empty output folder (or a PNG without its PDF)."""
+    from mate.report import figures
+
+    real = figures.atomic_write_bytes
+
+    def pdf_fails(path, data):
+        if str(path).endswith(".pdf"):
+            raise OSError(28, "No space left on device")
+        return real(path, data)
+
+    monkeypatch.setattr(figures, "atomic_write_bytes", pdf_fails)
+    out = tmp_path / "new" / "ts"
+    assert cli.main(_tsne(embed_csv, out)) == 2
+    assert "No space left on device" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()
+
+
+def test_tsne_refuses_an_embedding_file_over_the_cap_before_reading_it(tmp_path, capsys):
+    from mate.files import MAX_TABLE_BYTES
+
+    big = tmp_path / "big.csv"
+    with open(big, "wb") as f:
+        f.truncate(MAX_TABLE_BYTES + 1)
+    assert cli.main(_tsne(big, tmp_path / "ts")) == 2
+    assert "more than any embedding file of mate" in capsys.readouterr().err

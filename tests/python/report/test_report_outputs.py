@@ -127,3 +127,22 @@ def test_plot_figures_check_both_files_first(tmp_path, monkeypatch):
     with pytest.raises(MateIOError, match="f.pdf: it is a symbolic link"):
         figures.save_figures(Figure(), [png, pdf])
     assert png.read_bytes() == b"old png"
+
+
+def _disk_full(*_a, **_kw):
+    import errno
+
+    raise MateIOError(f"cannot write: {os.strerror(errno.ENOSPC)}")
+
+
+def test_a_report_that_fails_takes_back_the_output_folders_it_made(tmp_path, monkeypatch):
+    """On a full disk `mate report` left an empty output folder behind its error."""
+    _write_run(tmp_path / "grid" / "train" / "lbf-8x8-2p-2f" / "mix-mate" / "seed0")
+    monkeypatch.setattr(figures, "atomic_write_bytes", _disk_full)
+    with pytest.raises(MateIOError, match="No space left on device"):
+        write_report([tmp_path / "grid"], tmp_path / "new" / "rep", n_resamples=50)
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "mine").mkdir()  # a folder that was there before stays
+    with pytest.raises(MateIOError):
+        write_report([tmp_path / "grid"], tmp_path / "mine", n_resamples=50)
+    assert (tmp_path / "mine").is_dir()

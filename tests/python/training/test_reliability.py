@@ -529,6 +529,69 @@ def test_a_large_damaged_checkpoint_is_refused_without_reading_it_into_memory(tm
     assert peak < 16 << 20, peak
 
 
+def test_reading_a_checkpoint_allocates_about_its_size(tmp_path):
+    """read_checkpoint read with f.read(MAX_CHECKPOINT_BYTES + 1), which allocates 4 GiB up
+    front: every resume failed under `ulimit -v 4G` (MemoryError traceback)."""
+    train(_cfg("maa2c", steps=100), tmp_path / "r", env_module=ENVS)
+    size = (tmp_path / "r" / "checkpoint.pt").stat().st_size
+    tracemalloc.start()
+    try:
+        ckpt_io.read_checkpoint(tmp_path / "r")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 4 * size + (16 << 20), (peak, size)
+
+
+def _sparse(path: Path, size: int) -> None:
+    with open(path, "r+b") as f:
+        f.truncate(size)
+
+
+def test_a_config_json_over_the_cap_is_refused_on_resume_without_reading_it(tmp_path):
+    from mate.files import MAX_CONFIG_BYTES
+
+    cut = _checkpointed(tmp_path, algorithm="maa2c")
+    _sparse(cut / CONFIG_NAME, MAX_CONFIG_BYTES + 1)
+    tracemalloc.start()
+    try:
+        with pytest.raises(TrainingError, match="more than any run config of mate"):
+            train(None, cut, resume=True, env_module=ENVS)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < MAX_CONFIG_BYTES, peak
+
+
+@pytest.mark.parametrize("command", ["report", "curves"])
+def test_report_and_curves_refuse_a_run_log_over_the_cap_before_reading_it(tmp_path, capsys, command):
+    """A 2 GB sparse episodes.csv was read whole: 2 GB of memory, then a MemoryError traceback."""
+    from mate.cli import main
+    from mate.files import MAX_LOG_BYTES
+
+    train(_cfg("maa2c", steps=100), tmp_path / "r", env_module=ENVS)
+    _sparse(tmp_path / "r" / "episodes.csv", MAX_LOG_BYTES + 1)
+    out = tmp_path / ("rep" if command == "report" else "c.csv")
+    extra = ["--bootstrap-samples", "10"] if command == "report" else []
+    assert main([command, str(tmp_path / "r"), "--out", str(out), *extra]) == 2
+    assert "more than any run log of mate" in capsys.readouterr().err
+
+
+def test_open_capped_refuses_what_is_not_a_small_regular_file(tmp_path):
+    from mate.errors import MateIOError
+    from mate.files import open_capped, read_text_capped
+
+    (tmp_path / "ok").write_text("a,b\n")
+    assert read_text_capped(tmp_path / "ok", 4, "log") == "a,b\n"
+    with pytest.raises(MateIOError, match="is 4 bytes, more than any log"):
+        read_text_capped(tmp_path / "ok", 3, "log")
+    os.mkfifo(tmp_path / "fifo")
+    with pytest.raises(MateIOError, match="not a regular file"):
+        open_capped(tmp_path / "fifo", 10, "log")  # at once: opened without blocking
+    with pytest.raises(FileNotFoundError):
+        open_capped(tmp_path / "nope", 10, "log")
+
+
 def test_a_sound_checkpoint_still_round_trips(tmp_path):
     train(_cfg("ind-mate", steps=300), tmp_path / "r", env_module=ENVS)
     payload = ckpt_io.load_checkpoint(tmp_path / "r")
