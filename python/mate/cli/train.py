@@ -28,7 +28,7 @@ from mate.config.registry import ALGORITHMS, METHODS
 from mate.config.steps import format_steps
 from mate.config.table1 import TABLE1_ROWS
 from mate.config.train import FAMILY_PRESETS, FAMILY_PROFILE_PRESETS, Maa2cConfig, TrainConfig, make_config
-from mate.errors import UsageError
+from mate.errors import TrainingInterrupted, UsageError
 
 
 def _check_budget(args: argparse.Namespace, **budgets: int | None) -> None:
@@ -224,9 +224,13 @@ def cmd_grid(args: argparse.Namespace) -> int:
                 report = grid.run_local(phases, args.workers, on_outcome=show, stop=stop.requested)
     print(report.summary())
     if report.stopped:
-        why = stop.signal or "a phase was interrupted"
-        print(f"grid stopped ({why}): running phases saved checkpoints; run the same command again to continue", file=sys.stderr)
-        return 128 + (stop.signum or signal.SIGINT)
+        # the signal the grid got, or (`--workers 1`: the phase runs in this process and its loop
+        # takes the signal) the one that stopped a phase; mate.cli.app adds the command to rerun
+        signum = stop.signum or next((o.signum for o in report.outcomes if o.status == "interrupted" and o.signum), None)
+        why = signal.Signals(signum).name if signum else "a phase was interrupted"
+        raise TrainingInterrupted(
+            f"grid stopped ({why}): running phases saved checkpoints", signum=signum or signal.SIGINT, run_dir=spec.out
+        )
     if not report.ok:
         print("grid: some phases failed or were blocked; fix the cause and run the same command again to continue", file=sys.stderr)
         return 1

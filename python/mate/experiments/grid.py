@@ -288,6 +288,8 @@ class Outcome:
     `interrupted` (SIGINT/SIGTERM: checkpointed, continues when the grid runs again)."""
     wall_s: float = 0.0
     error: str = ""
+    signum: int | None = None
+    """`interrupted`: the signal that stopped the phase (the grid exits with 128 + it)."""
 
 
 def execute(phase: Phase) -> Outcome:
@@ -300,7 +302,7 @@ def execute(phase: Phase) -> Outcome:
         result = phase.run()
         return Outcome(phase.label, "skipped" if result.reused else "done", time.perf_counter() - start)
     except TrainingInterrupted as err:
-        return Outcome(phase.label, "interrupted", time.perf_counter() - start, str(err))
+        return Outcome(phase.label, "interrupted", time.perf_counter() - start, str(err), signum=err.signum)
     except Exception as err:  # reported to the driver, which keeps the other phases going
         detail = f"{type(err).__name__}: {err}"
         if not isinstance(err, TrainingError):

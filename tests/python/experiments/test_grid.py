@@ -342,7 +342,7 @@ def test_sigterm_to_the_grid_checkpoints_its_runs_and_stops(tmp_path):
     proc.send_signal(signal.SIGTERM)  # the grid process only, as `kill PID` does
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, err
-    assert "grid stopped (SIGTERM)" in err and "run the same command again" in err
+    assert "mate: grid stopped (SIGTERM)" in err and "continue by running the same command again: `mate grid --rows" in err
     status = json.loads((out / grid.STATUS_FILE).read_text())
     assert status["counts"] == {"interrupted": 2}
     for run in runs:
@@ -437,3 +437,30 @@ def test_a_record_with_other_settings_is_a_clear_error(tmp_path):
     longer = dataclasses.replace(spec, out=str(tmp_path / "b"), train_steps=1200)
     with pytest.raises(TrainingError, match="finished at 600, asked for 1200"):
         grid.split_on_record(longer.phases(), record)
+
+
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_a_grid_of_one_worker_stopped_by_a_signal_exits_128_plus_it_and_names_its_command(tmp_path, signame):
+    """With --workers 1 the phase runs in the grid's process, whose training loop takes the
+    signal: the grid exited 130 for a SIGTERM and named no command to continue."""
+    import shlex
+    import signal
+    import subprocess
+    import sys
+
+    signum = getattr(signal, signame)
+    out = tmp_path / "g"
+    args = ["grid", "--rows", ROW, "--methods", "fine-tune", "--seed-list", "0", "--phases", "train", "--train-steps", "5M"]
+    args += ["--workers", "1", "--out", str(out), "--save-seconds", "1e6", *CLI_TINY]
+    proc = subprocess.Popen([sys.executable, "-m", "mate", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    episodes = out / "train" / "lbf-8x8-2p-2f" / "fine-tune" / "seed0" / "episodes.csv"
+    deadline = time.monotonic() + 240
+    while not (episodes.is_file() and len(episodes.read_text().splitlines()) > 5):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.5)
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signum, err
+    assert "mate: error" not in err
+    named = err.split("continue by running the same command again: `", 1)[1].split("`", 1)[0]
+    assert shlex.split(named) == ["mate", *args]
