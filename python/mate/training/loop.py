@@ -28,7 +28,7 @@ from mate.config.train import TrainConfig
 from mate.errors import NonFiniteLossError, TrainingError, TrainingInterrupted
 from mate.training import checkpoint as ckpt_io
 from mate.training.evaluation import Evaluator
-from mate.training.resume import checkpoint_payload, load_source, open_run_dir, read_source, restore
+from mate.training.resume import check_run_dir_text, checkpoint_payload, load_source, open_run_dir, read_source, restore
 from mate.training.rundir import CONFIG_NAME, SUMMARY_NAME
 from mate.training.signals import StopSignals
 from mate.training.state import RunLog, RunState, TrainResult
@@ -59,6 +59,7 @@ def train(
     else:
         source = None
     run_dir = Path(run_dir)
+    check_run_dir_text(run_dir)  # before the lock creates the folder
     if resume and not run_dir.is_dir():
         raise TrainingError(f"cannot resume {run_dir}: no such run folder")
     if resume and cfg is None and not any((run_dir / name).exists() for name in (ckpt_io.CHECKPOINT_NAME, CONFIG_NAME)):

@@ -616,3 +616,12 @@ def test_a_log_that_is_a_symlink_is_refused_and_its_target_untouched(tmp_path):
     (fresh / CONFIG_NAME).write_text(_cfg("maa2c", steps=100).to_json())
     assert train(None, fresh, resume=True, env_module=ENVS).global_step == 100
     assert target.read_bytes() == before and not (fresh / "episodes.csv").is_symlink()
+
+
+def test_a_run_folder_whose_path_is_not_utf8_is_refused_before_anything_is_written(tmp_path):
+    """`--run-dir $'\\xff\\xfe'` trained to the end, then failed writing its final checkpoint
+    (UnicodeEncodeError: the path goes into summary.json and the checkpoint)."""
+    run = tmp_path / os.fsdecode(b"\xff\xfe")
+    with pytest.raises(TrainingError, match="is not valid UTF-8 text"):
+        train(_cfg("maa2c", steps=100), run, env_module=ENVS)
+    assert not os.path.lexists(run)
