@@ -28,6 +28,7 @@ __all__ = [
     "task_info",
     "register_task_file",
     "register_tasks",
+    "register_task_definition",
     "make",
     "MateParallelEnv",
     "VecEnv",
@@ -67,6 +68,10 @@ class TaskInfo:
     """Lower bound of every observation value."""
     obs_high: float
     """Upper bound of every observation value."""
+    definition: str | None = None
+    """A task of a task file: its definition as JSON task-file text of this one task (what
+    :func:`register_tasks` takes with ``format="json"``); ``mate export`` copies it into the
+    bundle, so a bundle of a custom task plays without the file. None for built-in tasks."""
 
     @property
     def n_variants(self) -> int:
@@ -88,6 +93,7 @@ class TaskInfo:
             source=d["source"],
             obs_low=d["obs_low"],
             obs_high=d["obs_high"],
+            definition=d.get("definition"),
         )
 
 
@@ -119,6 +125,13 @@ def register_task_file(path: str | PathLike[str]) -> list[str]:
 def register_tasks(text: str, format: str = "toml") -> list[str]:  # noqa: A002
     """Register tasks from task-file text (``format`` is ``"toml"`` or ``"json"``)."""
     return _core.register_tasks(text, format)
+
+
+def register_task_definition(definition: str, source: str = "<definition>") -> str:
+    """Register the one task of a definition (:attr:`TaskInfo.definition`, or a bundle's
+    ``task_definition`` as JSON text) unless the same task is registered already; returns its id.
+    A registered task of that id with other variants is a :class:`~mate.errors.TaskFileError`."""
+    return _core.register_task_definition(definition, source)
 
 
 def save_gif(path: str | PathLike[str], frames: list[np.ndarray], delay_cs: int = 10) -> None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -31,17 +30,16 @@ from mate.training.loop import train  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "python"))
 from parity import TorchTeam  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from e2e_fixtures import build_mate_rt  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[2]
 EPISODES, SEED = 8, 5
 
 
 @pytest.fixture(scope="module")
 def mate_rt() -> Path:
-    if shutil.which("cargo") is None:
-        pytest.skip("cargo not available")
-    subprocess.run(["cargo", "build", "-q", "-p", "mate-cli", "--bin", "mate-rt"], cwd=REPO, check=True, timeout=1800)
-    target = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target"))
-    return target / "debug" / "mate-rt"
+    return build_mate_rt()
 
 
 def torch_greedy_actions(agent, mate, cfg, task: str) -> dict[tuple[int, int], list[int]]:

@@ -41,6 +41,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import datetime
+import json
 import os
 import shutil
 import tempfile
@@ -557,6 +558,10 @@ def _write_bundle(
         "models": entries,
         "provenance": provenance,
     }
+    info = {t.id: t for t in envs.list_tasks()}.get(cfg.task)
+    if info is not None and info.definition is not None:
+        # a task of a task file: the bundle carries its definition, so it plays without the file
+        manifest["task_definition"] = json.loads(info.definition)
     # format 2: the manifest holds no model hashes, so every model can carry the hash of its bytes;
     # the models' own hashes go into SHA256SUMS beside it
     text = manifest_bytes(manifest)

@@ -17,6 +17,7 @@ Generator), so a seeded team is reproducible, though not the same stream as mate
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +30,9 @@ __all__ = ["Team", "evaluate_bundle", "evaluation_result", "summarise_returns"]
 
 
 class Team:
-    """The agents of a bundle under ONNX Runtime, `batch` env instances at a time."""
+    """The agents of a bundle under ONNX Runtime, `batch` env instances at a time. A bundle of
+    a custom task (one from a task file) carries the task's definition, which loading registers,
+    so ``envs.VecEnv(team.task, ...)`` works without the task file."""
 
     def __init__(self, bundle: TeamBundle | str | Path, batch: int = 1, *, greedy: bool = False, seed: int = 0, threads: int = 1):
         try:
@@ -46,6 +49,14 @@ class Team:
         self.rng = np.random.default_rng(seed)
         self.n, self.k = int(man["n_agents"]), int(man["n_actions"])
         self.task, self.variant = man["task"], man["variant"]
+        if man.get("task_definition") is not None:
+            # a team of a custom task carries the task: register it (a no-op when it is known)
+            from mate import envs
+
+            source = f"the task_definition of {self.bundle.path / 'manifest.json'}"
+            defined = envs.register_task_definition(json.dumps(man["task_definition"]), source)
+            if defined != self.task:
+                raise ExportError(f"{source} defines task {defined!r}, but the team was trained on {self.task!r}")
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1

@@ -50,6 +50,11 @@ pub struct TaskSpec {
     pub dims: Dims,
     /// `builtin` or the task file it came from.
     pub source: String,
+    /// For a task of a task file: its definition, as the JSON text of a task file that defines
+    /// this one task (description filled in), which [`Registry::add_definition`] takes back.
+    /// `mate export` copies it into a bundle's manifest (`task_definition`), so a bundle of a
+    /// custom task plays without its task file. None for the built-in tasks.
+    pub definition: Option<String>,
 }
 
 impl TaskSpec {
@@ -91,7 +96,15 @@ impl TaskSpec {
                 });
             }
         }
-        Ok(TaskSpec { id: id.to_string(), family, description: description.to_string(), variants, dims, source: source.to_string() })
+        Ok(TaskSpec {
+            id: id.to_string(),
+            family,
+            description: description.to_string(),
+            variants,
+            dims,
+            source: source.to_string(),
+            definition: None,
+        })
     }
 }
 
@@ -190,6 +203,36 @@ impl Registry {
         *self = next;
         Ok(ids)
     }
+
+    /// Register the task of a definition ([`TaskSpec::definition`]: JSON task-file text of one
+    /// task, e.g. a bundle's `task_definition`) unless a task of that id with the same variants
+    /// is registered already; returns the id. A registered task of that id with other variants
+    /// is an error (the definition is not the task the registry knows by that name).
+    pub fn add_definition(&mut self, definition: &str, source: &str) -> Result<String> {
+        let mut specs = parse_task_text(definition, TaskFileFormat::Json, source)?;
+        if specs.len() != 1 {
+            return Err(EnvError::TaskFile {
+                location: Some(source.to_string()),
+                message: format!("a task definition defines exactly one task, this one {}", specs.len()),
+            });
+        }
+        let spec = specs.remove(0);
+        if let Some(old) = self.tasks.get(&spec.id) {
+            if old.variants == spec.variants {
+                return Ok(spec.id);
+            }
+            return Err(EnvError::TaskFile {
+                location: Some(source.to_string()),
+                message: format!(
+                    "its task {:?} is not the task of that id registered from {} (other variants); register neither twice",
+                    spec.id, old.source
+                ),
+            });
+        }
+        let id = spec.id.clone();
+        self.add(spec)?;
+        Ok(id)
+    }
 }
 
 /// The text of a task file: a regular file of at most [`MAX_TASK_FILE_BYTES`], in UTF-8.
@@ -269,14 +312,14 @@ pub enum TaskFileFormat {
     Json,
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 struct TaskFile {
     task: Vec<TaskEntry>,
 }
 
 /// One `[[task]]` entry. Fields are per family; unknown fields are rejected so typos surface.
-#[derive(Deserialize)]
+#[derive(Deserialize, Serialize, Clone)]
 #[serde(tag = "env", rename_all = "lowercase", deny_unknown_fields)]
 enum TaskEntry {
     Rware {
@@ -363,9 +406,25 @@ pub fn parse_task_text(text: &str, format: TaskFileFormat, source: &str) -> Resu
     }
     let mut out = Vec::new();
     for entry in file.task {
-        out.push(entry_to_spec(entry, source)?);
+        let mut spec = entry_to_spec(entry.clone(), source)?;
+        let own = TaskFile { task: vec![entry.with_description(&spec.description)] };
+        spec.definition = Some(serde_json::to_string(&own).expect("a task entry serialises"));
+        out.push(spec);
     }
     Ok(out)
+}
+
+impl TaskEntry {
+    /// The entry with its description set (a defaulted one names the file it came from, which a
+    /// copy of the definition elsewhere should keep saying).
+    fn with_description(mut self, text: &str) -> TaskEntry {
+        let (TaskEntry::Rware { description, .. }
+        | TaskEntry::Lbf { description, .. }
+        | TaskEntry::Bpush { description, .. }
+        | TaskEntry::Mpe { description, .. }) = &mut self;
+        *description = Some(text.to_string());
+        self
+    }
 }
 
 fn entry_to_spec(entry: TaskEntry, source: &str) -> Result<TaskSpec> {

@@ -107,6 +107,7 @@ fn task_dict<'py>(py: Python<'py>, t: &TaskSpec) -> PyResult<Bound<'py, PyDict>>
         json_to_py(py, &serde_json::to_value(t.variants.iter().map(|v| &v.config).collect::<Vec<_>>()).expect("json"))?,
     )?;
     d.set_item("source", &t.source)?;
+    d.set_item("definition", t.definition.as_deref())?;
     let (lo, hi) = t.obs_bounds();
     d.set_item("obs_low", lo)?;
     d.set_item("obs_high", hi)?;
@@ -213,6 +214,14 @@ fn register_task_file(path: PathArg) -> PyResult<Vec<String>> {
 #[pyo3(signature = (text, format = FormatArg(TaskFileFormat::Toml)), text_signature = "(text, format='toml')")]
 fn register_tasks(text: TextArg, format: FormatArg) -> PyResult<Vec<String>> {
     registry().lock().expect("registry lock").load_task_text(&text.0, format.0, "<text>").py()
+}
+
+/// Register the one task of a definition (`TaskInfo.definition`, a bundle's `task_definition`)
+/// unless the same task is registered; returns its id. `source` names it in errors.
+#[pyfunction]
+#[pyo3(signature = (definition, source = "<definition>".to_string()), text_signature = "(definition, source='<definition>')")]
+fn register_task_definition(definition: TextArg, source: String) -> PyResult<String> {
+    registry().lock().expect("registry lock").add_definition(&definition.0, &source).py()
 }
 
 /// Write RGB frames (each an (H, W, 3) uint8 array, all the same size) as a looping GIF.
@@ -875,6 +884,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(bundle_contract, m)?)?;
     m.add_function(wrap_pyfunction!(register_task_file, m)?)?;
     m.add_function(wrap_pyfunction!(register_tasks, m)?)?;
+    m.add_function(wrap_pyfunction!(register_task_definition, m)?)?;
     m.add_function(wrap_pyfunction!(save_gif, m)?)?;
     m.add_function(wrap_pyfunction!(_restore_env, m)?)?;
     m.add_function(wrap_pyfunction!(_restore_vec_env, m)?)?;

@@ -196,6 +196,11 @@ pub struct Manifest {
     /// Where the team came from: run, step, config, profile (free-form JSON).
     #[serde(default)]
     pub provenance: serde_json::Value,
+    /// A team of a task from a task file: that task's definition (a JSON task file of one task,
+    /// `{"task": [{...}]}`), which `mate-rt` registers, so the bundle plays without the file.
+    /// Absent for the built-in tasks. Covered by the manifest hash like every other field.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub task_definition: Option<serde_json::Value>,
 }
 
 impl Manifest {

@@ -23,9 +23,23 @@ pub const MAX_RENDER_STEPS: u32 = 10_000;
 pub const MAX_BENCH_STEPS: usize = 1_000_000;
 
 /// Open the bundle and the task it plays (`task`, or the one it was trained on), and check that
-/// the team fits the task.
+/// the team fits the task. A bundle of a custom task carries its definition (`task_definition`),
+/// registered here unless the same task is registered already (a `--tasks-file` with it).
 pub fn open_team_task(reg: &Registry, bundle_dir: &Path, task: Option<&str>) -> Result<(Bundle, Arc<TaskSpec>)> {
     let bundle = Bundle::open(bundle_dir)?;
+    let mut with_own;
+    let reg = match &bundle.manifest().task_definition {
+        Some(definition) => {
+            with_own = reg.clone();
+            let source = format!("the task_definition of {}", bundle_dir.join("manifest.json").display());
+            let id = with_own.add_definition(&definition.to_string(), &source)?;
+            if id != bundle.manifest().task {
+                bail!("{source} defines task {id:?}, but the team was trained on {:?}", bundle.manifest().task);
+            }
+            &with_own
+        }
+        None => reg,
+    };
     let task_id = task.unwrap_or(&bundle.manifest().task).to_string();
     let spec = reg.get(&task_id)?;
     let d = spec.dims;
