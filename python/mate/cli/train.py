@@ -149,6 +149,9 @@ def cmd_fine_tune(args: argparse.Namespace) -> int:
 
 def cmd_table1(args: argparse.Namespace) -> int:
     _check_budget(args, train_steps=args.train_steps, test_steps=args.test_steps)
+    from mate.training.resume import check_run_dir_text
+
+    check_run_dir_text(args.out, "output folder")  # its phases' run folders lie inside it
     from mate.experiments.protocol import run_table1
 
     phases = run_table1(
@@ -173,6 +176,9 @@ def cmd_table1(args: argparse.Namespace) -> int:
 
 def cmd_grid(args: argparse.Namespace) -> int:
     _check_budget(args, train_steps=args.train_steps, test_steps=args.test_steps)
+    from mate.training.resume import check_run_dir_text
+
+    check_run_dir_text(args.out, "output folder")  # its phases' run folders lie inside it
     from mate.experiments import grid
 
     spec = grid.GridSpec(

@@ -25,15 +25,16 @@ from mate.training.rundir import CONFIG_NAME, RUN_ARTEFACTS
 from mate.training.state import RunLog, RunState
 
 
-def check_run_dir_text(run_dir: Path) -> None:
+def check_run_dir_text(run_dir: str | Path, what: str = "run folder") -> None:
     """A run folder's path must be UTF-8 text: it goes into summary.json and the checkpoint (UTF-8
     JSON). A non-UTF-8 path trained to the end, then failed writing its final checkpoint with a
-    UnicodeEncodeError traceback."""
+    UnicodeEncodeError traceback. `what`: the folder's name in the message (the output folder of
+    a grid or Table-1 row, whose run folders lie inside it)."""
     try:
         str(run_dir).encode("utf-8")
     except UnicodeEncodeError:
         raise TrainingError(
-            f"run folder {str(run_dir)!r} is not valid UTF-8 text; mate records the run folder in summary.json and the "
+            f"{what} {str(run_dir)!r} is not valid UTF-8 text; mate records the run folder in summary.json and the "
             "checkpoint, so choose a path of UTF-8 characters"
         ) from None
 

@@ -625,3 +625,15 @@ def test_a_run_folder_whose_path_is_not_utf8_is_refused_before_anything_is_writt
     with pytest.raises(TrainingError, match="is not valid UTF-8 text"):
         train(_cfg("maa2c", steps=100), run, env_module=ENVS)
     assert not os.path.lexists(run)
+
+
+def test_grid_and_table1_row_refuse_an_output_folder_that_is_not_utf8(tmp_path, capsys):
+    """Every phase failed on its run folder and the grid exited 1 with no error line."""
+    from mate.cli import main
+
+    out = str(tmp_path / os.fsdecode(b"\xff"))
+    row = "lbf-8x8-2p-2f/lbf-10x10-2p-2f-coop"
+    for cmd in (["grid", "--rows", row, "--methods", "scratch"], ["table1-row", "--row", row, "--method", "scratch"]):
+        assert main([*cmd, "--out", out, "--train-steps", "1000", "--test-steps", "1000"]) == 2
+        assert "output folder" in (err := capsys.readouterr().err) and "is not valid UTF-8 text" in err
+    assert not os.path.lexists(out)
