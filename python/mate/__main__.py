@@ -2,6 +2,6 @@
 
 import sys
 
-from mate.cli.app import main
+from mate.cli import main
 
 sys.exit(main())

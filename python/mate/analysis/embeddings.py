@@ -594,7 +594,7 @@ def tsne_figure(
     ``per="step"``: one point per (episode, step), the agents' embeddings averaged. Features are
     ``[mu, logvar]`` (``mu_only``: ``mu``). At most ``max_points`` points are kept (a seeded
     uniform subsample); perplexity is clipped to ``(points - 1) / 3`` (at least 1). The t-SNE
-    uses ``random_state=seed``, so the same inputs give the same coordinates. Writes
+    uses ``random_state=seed mod 2**32``, so the same inputs give the same coordinates. Writes
     ``out_dir/NAME.png`` and ``.pdf``.
     """
     from matplotlib.figure import Figure
@@ -664,7 +664,10 @@ def tsne_figure(
     if n < 3:
         raise AnalysisError(f"t-SNE needs at least 3 points, the input has {n}; embed more episodes")
     perp = float(min(perplexity, max(1.0, (n - 1) / 3.0)))
-    coords = TSNE(n_components=2, perplexity=perp, init="pca", random_state=seed, learning_rate="auto").fit_transform(X)
+    # scikit-learn takes seeds below 2^32 only; mate's seeds go to 2^63 - 1 (a bare
+    # InvalidParameterError traceback): the same seed mod 2^32 for both commands
+    state = seed % (1 << 32)
+    coords = TSNE(n_components=2, perplexity=perp, init="pca", random_state=state, learning_rate="auto").fit_transform(X)
     alpha = step_alpha(stp, alpha_min)
 
     colours = _colours(len(label_names))

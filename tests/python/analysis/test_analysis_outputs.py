@@ -160,3 +160,10 @@ def test_tsne_refuses_an_embedding_file_over_the_cap_before_reading_it(tmp_path,
         f.truncate(MAX_TABLE_BYTES + 1)
     assert cli.main(_tsne(big, tmp_path / "ts")) == 2
     assert "more than any embedding file of mate" in capsys.readouterr().err
+
+
+def test_tsne_takes_the_largest_seed(embed_csv, tmp_path):
+    """--seed 2^63-1 is a valid seed; scikit-learn's t-SNE takes seeds below 2^32 only (it was an
+    InvalidParameterError traceback): the seed goes in mod 2^32."""
+    assert cli.main(_tsne(embed_csv, tmp_path / "a", "--seed", str(2**63 - 1))) == 0
+    assert (tmp_path / "a" / "tsne.png").is_file() and (tmp_path / "a" / "tsne.pdf").is_file()

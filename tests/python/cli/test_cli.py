@@ -355,3 +355,26 @@ def test_tasks_output() -> None:
     res = subprocess.run([sys.executable, "-m", "mate", "tasks", "--json"], capture_output=True, text=True, timeout=60, cwd=REPO)
     assert res.returncode == 0
     assert any(t["id"] == "lbf-8x8-2p-2f" for t in json.loads(res.stdout))
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["demo", "--task", "\udcff\udcfe-bad"],  # UnicodeEncodeError in the task registry
+        ["report", "runs", "--title", "\udcff\udcfe"],  # ... writing report.md
+        ["export", "runs/x", "--out", "\udcff\udcfe"],  # ... inside the ONNX exporter
+    ],
+)
+def test_arguments_that_are_not_utf8_are_refused_before_any_command_runs(argv, capsys):
+    from mate.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mate: error: argument '\\xff\\xfe") and "is not valid UTF-8 text" in err
+    assert "Traceback" not in err
+
+
+def test_mate_rt_arguments_pass_through_unchecked():
+    from mate.cli.rt import split_argv
+
+    assert split_argv(["rt", "embed", "\udcff"]) == (["rt"], ["embed", "\udcff"])
