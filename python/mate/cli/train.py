@@ -307,6 +307,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     options.field_option(t, spec["total_steps"])
     t.add_argument(
         "--run-dir",
+        type=ct.folder_path,
         default=None,
         help="run folder (default runs/<task>-<algorithm>-<profile>-s<seed>, plus -<8 hex of the SHA-256 of the "
         "settings that differ from the defaults> when options change any)",
@@ -314,6 +315,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument(
         "--resume",
         metavar="RUN_DIR",
+        type=ct.folder_path,
         default=None,
         help="continue the run in RUN_DIR from its checkpoint (other options ignored; --steps sets the step budget)",
     )
@@ -326,11 +328,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.set_defaults(func=cmd_train)
 
     f = subparsers.add_parser("fine-tune", help="fine-tune a trained run on a testing task (MATE modules frozen)")
-    f.add_argument("--from", dest="source", required=True, help="finished training run folder (or checkpoint file)")
+    f.add_argument("--from", dest="source", type=ct.folder_path, required=True, help="finished training run folder (or checkpoint file)")
     f.add_argument("--task", required=True, help="testing task id")
     f.add_argument("--steps", type=ct.steps(1), default=100_000, help="fine-tuning env steps (default 100k)")
     f.add_argument(
         "--run-dir",
+        type=ct.folder_path,
         default=None,
         help="run folder (default runs/<task>-<algorithm>-finetune-s<seed>, plus -<8 hex of the SHA-256 of the "
         "settings that differ from the defaults> when options change any)",

@@ -117,3 +117,11 @@ positive_float = float_range(0.0, 1.0, low_open=True)
 """A number in (0, 1] (learning rates, Adam's epsilon)."""
 nonneg_float = float_range(0.0, 1e6)
 """A finite number in [0, 1e6] (loss coefficients, seconds)."""
+
+
+def folder_path(text: str) -> str:
+    """A folder path given on the command line: not empty (`--run-dir ""` trained into the
+    default folder, `--resume ""` ignored the option); leave the option out for its default."""
+    if not text:
+        raise argparse.ArgumentTypeError("an empty path names no folder; give a path, or leave the option out for its default")
+    return text

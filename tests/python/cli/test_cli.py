@@ -378,3 +378,21 @@ def test_mate_rt_arguments_pass_through_unchecked():
     from mate.cli.rt import split_argv
 
     assert split_argv(["rt", "embed", "\udcff"]) == (["rt"], ["embed", "\udcff"])
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["train", "--run-dir", ""],  # trained into the default folder
+        ["train", "--resume", ""],  # ignored --resume: a fresh run
+        ["fine-tune", "--from", "", "--task", "lbf-8x8-2p-2f"],
+        ["fine-tune", "--from", "runs/x", "--task", "lbf-8x8-2p-2f", "--run-dir", ""],
+    ],
+)
+def test_an_empty_folder_path_is_a_usage_error(argv, capsys):
+    from mate.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert "an empty path names no folder" in capsys.readouterr().err
