@@ -119,7 +119,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     t.add_argument("--task", action="append", required=True, help="task id of the file(s): once for all, or once per file in order")
     t.add_argument(
-        "--out", type=Path, default=Path("out/analysis"), metavar="DIR", help="folder for NAME.png and NAME.pdf (default out/analysis)"
+        "--out", type=ct.folder, default=Path("out/analysis"), metavar="DIR", help="folder for NAME.png and NAME.pdf (default out/analysis)"
     )
     _add_tsne_options(t)
     t.add_argument(
@@ -148,7 +148,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     m.add_argument("--n-frames", type=ct.count(1, 1000), default=5, help="frames in the strip, at evenly spaced steps (default 5)")
     m.add_argument("--no-verify", action="store_true", help="check a --frames GIF by its frame count only, not against the replay")
     m.add_argument(
-        "--out", type=Path, default=Path("out/analysis"), metavar="DIR", help="folder for NAME.png and NAME.pdf (default out/analysis)"
+        "--out", type=ct.folder, default=Path("out/analysis"), metavar="DIR", help="folder for NAME.png and NAME.pdf (default out/analysis)"
     )
     m.add_argument("--name", default="mixing", help="figure file name without extension (default mixing)")
     m.set_defaults(func=cmd_mixing)
@@ -156,7 +156,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     a = subparsers.add_parser("analyse", help="run `mate-rt embed` (+ render) on a team bundle and write the t-SNE and mixing figures")
     a.add_argument("bundle", type=Path, metavar="BUNDLE", help="team bundle folder (`mate export`)")
     a.add_argument("--task", default=None, help="task id (default: the bundle's task)")
-    a.add_argument("--out", type=Path, default=Path("out/analysis"), metavar="DIR", help="output folder (default out/analysis)")
+    a.add_argument("--out", type=ct.folder, default=Path("out/analysis"), metavar="DIR", help="output folder (default out/analysis)")
     a.add_argument("--episodes", type=ct.count(1, ct.MAX_ENVS), default=16, help="episodes to embed, one env each (default 16)")
     a.add_argument("--seed", type=ct.seed, default=0, help="seed of `mate-rt embed` and of the t-SNE (default 0)")
     a.add_argument(

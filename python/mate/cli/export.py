@@ -35,7 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add `export` to the `mate` command's subparsers (without importing torch)."""
     p = subparsers.add_parser("export", help="export a trained team to ONNX (a bundle mate-rt and the Rust runtime load)")
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="training run folder (or its checkpoint.pt)")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="bundle folder to write, e.g. models/NAME")
+    p.add_argument("--out", type=ct.folder, required=True, metavar="DIR", help="bundle folder to write, e.g. models/NAME")
     p.add_argument(
         "--opset",
         type=ct.count(MIN_OPSET, MAX_OPSET),

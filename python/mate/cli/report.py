@@ -82,7 +82,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="RUN_DIR",
         help="run folders, folders to search for runs, or curve files of `mate curves` (e.g. docs/results/curves/lbf.csv)",
     )
-    r.add_argument("--out", default="out/report", help="output folder (default out/report)")
+    r.add_argument("--out", type=ct.folder_path, default="out/report", help="output folder (default out/report)")
     r.add_argument(
         "--source",
         choices=SOURCES,

@@ -344,7 +344,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r = subparsers.add_parser("table1-row", help="run one Table-1 row for one method and seed (train, then fine-tune)")
     r.add_argument("--row", required=True, help="row name TRAIN/TEST or its testing task (see `mate presets`)")
     r.add_argument("--method", choices=METHODS, required=True, help="scratch, fine-tune or a MATE variant")
-    r.add_argument("--out", default="runs/table1", help="output root (default runs/table1)")
+    r.add_argument("--out", type=ct.folder_path, default="runs/table1", help="output root (default runs/table1)")
     r.add_argument("--train-steps", type=ct.steps(1), default=None, help="override N_train (default: the paper's)")
     r.add_argument("--test-steps", type=ct.steps(1), default=None, help="override N_test (default: the paper's)")
     _add_common(r)
@@ -362,7 +362,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS), help="methods (default all five)")
     g.add_argument("--seeds", type=ct.count(1, 1000), default=3, help="seeds 0..K-1 (default 3)")
     g.add_argument("--seed-list", type=ct.seed, nargs="+", default=None, help="explicit seeds (overrides --seeds)")
-    g.add_argument("--out", default="runs/grid", help="output folder shared by all runs (default runs/grid)")
+    g.add_argument("--out", type=ct.folder_path, default="runs/grid", help="output folder shared by all runs (default runs/grid)")
     g.add_argument("--train-steps", type=ct.steps(1), default=None, help="N_train of every row (default: the paper's)")
     g.add_argument("--test-steps", type=ct.steps(1), default=None, help="N_test of every row (default: the paper's)")
     g.add_argument(
@@ -396,7 +396,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     b.add_argument(
         "--num-envs", type=ct.count(1, ct.MAX_ENVS), default=10, help="parallel envs (default 10; more for the throughput setting)"
     )
-    b.add_argument("--out", default=None, help="folder for the runs (default a temp folder)")
+    b.add_argument("--out", type=ct.folder_path, default=None, help="folder for the runs (default a temp folder)")
     b.set_defaults(func=cmd_bench)
 
     p = subparsers.add_parser("presets", help="list profiles, family presets and Table-1 rows")

@@ -16,6 +16,7 @@ import math
 import re
 from collections.abc import Callable
 from decimal import Decimal
+from pathlib import Path
 
 from mate.config.steps import parse_steps
 from mate.config.train import MAX_ENVS, MAX_SEED, MAX_STEPS
@@ -125,3 +126,8 @@ def folder_path(text: str) -> str:
     if not text:
         raise argparse.ArgumentTypeError("an empty path names no folder; give a path, or leave the option out for its default")
     return text
+
+
+def folder(text: str) -> Path:
+    """`folder_path` as a Path (`type=Path` made `--out ''` the current folder)."""
+    return Path(folder_path(text))

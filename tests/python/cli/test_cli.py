@@ -387,6 +387,13 @@ def test_mate_rt_arguments_pass_through_unchecked():
         ["train", "--resume", ""],  # ignored --resume: a fresh run
         ["fine-tune", "--from", "", "--task", "lbf-8x8-2p-2f"],
         ["fine-tune", "--from", "runs/x", "--task", "lbf-8x8-2p-2f", "--run-dir", ""],
+        # type=Path made '' the current folder: a grid, a row or an export written into it
+        ["table1-row", "--out", ""],
+        ["grid", "--out", ""],
+        ["export", "runs/x", "--out", ""],
+        ["report", "runs/x", "--out", ""],
+        ["tsne", "e.csv", "--task", "lbf-8x8-2p-2f", "--out", ""],
+        ["analyse", "b", "--out", ""],
     ],
 )
 def test_an_empty_folder_path_is_a_usage_error(argv, capsys):
