@@ -381,6 +381,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument(
         "--on-record",
         metavar="DIR",
+        type=ct.folder_path,
         default=None,
         help="a folder of finished runs' config.json and summary.json in the grid's layout (e.g. docs/results/runs/curves): "
         "phases finished there are not run again, unless a phase that runs needs their checkpoint",

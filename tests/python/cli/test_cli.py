@@ -390,6 +390,7 @@ def test_mate_rt_arguments_pass_through_unchecked():
         # type=Path made '' the current folder: a grid, a row or an export written into it
         ["table1-row", "--out", ""],
         ["grid", "--out", ""],
+        ["grid", "--on-record", ""],  # the current folder taken as the record
         ["export", "runs/x", "--out", ""],
         ["report", "runs/x", "--out", ""],
         ["tsne", "e.csv", "--task", "lbf-8x8-2p-2f", "--out", ""],
