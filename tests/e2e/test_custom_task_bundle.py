@@ -57,7 +57,10 @@ def custom_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
     bundle = tmp / "team"
     done = subprocess.run(
         [sys.executable, "-c", TRAIN_AND_EXPORT, str(tmp / "tasks.toml"), TASK_ID, str(tmp / "run"), str(bundle)],
-        capture_output=True, text=True, env=_env(), timeout=600,
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=600,
     )
     assert done.returncode == 0, done.stderr[-3000:]
     return bundle
@@ -80,7 +83,12 @@ def test_both_runtimes_play_it_without_the_task_file(custom_bundle: Path, mate_r
     rust = _rt(mate_rt, "eval", str(custom_bundle), *common, "--backend", "native")
     assert rust.returncode == 0, rust.stderr
     python = subprocess.run(
-        [sys.executable, "-m", "mate", "eval", str(custom_bundle), *common], capture_output=True, text=True, env=_env(), cwd=tmp_path, timeout=300
+        [sys.executable, "-m", "mate", "eval", str(custom_bundle), *common],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        cwd=tmp_path,
+        timeout=300,
     )
     assert python.returncode == 0, python.stderr
     r, p = json.loads(rust.stdout), json.loads(python.stdout)
@@ -97,7 +105,10 @@ def test_the_same_task_again_is_fine_another_under_its_id_is_refused(custom_bund
     assert other.returncode == 2 and TASK_ID in other.stderr and "other.toml" in other.stderr, other.stderr
     python = subprocess.run(
         [sys.executable, "-m", "mate", "--tasks-file", str(tmp_path / "other.toml"), "eval", str(custom_bundle), "--episodes", "2"],
-        capture_output=True, text=True, env=_env(), timeout=300,
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=300,
     )
     assert python.returncode == 2 and python.stderr.startswith("mate: error:") and TASK_ID in python.stderr, python.stderr
 

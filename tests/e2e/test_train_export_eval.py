@@ -162,7 +162,10 @@ def test_mate_eval_of_bundle_and_run_equals_mate_rt_eval(tmp_path, mate_rt, task
     env = dict(os.environ)
     rust = subprocess.run(
         [str(mate_rt), "eval", str(bundle), "--episodes", str(EPISODES), "--seed", str(SEED), "--greedy", "--json", "--backend", "native"],
-        capture_output=True, text=True, env=env, check=True,
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
     )
     results["mate-rt"] = json.loads(rust.stdout)
     # `mate rt ...` is mate-rt: found through MATE_RT, its ONNX Runtime the wheel's with no
@@ -172,7 +175,11 @@ def test_mate_eval_of_bundle_and_run_equals_mate_rt_eval(tmp_path, mate_rt, task
     env["MATE_RT"] = str(mate_rt)
     via_mate = subprocess.run(
         [sys.executable, "-m", "mate", "rt", "eval", str(bundle), "--episodes", str(EPISODES), "--seed", str(SEED), "--greedy", "--json"],
-        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300,
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=300,
     )
     assert via_mate.returncode == 0, via_mate.stderr
     results["mate rt"] = json.loads(via_mate.stdout)
@@ -182,7 +189,9 @@ def test_mate_eval_of_bundle_and_run_equals_mate_rt_eval(tmp_path, mate_rt, task
         np.testing.assert_allclose(r["returns"], results["mate-rt"]["returns"], rtol=1e-5, atol=1e-5, err_msg=name)
         assert r["lengths"] == results["mate-rt"]["lengths"], name
         assert r["variants"] == results["mate-rt"]["variants"], name
-        assert r["iqm"] == pytest.approx(results["mate-rt"]["iqm"], abs=1e-4) and r["mean"] == pytest.approx(results["mate-rt"]["mean"], abs=1e-4)
+        assert r["iqm"] == pytest.approx(results["mate-rt"]["iqm"], abs=1e-4) and r["mean"] == pytest.approx(
+            results["mate-rt"]["mean"], abs=1e-4
+        )
     assert results["bundle"]["source"] == "bundle" and results["run"]["source"] == "run"
 
 

@@ -9,7 +9,22 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 PKG = REPO / "python" / "mate"
-STAGES = ["errors", "_extras", "files", "_core", "envs", "config", "algo", "interop", "training", "experiments", "export", "report", "analysis", "cli"]
+STAGES = [
+    "errors",
+    "_extras",
+    "files",
+    "_core",
+    "envs",
+    "config",
+    "algo",
+    "interop",
+    "training",
+    "experiments",
+    "export",
+    "report",
+    "analysis",
+    "cli",
+]
 """Every top-level module or subpackage of mate, in dependency order."""
 ROOT_FILES = {"__init__", "__main__"}
 

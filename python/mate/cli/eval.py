@@ -51,7 +51,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
         print(json.dumps({"target": str(target), "source": source, **result}, indent=2))
         return 0
     mode = "greedy" if args.greedy else "sampled"
-    print(f"{result['variant']} team ({target}, {source}) on {result['task']}: {result['episodes']} episodes, seed {args.seed}, {mode} actions")
+    print(
+        f"{result['variant']} team ({target}, {source}) on {result['task']}: {result['episodes']} episodes, seed {args.seed}, {mode} actions"
+    )
     lo, hi = result["ci95"]
     mean_len = sum(result["lengths"]) / max(len(result["lengths"]), 1)
     print(f"  return mean {result['mean']:.4f}  IQM {result['iqm']:.4f}  95% CI [{lo:.4f}, {hi:.4f}]  mean length {mean_len:.1f}")

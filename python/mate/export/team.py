@@ -128,7 +128,12 @@ class Team:
         elif self._encoders:
             new_h = np.empty_like(self._enc_h)
             for i, sess in enumerate(self._encoders):
-                feeds = {"obs": np.ascontiguousarray(obs[:, i]), "action": onehot[:, i], "reward": rewards[:, i : i + 1], "state_in": h_in[i]}
+                feeds = {
+                    "obs": np.ascontiguousarray(obs[:, i]),
+                    "action": onehot[:, i],
+                    "reward": rewards[:, i : i + 1],
+                    "state_in": h_in[i],
+                }
                 mu, logvar, new_h[i] = sess.run(None, feeds)
                 self._emb[:, i] = np.concatenate([mu, logvar], -1)
             self._enc_h = new_h

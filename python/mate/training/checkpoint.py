@@ -588,6 +588,6 @@ def check_payload(payload: dict[str, Any], path: str | Path = "<payload>") -> Tr
     for key, want in (("obs", (e, n, d)), ("actor_hidden", (n, e, h)), ("prev_done", (e,))):
         t = payload["rollout"][key]
         if not isinstance(t, torch.Tensor) or tuple(t.shape) != want:
-            got = tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__
-            raise bad(f"rollout.{key} is {got}, expected a tensor of shape {want}")
+            shape = tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__
+            raise bad(f"rollout.{key} is {shape}, expected a tensor of shape {want}")
     return cfg

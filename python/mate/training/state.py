@@ -163,7 +163,9 @@ def _open_log(path: Path) -> Any:
     try:
         fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
     except OSError as err:
-        raise TrainingError(f"cannot open the log {path}: {files.describe_os_error(err)} (a log must be a regular file, not a link)") from None
+        raise TrainingError(
+            f"cannot open the log {path}: {files.describe_os_error(err)} (a log must be a regular file, not a link)"
+        ) from None
     if not stat.S_ISREG(os.fstat(fd).st_mode):
         os.close(fd)
         raise TrainingError(f"the log {path} is not a regular file; remove it")

@@ -34,7 +34,9 @@ def test_the_transform_computes_the_trainers_embeddings(variant):
         emb, _ = ours.before_act(td["agents", "observation"][:, t], t)
         torch.testing.assert_close(td["agents", "task_embedding"][:, t], emb, rtol=0, atol=0)
         done = td["next", "done"][:, t].view(-1)
-        ours.after_step(td["agents", "observation"][:, t], td["agents", "action"][:, t], td["next", "agents", "reward"][:, t].squeeze(-1), done)
+        ours.after_step(
+            td["agents", "observation"][:, t], td["agents", "action"][:, t], td["next", "agents", "reward"][:, t].squeeze(-1), done
+        )
     assert td["mate_episode_start"][:, 0].all() and td["mate_episode_start"][:, 25].all() and not td["mate_episode_start"][:, 1].any()
 
 
