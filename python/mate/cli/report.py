@@ -37,6 +37,13 @@ def cmd_curves(args: argparse.Namespace) -> int:
     from mate.report.curves import find_runs, write_curves
 
     runs = find_runs(args.runs)
+    if not runs:  # an empty curves.csv, exit 0, for a mistyped folder or a file
+        from mate.errors import ReportError
+
+        raise ReportError(
+            f"no run folders (a config.json beside an episodes.csv) in {', '.join(map(str, args.runs))}; "
+            "pass run folders or the folders holding them (a `mate grid` --out folder)"
+        )
     n = write_curves(runs, args.out, points=args.points, merge=args.merge)
     print(f"wrote {args.out}: {n} rows from {len(runs)} runs")
     if args.diagnostics is not None:

@@ -718,6 +718,8 @@ def read_paper_table(path: str | Path) -> dict[tuple[str, str], dict[str, PaperC
         raise ReportError(f"cannot read comparison table {path}: {err}") from None
     out: dict[tuple[str, str], dict[str, PaperCell]] = defaultdict(dict)
     columns = "train_task,test_task,method,iqm,std,bold"
+    if not rows:  # a file of another kind (one line: its header) compared with nothing, silently
+        raise ReportError(f"comparison table {shown_path(path)} holds no rows of {columns}; is it the right file?")
     for i, r in enumerate(rows):
         try:
             bold = r["bold"].strip()

@@ -146,3 +146,25 @@ def test_a_report_that_fails_takes_back_the_output_folders_it_made(tmp_path, mon
     with pytest.raises(MateIOError):
         write_report([tmp_path / "grid"], tmp_path / "mine", n_resamples=50)
     assert (tmp_path / "mine").is_dir()
+
+
+def test_curves_of_folders_holding_no_runs_is_an_error(tmp_path, capsys):
+    """An empty curves.csv and exit 0 for a mistyped folder, a file or a FIFO."""
+    from mate.cli import main
+
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "afile").write_text("x\n")
+    for root in ("empty", "afile"):
+        assert main(["curves", str(tmp_path / root), "--out", str(tmp_path / "c.csv")]) == 2
+        assert "no run folders" in capsys.readouterr().err
+    assert not (tmp_path / "c.csv").exists()
+
+
+def test_a_comparison_table_without_rows_is_refused_before_the_report(tmp_path):
+    """Any one-line file (its only line taken as the header) was compared with nothing, silently."""
+    _write_run(tmp_path / "grid" / "train" / "lbf-8x8-2p-2f" / "mix-mate" / "seed0")
+    table = tmp_path / "table.csv"
+    table.write_text("root:x:0:0:decoy\n")
+    with pytest.raises(ReportError, match="holds no rows of train_task,test_task,method"):
+        write_report([tmp_path / "grid"], tmp_path / "rep", n_resamples=50, compare=table)
+    assert not (tmp_path / "rep").exists()
