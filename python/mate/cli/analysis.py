@@ -155,7 +155,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     a = subparsers.add_parser("analyse", help="run `mate-rt embed` (+ render) on a team bundle and write the t-SNE and mixing figures")
     a.add_argument("bundle", type=Path, metavar="BUNDLE", help="team bundle folder (`mate export`)")
-    a.add_argument("--task", default=None, help="task id (default: the bundle's task)")
+    a.add_argument("--task", type=ct.task_id, default=None, help="task id (default: the bundle's task)")
     a.add_argument("--out", type=ct.folder, default=Path("out/analysis"), metavar="DIR", help="output folder (default out/analysis)")
     a.add_argument("--episodes", type=ct.count(1, ct.MAX_ENVS), default=16, help="episodes to embed, one env each (default 16)")
     a.add_argument("--seed", type=ct.seed, default=0, help="seed of `mate-rt embed` and of the t-SNE (default 0)")

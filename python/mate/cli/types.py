@@ -131,3 +131,11 @@ def folder_path(text: str) -> str:
 def folder(text: str) -> Path:
     """`folder_path` as a Path (`type=Path` made `--out ''` the current folder)."""
     return Path(folder_path(text))
+
+
+def task_id(text: str) -> str:
+    """A task id given on the command line: not empty (`mate analyse --task ''` took the
+    bundle's task as if the option were left out)."""
+    if not text:
+        raise argparse.ArgumentTypeError("an empty task id names no task; see `mate tasks`, or leave the option out for its default")
+    return text

@@ -404,3 +404,12 @@ def test_an_empty_folder_path_is_a_usage_error(argv, capsys):
         main(argv)
     assert exc.value.code == 2
     assert "an empty path names no folder" in capsys.readouterr().err
+
+
+def test_analyse_refuses_an_empty_task_id(capsys):
+    """`--task ''` took the bundle's task as if the option were left out."""
+    from mate.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["analyse", "b", "--task", ""])
+    assert exc.value.code == 2 and "an empty task id names no task" in capsys.readouterr().err
