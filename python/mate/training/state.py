@@ -107,6 +107,15 @@ class RunLog:
                 csv.writer(self.files[name]).writerow(headers[name])
         self.writer = None
         if tensorboard:
+            tb = run_dir / TENSORBOARD_DIR
+            if tb.is_symlink() or (os.path.lexists(tb) and not tb.is_dir()):
+                for f in self.files.values():
+                    f.close()
+                what = "a symbolic link" if tb.is_symlink() else "not a folder"
+                raise TrainingError(
+                    f"the TensorBoard folder {tb} is {what}: event files go only into a folder of the run; "
+                    "remove it (or train with --no-tensorboard)"
+                )
             try:
                 from torch.utils.tensorboard import SummaryWriter
 
