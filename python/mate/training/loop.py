@@ -267,7 +267,13 @@ def preflight(cfg: TrainConfig, env_module: Any | None = None) -> dict[str, Any]
     check_memory(cfg, info)
     if not cfg.init_from:
         return None
-    return read_source(cfg, cfg.init_from, {"n_agents": info.n_agents, "obs_dim": info.obs_dim, "n_actions": info.n_actions})
+    saved = read_source(cfg, cfg.init_from, {"n_agents": info.n_agents, "obs_dim": info.obs_dim, "n_actions": info.n_actions})
+    # the source's weights (and optimiser state, per profile) loaded into throwaway networks: a
+    # source they do not fit is refused here, not after the run folder was made (_train seeds
+    # every generator before it builds the real ones, so this draws from nothing it uses)
+    agent, mate = build_models(cfg, info.n_agents, info.obs_dim, info.n_actions)
+    load_source(agent, mate, cfg, cfg.init_from, saved)
+    return saved
 
 
 class _denormals_flushed:

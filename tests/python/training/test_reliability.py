@@ -637,3 +637,19 @@ def test_grid_and_table1_row_refuse_an_output_folder_that_is_not_utf8(tmp_path, 
         assert main([*cmd, "--out", out, "--train-steps", "1000", "--test-steps", "1000"]) == 2
         assert "output folder" in (err := capsys.readouterr().err) and "is not valid UTF-8 text" in err
     assert not os.path.lexists(out)
+
+
+@pytest.mark.parametrize(
+    "change,match",
+    [
+        (_float64_weight, "is torch.float64, the network's torch.float32"),
+        (lambda p: p["agent"].__setitem__(sorted(p["agent"])[0], torch.zeros(7, 1)), "size mismatch"),
+    ],
+)
+def test_a_fine_tune_source_whose_weights_do_not_fit_is_refused_before_the_run_folder_is_made(tmp_path, change, match):
+    """Its weights were loaded after the run folder was made, which a refusal left behind."""
+    source = _crafted(tmp_path, change)
+    cfg = _cfg("mix-mate", steps=100, init_from=str(source))
+    with pytest.raises(TrainingError, match=match):
+        train(cfg, tmp_path / "ft", env_module=ENVS)
+    assert not (tmp_path / "ft").exists()
