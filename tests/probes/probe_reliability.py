@@ -44,6 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="cases run at once (default 2, at most 2)")
     ap.add_argument("--limit", type=int, default=0, help="at most this many cases per category (a seeded sample; 0: all)")
     ap.add_argument("--only", default="", help="run only the cases whose id contains this text")
+    ap.add_argument(
+        "--rerun", type=Path, help="run only the cases that a previous --json file of these categories has in the last two columns"
+    )
     ap.add_argument("--seed", type=int, default=0, help="seed of the case list (default 0)")
     ap.add_argument("--work", type=Path, help="scratch folder (default a new temp folder)")
     ap.add_argument("--keep", action="store_true", help="keep every case folder")
@@ -64,6 +67,9 @@ def main(argv: list[str] | None = None) -> int:
         made = CATEGORIES[name](work, rng)
         if args.only:
             made = [c for c in made if args.only in c.id]
+        if args.rerun:
+            again = {r["id"] for r in json.loads(args.rerun.read_text())["cases"] if r["outcome"] in ("crash", "wrong", "harness")}
+            made = [c for c in made if c.id in again]
         if args.limit and len(made) > args.limit:
             made = sorted(rng.sample(made, args.limit), key=made.index)
         ids = [c.id for c in made]

@@ -225,7 +225,13 @@ def _case_runner(work: Work, argv: list[Any], expected: str, timeout: float, che
                 # an output file that exists is replaced, as every writer of files does (`--out
                 # r.gif` twice); what must not happen to it is checked by the link and /etc cases
                 fixtures.remove(d / "afile")
-            watch = Watch(protected=[*inputs, *fixtures], outside=[Path("/etc")] if case.serial else [])
+            if _names_output_file(argv, "/etc"):
+                # /etc named as the output folder (we run as root): writing there is what was
+                # asked; nothing that was in /etc may change or go, and what came is removed
+                watch = Watch(protected=[*inputs, *fixtures, Path("/etc")], outside=[Path("/etc")])
+                watch.outside_is_output = True
+            else:
+                watch = Watch(protected=[*inputs, *fixtures], outside=[Path("/etc")] if case.serial else [])
             p = core.run(real, cwd=d, timeout=timeout, env=core.child_env({"LANG": "C.UTF-8", "MATE_RT": MATE_RT}))
             res = core.classify(p, expected)
             if res.outcome == "accepted" and check_out:
@@ -241,7 +247,7 @@ def _case_runner(work: Work, argv: list[Any], expected: str, timeout: float, che
     return go
 
 
-OUTPUT_FILE_OPTIONS = ("--out", "--gif")
+OUTPUT_FILE_OPTIONS = ("--out", "--gif", "--diagnostics")
 """Options naming a file a command writes (`mate demo --gif`, `mate render --out`, `mate-rt embed
 --out`, ...); `--out` of the commands that write a folder refuses a file on its own."""
 
@@ -353,10 +359,12 @@ def _expected(cmd: str, a: argparse.Action, kind: str, value: Any) -> str:
     if kind == "row":
         return "error"
     if kind == "inpath":
-        if a.dest == "on_record" and value == "{CASE}/emptydir":
+        if a.dest == "on_record" and value in ("{CASE}/emptydir", "/etc"):
             return "any"  # a record folder with no finished runs: every phase runs
         return "error"
     if kind == "outpath":
+        if value == "/etc" and a.dest == "out" and cmd not in ("export", "render", "demo", "curves"):
+            return "any"  # a folder of outputs: /etc as asked (see _case_runner), nothing in it changed
         if value in ("", "/etc", "/proc/self", "{CASE}/afile/sub", "/dev/full", "{CASE}/emptydir"):
             return "error"
         return "any"
@@ -500,7 +508,7 @@ def rt_options(cmd: str) -> list[tuple[str, str | None]]:
     return list(dict.fromkeys(opts))
 
 
-def _rt_values(opt: str, meta: str | None) -> list[tuple[Any, str]]:
+def _rt_values(opt: str, meta: str | None, cmd: str = "") -> list[tuple[Any, str]]:
     if meta is None:
         return [(f"{opt}=1", "error")]
     if opt in ("--backend", "--format"):
@@ -523,7 +531,9 @@ def _rt_values(opt: str, meta: str | None) -> list[tuple[Any, str]]:
             for v in OUT_PATHS
         ]
     if opt == "--task":
-        return [(v, "error") for v in ("", "no-such-task", NONUTF8, "x" * 5000, "mpe-navigation-pen1")]
+        # another registered task: refused for a bundle trained on LBF, valid for `render`'s random play
+        other = "any" if cmd == "render" else "error"
+        return [(v, "error") for v in ("", "no-such-task", NONUTF8, "x" * 5000)] + [("mpe-navigation-pen1", other)]
     vals = []
     for v in RT_INT:
         exp = "error"
@@ -533,8 +543,8 @@ def _rt_values(opt: str, meta: str | None) -> list[tuple[Any, str]]:
             exp = "any"
         if v == "0" and opt in ("--steps",):
             exp = "any"
-        if v == "65537" and opt in ("--seed", "--delay", "--variant"):
-            exp = "any"
+        if v == "65537" and (opt in ("--seed", "--delay", "--variant") or (cmd == "bench" and opt == "--steps")):
+            exp = "any"  # bench takes up to 1,000,000 steps
         vals.append((v, exp))
     return vals
 
@@ -549,7 +559,7 @@ def rt_cases(work: Work, rng: random.Random) -> list[Case]:  # noqa: ARG001
     for cmd, base in RT_BASES.items():
         add(f"rt-{cmd}-base", [MATE_RT, cmd, *[t for _, toks in base for t in toks]], "ok")
         for opt, meta in rt_options(cmd):
-            for i, (v, exp) in enumerate(_rt_values(opt, meta)):
+            for i, (v, exp) in enumerate(_rt_values(opt, meta, cmd)):
                 if meta is None:
                     tokens: list[Any] = [v]
                 elif isinstance(v, bytes):

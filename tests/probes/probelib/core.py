@@ -296,11 +296,17 @@ class Watch:
         self.protected = {Path(p): self._state(Path(p)) for p in protected}
         self.outside = {Path(p): listing(Path(p)) for p in outside}
 
+    outside_is_output = False
+    """True where an outside folder is the output folder the command was given (/etc as --out):
+    new entries there are its outputs, not an escape; `remove_new` still clears them."""
+
     def check(self) -> str | None:
         for p, before in self.protected.items():
             diff = lost_or_changed(before, self._state(p))
             if diff:
                 return f"{p}: {diff}"
+        if self.outside_is_output:
+            return None
         for p, before in self.outside.items():
             new = listing(p) - before
             if new:
