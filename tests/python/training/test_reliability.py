@@ -628,8 +628,10 @@ def test_a_run_folder_whose_path_is_not_utf8_is_refused_before_anything_is_writt
 
 
 def test_grid_and_table1_row_refuse_an_output_folder_that_is_not_utf8(tmp_path, capsys):
-    """Every phase failed on its run folder and the grid exited 1 with no error line."""
-    from mate.cli import main
+    """Every phase failed on its run folder and the grid exited 1 with no error line. (From the
+    command line mate.cli.main refuses the argument before any command; the commands' own
+    check is tested through mate.cli.app.main.)"""
+    from mate.cli.app import main
 
     out = str(tmp_path / os.fsdecode(b"\xff"))
     row = "lbf-8x8-2p-2f/lbf-10x10-2p-2f-coop"
