@@ -57,6 +57,10 @@ def _random_gif(task: str, seed: int, steps: int, out: Path, variant: int | None
     return len(frames) - 1, returns.tolist()
 
 
+DEMO_BLOCK_ACTIONS = 1 << 22
+"""Actions `mate demo` draws at once (4 Mi int64s: 32 MiB), whatever its --steps."""
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -71,24 +75,31 @@ def cmd_demo(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     vec.reset()
     n_steps = max(1, args.steps // args.num_envs)
-    actions = rng.integers(0, info.n_actions, size=(n_steps, args.num_envs, info.n_agents), dtype=np.int64)
-    start = time.perf_counter()
-    for t in range(n_steps):
-        vec.step(actions[t])
-    elapsed = time.perf_counter() - start
-    episodes = vec.pop_episodes()
+    # Actions are drawn a block at a time, outside the timed stepping, and finished episodes are
+    # summarised as they come: memory stays bounded for any --steps (10^10 steps is hours, not GiB).
+    block = max(1, min(n_steps, DEMO_BLOCK_ACTIONS // (args.num_envs * info.n_agents)))
+    elapsed, done = 0.0, 0
+    count, total, low, high, total_len, shown = 0, 0.0, np.inf, -np.inf, 0, []
+    while done < n_steps:
+        actions = rng.integers(0, info.n_actions, size=(min(block, n_steps - done), args.num_envs, info.n_agents), dtype=np.int64)
+        start = time.perf_counter()
+        for a in actions:
+            vec.step(a)
+        elapsed += time.perf_counter() - start
+        done += len(actions)
+        for e in vec.pop_episodes():
+            count, total, total_len = count + 1, total + e["return"], total_len + e["length"]
+            low, high = min(low, e["return"]), max(high, e["return"])
+            if len(shown) < args.show:
+                shown.append(e)
     env_steps = n_steps * args.num_envs
     print(f"random play: {env_steps} env steps over {args.num_envs} envs in {elapsed:.3f} s")
     print(
         f"  {env_steps / elapsed:,.0f} env steps/s, {env_steps * info.n_agents / elapsed:,.0f} agent steps/s (including Python action indexing)"
     )
-    if episodes:
-        rets = np.array([e["return"] for e in episodes])
-        lens = np.array([e["length"] for e in episodes])
-        print(
-            f"  {len(episodes)} episodes: mean return {rets.mean():.3f} (min {rets.min():.3f}, max {rets.max():.3f}), mean length {lens.mean():.1f}"
-        )
-        for e in episodes[: args.show]:
+    if count:
+        print(f"  {count} episodes: mean return {total / count:.3f} (min {low:.3f}, max {high:.3f}), mean length {total_len / count:.1f}")
+        for e in shown:
             per_agent = ", ".join(f"{r:.3f}" for r in e["agent_returns"])
             print(
                 f"    env {e['env']} variant {info.variants[e['variant']]}: return {e['return']:.3f} [{per_agent}] in {e['length']} steps"
