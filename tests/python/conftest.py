@@ -9,6 +9,7 @@ from __future__ import annotations
 import gzip
 import itertools
 import json
+import multiprocessing as mp
 import os
 import uuid
 from pathlib import Path
@@ -90,6 +91,22 @@ def random_actions(rng: np.random.Generator, n_agents: int, n_actions: int) -> n
 def snapshot(core_env) -> dict:
     """Full state of a ``mate._core.Env`` (generator included), for unchanged-state checks."""
     return core_env.get_state()
+
+
+START_METHOD = mp.get_start_method(allow_none=True)
+"""The multiprocessing start method of the session, read before any test module is collected.
+Importing torchrl (at collection of the interop tests) makes "spawn" the global method."""
+
+
+@pytest.fixture(autouse=True)
+def _session_start_method():
+    """Every test runs, and leaves the session, with the session's start method, whatever an
+    import (torchrl's) or a test set."""
+    if mp.get_start_method(allow_none=True) != START_METHOD:
+        mp.set_start_method(START_METHOD, force=True)
+    yield
+    if mp.get_start_method(allow_none=True) != START_METHOD:
+        mp.set_start_method(START_METHOD, force=True)
 
 
 @pytest.fixture

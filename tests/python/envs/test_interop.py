@@ -101,8 +101,12 @@ def test_torchrl_wrapper_passes_check_env_specs(task, torchrl):
 
 def test_start_method_restored_after_torchrl():
     """Runs after the TorchRL tests above: importing torchrl switched the start method to
-    "spawn"; the fixture must have switched it back for the rest of the session."""
+    "spawn" (here, or at the collection of the interop tests); the fixtures must have switched it
+    back to the session's own for the rest of the session."""
     import sys
 
+    from conftest import START_METHOD
+
     assert "torchrl" in sys.modules or pytest.skip("torchrl is not installed")
-    assert mp.get_start_method(allow_none=True) != "spawn"
+    assert START_METHOD != "spawn", "the session started with spawn: nothing here can tell"
+    assert mp.get_start_method(allow_none=True) == START_METHOD
