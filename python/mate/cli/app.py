@@ -196,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="random play on a task: returns, steps/s and a GIF (the default job)")
     d.add_argument("--task", default=DEFAULT_TASK, help=f"task id (default {DEFAULT_TASK}; see `mate tasks`)")
     d.add_argument("--num-envs", type=ct.count(1, ct.MAX_ENVS), default=64, help="parallel envs for the throughput run (default 64)")
-    d.add_argument("--steps", type=ct.steps(1, 10**10), default=200_000, help="total env steps of random play (default 200000)")
+    d.add_argument("--steps", type=ct.steps(1, 10**8), default=200_000, help="total env steps of random play, at most 1e8 (default 200000)")
     d.add_argument("--seed", type=ct.seed, default=0, help="seed (default 0)")
     d.add_argument("--gif", default="out/demo.gif", help="GIF path (default out/demo.gif)")
     d.add_argument("--gif-steps", type=ct.count(0, 100_000), default=0, help="steps in the GIF (default: one full episode)")

@@ -1,7 +1,7 @@
 """`mate demo` draws its random actions a block at a time and summarises episodes as they end:
 the figures do not depend on the block size, and a huge --steps is long work in bounded memory,
-not a MemoryError before the first step (it built every step's actions as one array: 149 GiB
-for --steps 1e10)."""
+not a MemoryError before the first step (it built every step's actions as one array: 1.6 GB
+for --steps 1e8 with one env, 149 GiB for the 1e10 it used to accept; at most 1e8 now)."""
 
 from __future__ import annotations
 
@@ -34,12 +34,12 @@ def test_the_figures_do_not_depend_on_the_block(
 
 
 def test_a_huge_demo_runs_in_bounded_memory() -> None:
-    limit = 3 << 30
+    limit = 1 << 30
     code = (
         "import resource, sys\n"
         f"resource.setrlimit(resource.RLIMIT_AS, ({limit}, {limit}))\n"
         "from mate.cli import main\n"
-        "sys.exit(main(['demo', '--steps', str(10**10), '--num-envs', '1024', '--gif', '/dev/null']))\n"
+        "sys.exit(main(['demo', '--steps', str(10**8), '--num-envs', '1', '--gif', '/dev/null']))\n"
     )
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -47,5 +47,11 @@ def test_a_huge_demo_runs_in_bounded_memory() -> None:
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.communicate()
-        return  # still stepping after 12 s under a 3 GiB address-space limit: the case asked for
-    pytest.fail(f"mate demo --steps 1e10 ended with {proc.returncode}: {err[-2000:]}")
+        return  # still stepping after 12 s under a 1 GiB address-space limit: the case asked for
+    pytest.fail(f"mate demo --steps 1e8 ended with {proc.returncode}: {err[-2000:]}")
+
+
+def test_more_than_1e8_steps_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["demo", "--steps", "1e10"])
+    assert info.value.code == 2 and "--steps" in capsys.readouterr().err
