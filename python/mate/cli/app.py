@@ -25,7 +25,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from mate._extras import extra_of, installed, missing_extra
 from mate.cli import types as ct
@@ -79,7 +79,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     # summarised as they come: memory stays bounded for any --steps (10^10 steps is hours, not GiB).
     block = max(1, min(n_steps, DEMO_BLOCK_ACTIONS // (args.num_envs * info.n_agents)))
     elapsed, done = 0.0, 0
-    count, total, low, high, total_len, shown = 0, 0.0, np.inf, -np.inf, 0, []
+    count, total, low, high, total_len = 0, 0.0, np.inf, -np.inf, 0
+    shown: list[dict[str, Any]] = []
     while done < n_steps:
         actions = rng.integers(0, info.n_actions, size=(min(block, n_steps - done), args.num_envs, info.n_agents), dtype=np.int64)
         start = time.perf_counter()
