@@ -16,6 +16,11 @@ through the per-agent dicts of the PettingZoo adapter:
   encoder as an env transform that adds the embedding to the policy's input without gradients,
   and `MateLoss`, our `TaskEmbedding.loss` on a collector's batch (docs/examples/ has MAPPO +
   Cen-MATE on rware-tiny-2ag).
+- :mod:`mate.interop.benchmarl_tasks`: our registry's tasks as a BenchMARL environment
+  (`MateTask.RWARE_TINY_2AG`, ...) and MATE inside a BenchMARL experiment (a task config adds the
+  embedding to the models' input, `MateLossCallback` trains it; docs/examples/ has MAPPO +
+  Cen-MATE). BenchMARL 1.5.2 needs torchrl 0.11, so it runs from an overlay beside the venv
+  (requirements/benchmarl.txt, ``PYTHONPATH=.venv/benchmarl-overlay``).
 
 Every module imports its client lazily (the optional dependency of the `interop` extra), so
 ``import mate.interop`` costs nothing.
