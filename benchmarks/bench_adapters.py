@@ -10,6 +10,13 @@ the ratio batched / dict of the same client in this run.
 - SB3: `MateSb3VecEnv` against SuperSuit's SB3 vector env over the PettingZoo env;
 - TorchRL: `MateTorchRLEnv.rollout` against TorchRL's `PettingZooWrapper` (one instance; TorchRL
   batches it with `ParallelEnv`/`SerialEnv`, here `SerialEnv` of `--envs` wrappers).
+- RLlib (2.60, new API stack; `EnvRunner.sample` of one local runner, no Ray cluster): the dict
+  path is RLlib's stock `MultiAgentEnvRunner` over its `ParallelPettingZooEnv` wrapper of the
+  PettingZoo env (`num_envs_per_env_runner` copies in its `SyncVectorMultiAgentEnv`). Against it:
+  `rllib-ma`, `MateMultiAgentEnvRunner` (the same runner stepping one `MateVectorMultiAgentEnv`),
+  and `rllib-team`, RLlib's `SingleAgentEnvRunner` over `MateTeamVectorEnv` (the team as one
+  agent); random actions, and `-ppo`: the runner's PPO module acting (explore), as in training.
+  Only the sampling is timed (after a warm-up), not building the runners.
 
     .venv/bin/python benchmarks/bench_adapters.py --task lbf-8x8-2p-2f --envs 16 --steps 4000
 
@@ -31,10 +38,14 @@ import torch
 from mate import envs
 
 
-def _timed(fn: Callable[[], int]) -> tuple[float, int]:
+def _timed(fn: Callable[[], int | tuple[int, float]]) -> tuple[float, int]:
+    """CPU seconds and env steps of `fn`; a function that times itself (the RLlib ones, which
+    leave building their runner out) returns (steps, seconds)."""
     cpu = time.process_time()
-    steps = fn()
-    return time.process_time() - cpu, steps
+    out = fn()
+    if isinstance(out, tuple):
+        return out[1], out[0]
+    return time.process_time() - cpu, out
 
 
 def gym_batched(task: str, e: int, steps: int) -> int:
@@ -105,10 +116,67 @@ def torchrl_dict(task: str, e: int, steps: int) -> int:
     return (steps // e) * e
 
 
+def _rllib_sample(runner, e: int, steps: int, random_actions: bool) -> tuple[int, float]:
+    runner.sample(num_timesteps=4 * e, random_actions=random_actions)  # warm-up (first calls build caches)
+    cpu = time.process_time()
+    episodes = runner.sample(num_timesteps=steps, random_actions=random_actions)
+    cpu = time.process_time() - cpu
+    done = sum(len(ep) for ep in episodes)  # env steps of the returned episode chunks
+    runner.stop()
+    return done, cpu
+
+
+def _ppo_config():
+    from ray.rllib.algorithms.ppo import PPOConfig
+
+    warnings.filterwarnings("ignore", message=".*Overriding environment rllib-")  # each runner registers its gym id anew
+    return PPOConfig().debugging(seed=0)
+
+
+def rllib_ma_batched(task: str, e: int, steps: int, random_actions: bool = True) -> tuple[int, float]:
+    from mate.interop.rllib_env import MateMultiAgentEnvRunner, multi_agent_config
+
+    runner = MateMultiAgentEnvRunner(config=multi_agent_config(_ppo_config(), task, num_envs=e, seed=0))
+    return _rllib_sample(runner, e, steps, random_actions)
+
+
+def rllib_team_batched(task: str, e: int, steps: int, random_actions: bool = True) -> tuple[int, float]:
+    from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
+
+    from mate.interop.rllib_env import team_config
+
+    runner = SingleAgentEnvRunner(config=team_config(_ppo_config(), task, num_envs=e, seed=0))
+    return _rllib_sample(runner, e, steps, random_actions)
+
+
+def rllib_dict(task: str, e: int, steps: int, random_actions: bool = True) -> tuple[int, float]:
+    from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
+    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+    from ray.tune.registry import register_env
+
+    name = f"mate-pettingzoo-{task}"
+    register_env(name, lambda _config: ParallelPettingZooEnv(envs.make(task, seed=0)))
+    config = _ppo_config().environment(name).env_runners(num_envs_per_env_runner=e)
+    config = config.multi_agent(policies={"shared"}, policy_mapping_fn=_shared_policy)
+    return _rllib_sample(MultiAgentEnvRunner(config=config), e, steps, random_actions)
+
+
+def _shared_policy(agent_id: str, episode: object, **kwargs: object) -> str:  # noqa: ARG001 - RLlib's signature
+    return "shared"
+
+
+def _acting(fn: Callable[..., tuple[int, float]]) -> Callable[[str, int, int], tuple[int, float]]:
+    return lambda task, e, steps: fn(task, e, steps, random_actions=False)
+
+
 CLIENTS = {
     "gymnasium": (gym_batched, gym_dict),
     "sb3": (sb3_batched, sb3_dict),
     "torchrl": (torchrl_batched, torchrl_dict),
+    "rllib-ma": (rllib_ma_batched, rllib_dict),
+    "rllib-ma-ppo": (_acting(rllib_ma_batched), _acting(rllib_dict)),
+    "rllib-team": (rllib_team_batched, rllib_dict),
+    "rllib-team-ppo": (_acting(rllib_team_batched), _acting(rllib_dict)),
 }
 
 
@@ -130,6 +198,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=4000, help="env steps per measurement (all instances together)")
     p.add_argument("--dict-steps", type=int, default=None, help="env steps of the (slow) dict paths; default --steps / 4")
     p.add_argument("--clients", nargs="*", default=list(CLIENTS))
+    p.add_argument("--repeat", type=int, default=1, help="measure each side this many times (alternating) and keep its best rate")
     p.add_argument("--json", default=None)
     args = p.parse_args()
     torch.set_num_threads(1)
@@ -140,9 +209,11 @@ def main() -> None:
     rows = []
     for name in args.clients:
         batched, via_dict = CLIENTS[name]
-        b_cpu, b_steps = _timed(lambda b=batched: b(args.task, args.envs, args.steps))
-        d_cpu, d_steps = _timed(lambda d=via_dict: d(args.task, args.envs, dict_steps))
-        b_rate, d_rate = b_steps / b_cpu, d_steps / d_cpu
+        b_rate = d_rate = 0.0
+        for _ in range(args.repeat):  # alternating, the best rate of each side
+            b_cpu, b_steps = _timed(lambda b=batched: b(args.task, args.envs, args.steps))
+            d_cpu, d_steps = _timed(lambda d=via_dict: d(args.task, args.envs, dict_steps))
+            b_rate, d_rate = max(b_rate, b_steps / b_cpu), max(d_rate, d_steps / d_cpu)
         rows.append({"client": name, "batched_steps_per_s": b_rate, "dict_steps_per_s": d_rate, "ratio": b_rate / d_rate})
         print(f"| {name} | {b_rate:,.0f} | {d_rate:,.0f} | {b_rate / d_rate:.1f}x |", flush=True)
     if args.json:

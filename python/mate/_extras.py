@@ -16,7 +16,7 @@ EXTRA_MODULES: dict[str, tuple[str, ...]] = {
     "train": ("torch", "safetensors", "tensorboard", "tqdm"),
     "export": ("torch", "safetensors", "onnx", "onnxruntime"),
     "analysis": ("scipy", "matplotlib", "sklearn", "PIL", "pyarrow", "ray"),
-    "interop": ("torch", "gymnasium", "torchrl", "tensordict", "stable_baselines3"),
+    "interop": ("torch", "gymnasium", "torchrl", "tensordict", "stable_baselines3", "ray"),
 }
 """The import names behind each extra of pyproject.toml (tests/python/test_packaging.py checks
 that the two agree)."""

@@ -217,7 +217,7 @@ class MateParallelEnv(ParallelEnv):
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         box = spaces.Box(self.info.obs_low, self.info.obs_high, shape=(self.info.obs_dim,), dtype=np.float32)
         self.observation_spaces = dict.fromkeys(self.possible_agents, box)
-        self.action_spaces = {a: spaces.Discrete(self.info.n_actions) for a in self.possible_agents}
+        self.action_spaces: dict[str, spaces.Discrete] = {a: spaces.Discrete(self.info.n_actions) for a in self.possible_agents}
         n_state = self.info.n_agents * self.info.obs_dim
         self.state_space = spaces.Box(self.info.obs_low, self.info.obs_high, shape=(n_state,), dtype=np.float32)
 

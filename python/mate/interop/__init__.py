@@ -11,6 +11,9 @@ through the per-agent dicts of the PettingZoo adapter:
   agent of every instance is one SB3 env: E·N rows of (D,));
 - :mod:`mate.interop.torchrl_env`: a TorchRL ``EnvBase`` with batch size (E,) and a multi-agent
   group ``agents`` (the layout of TorchRL's MAPPO/IPPO tutorials and BenchMARL).
+- :mod:`mate.interop.rllib_env`: RLlib (new API stack): ``MateMultiAgentEnvRunner`` steps one
+  ``VecEnv`` as RLlib's multi-agent vector env, ``MateTeamVectorEnv`` is the team as one agent
+  for RLlib's batched single-agent runner (``multi_agent_config`` / ``team_config`` set them up).
 
 - :mod:`mate.interop.torchrl_mate`: MATE for any TorchRL trainer (MAPPO, IPPO, ...): the task
   encoder as an env transform that adds the embedding to the policy's input without gradients,

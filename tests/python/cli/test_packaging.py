@@ -40,6 +40,7 @@ def _pins(path: Path) -> dict[str, str]:
         line = line.split("#", 1)[0].strip()
         if line:
             name, _, version = line.partition("==")
+            name = name.split("[", 1)[0]  # `ray[rllib]==2.60.0` pins ray
             out[name.strip().lower().replace("_", "-")] = version.strip()
     return out
 
