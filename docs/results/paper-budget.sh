@@ -22,7 +22,8 @@
 # WORKERS (default: CPU count) sets the parallel runs; OUT (default runs/paper) the output root; SEEDS
 # (default "0 1 2") the seeds.
 # Every grid passes --on-record docs/results/runs/<grid>: runs finished on record (committed by `export`) are
-# not run again on a new machine, except training runs whose checkpoints a fine-tuning phase still needs.
+# not run again on a new machine. A training run a fine-tuning phase still needs runs again unless its
+# trained weights (source.pt, committed by `export` since 2026-12-25) are on record: then the grid restores them.
 # curves, bpush and rware share one grid folder ($OUT/curves): the Table-1 rows' training phases are
 # the curves' training runs (same task, method, seed, budget and settings), so each runs once; the
 # rows bring their own N_test (grid.json records it per row).
@@ -91,7 +92,10 @@ case "${1:-}" in
       (cd "$OUT" && find "$grid_dir" -mindepth 4 -name config.json) | while read -r f; do
         run=$(dirname "$f")
         if [ -f "$OUT/$run/summary.json" ] || [ ! -f "docs/results/runs/$run/summary.json" ]; then
-          for name in config.json summary.json eval.csv; do
+          names="config.json summary.json eval.csv"
+          # a finished training run's trained weights (source.pt, ~2 MB): a new machine's grid fine-tunes from them
+          case "$run" in */train/*) names="$names source.pt" ;; esac
+          for name in $names; do
             if [ -f "$OUT/$run/$name" ]; then install -D -m 644 "$OUT/$run/$name" "docs/results/runs/$run/$name"; fi
           done
         fi

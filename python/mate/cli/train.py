@@ -124,10 +124,10 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_fine_tune(args: argparse.Namespace) -> int:
     _check_budget(args, steps=args.steps)
     from mate.experiments.protocol import fine_tune_config
-    from mate.training.checkpoint import load_checkpoint
+    from mate.training.checkpoint import load_trained
     from mate.training.loop import train
 
-    source = TrainConfig.from_dict(load_checkpoint(args.source)["config"])
+    source = TrainConfig.from_dict(load_trained(args.source)["config"])
     common: dict[str, Any] = {"total_steps": args.steps, "seed": args.seed, "profile": args.profile}
     cfg = fine_tune_config(
         args.source,
@@ -212,6 +212,9 @@ def cmd_grid(args: argparse.Namespace) -> int:
         grid.check_ray_address(args.ray)
     with grid.lock_grid(spec.out):  # a second grid into this folder stops here, with a clear error
         grid.record_spec(spec)
+        if args.on_record is not None:
+            for p in grid.restore_sources(phases, recorded, args.on_record):
+                print(f"  restored   {p.label} from {args.on_record} (its trained weights, for the phases that fine-tune from it)")
         status = grid.StatusFile(spec.out, phases)
         started = time.perf_counter()
         total = len(phases)

@@ -56,8 +56,8 @@ from mate.config.table1 import TABLE1_ROWS, find_row
 from mate.config.train import TrainConfig
 from mate.errors import TrainingError, TrainingInterrupted
 from mate.experiments.protocol import Phase, check_reusable, plan_phases
-from mate.files import RunLock, atomic_write_text, clean_stale_temps
-from mate.training.rundir import CHECKPOINT_NAME, CONFIG_NAME, SUMMARY_NAME
+from mate.files import RunLock, atomic_write_bytes, atomic_write_text, clean_stale_temps
+from mate.training.rundir import CHECKPOINT_NAME, CONFIG_NAME, EVAL_LOG, RUN_ARTEFACTS, SOURCE_NAME, SUMMARY_NAME
 from mate.training.signals import StopSignals
 
 BLOCKS = ("rware", "mpe", "bpush", "lbf")
@@ -194,11 +194,14 @@ def record_spec(spec: GridSpec) -> None:
 def split_on_record(phases: Sequence[Phase], record: str | Path) -> tuple[list[Phase], list[Phase]]:
     """`phases` split into (to run, finished on record). `record` holds finished runs' `config.json`
     and `summary.json` in the grid's layout (`docs/results/runs/<grid>/`, what a reproduction
-    commits) but no checkpoints. A phase not finished here is finished on record when the record
-    holds its summary.json and its settings are the ones asked for now (the source path of a
-    fine-tuning run aside: the layout names its source). A training phase on record still runs
-    when a testing phase that runs needs its checkpoint; a testing phase whose source's settings
-    are neither here nor on record runs too. Settings that differ are a `TrainingError`."""
+    commits), and for training runs their trained weights (`source.pt`), never checkpoints. A
+    phase not finished here is finished on record when the record holds its summary.json and its
+    settings are the ones asked for now (the source path of a fine-tuning run aside: the layout
+    names its source). A training phase on record still runs when a testing phase that runs needs
+    its weights and the record lacks them (or this folder holds a checkpoint of it: that run
+    continues here); with them, :func:`restore_sources` puts them in place instead. A testing
+    phase whose source's settings are neither here nor on record runs too. Settings that differ
+    are a `TrainingError`."""
     record = Path(record)
     if not record.is_dir():
         raise TrainingError(f"--on-record {record}: no such folder (it holds finished runs in the grid's layout)")
@@ -219,10 +222,51 @@ def split_on_record(phases: Sequence[Phase], record: str | Path) -> tuple[list[P
     }
     needed = {p.depends_on.run_dir for p in phases if p.depends_on is not None and p.run_dir not in on_record and not p.is_finished()}
     for run_dir in needed:
-        on_record.pop(run_dir, None)
+        entry = on_record.get(run_dir)
+        if entry is None or not (entry[1] / SOURCE_NAME).is_file() or (run_dir / CHECKPOINT_NAME).exists():
+            on_record.pop(run_dir, None)
     for p, d in on_record.values():
         check_reusable(p.config(source_config=source_config(p)), d, ignore=("init_from",))  # its error names `d`
     return [p for p in phases if p.run_dir not in on_record], [p for p, _ in on_record.values()]
+
+
+_MAX_RECORDED_BYTES = 1 << 30
+RESTORED_FILES = (CONFIG_NAME, EVAL_LOG, SOURCE_NAME, SUMMARY_NAME)
+"""What :func:`restore_sources` copies of a recorded training run, in this order (summary.json,
+which marks the run finished, last)."""
+
+
+def restore_sources(to_run: Sequence[Phase], recorded: Sequence[Phase], record: str | Path) -> list[Phase]:
+    """Put the recorded training runs that phases of `to_run` fine-tune from into this grid's
+    folder: their config.json, eval.csv, trained weights (`source.pt`) and summary.json, so the
+    testing phases load them as if they had been trained here (a folder with only these files
+    cannot be continued, only loaded; its curve stays the record's). A leftover of a run killed
+    before its first checkpoint is cleared first, as a rerun would. Returns the restored phases."""
+    record = Path(record)
+    wanted = {p.depends_on.run_dir for p in to_run if p.depends_on is not None}
+    restored = []
+    for p in recorded:
+        if p.kind != "train" or p.run_dir not in wanted or p.is_finished():
+            continue
+        src = record / p.label
+        if (p.run_dir / CHECKPOINT_NAME).exists():  # split_on_record keeps such a run here
+            raise TrainingError(f"{p.run_dir} holds a checkpoint; it continues here instead of being restored from {src}")
+        if p.run_dir.exists():
+            for leftover in p.run_dir.iterdir():
+                if leftover.name not in RUN_ARTEFACTS or leftover.is_dir():
+                    raise TrainingError(f"{p.run_dir} holds {leftover.name}, which is no run file; remove it to restore {src}")
+                leftover.unlink()
+        p.run_dir.mkdir(parents=True, exist_ok=True)
+        for name in RESTORED_FILES:
+            f = src / name
+            if f.is_symlink() or (f.exists() and not f.is_file()):
+                raise TrainingError(f"{f} is not a regular file; a record holds plain copies of a run's files")
+            if f.is_file():
+                if f.stat().st_size > _MAX_RECORDED_BYTES:
+                    raise TrainingError(f"{f} is larger than {_MAX_RECORDED_BYTES >> 20} MiB; it is no recorded run file")
+                atomic_write_bytes(p.run_dir / name, f.read_bytes())
+        restored.append(p)
+    return restored
 
 
 def _recorded_test_budgets(recorded: dict[str, Any]) -> dict[str, int]:

@@ -97,9 +97,9 @@ def fine_tune_config(
     """Config of a fine-tuning run on `task` from a finished training run (same algorithm; MATE
     modules frozen). The source's settings come from its checkpoint, or are `source_config`."""
     if source_config is None:
-        from mate.training.checkpoint import load_checkpoint
+        from mate.training.checkpoint import load_trained
 
-        source_config = TrainConfig.from_dict(load_checkpoint(source_run)["config"])
+        source_config = TrainConfig.from_dict(load_trained(source_run)["config"])
     cfg = make_config(
         task,
         source_config.algorithm,

@@ -53,7 +53,7 @@ import torch
 from mate.config.train import TrainConfig
 from mate.errors import CheckpointEncodeError, MateIOError, TrainingError
 from mate.files import LOCK_NAME, RunLock, atomic_write_bytes, atomic_write_text, clean_stale_temps
-from mate.training.rundir import CHECKPOINT_NAME, check_logs, log_record, truncate_logs
+from mate.training.rundir import CHECKPOINT_NAME, SOURCE_NAME, check_logs, log_record, truncate_logs
 
 __all__ = [
     "CHECKPOINT_NAME",
@@ -61,19 +61,23 @@ __all__ = [
     "LOCK_NAME",
     "MAX_CHECKPOINT_BYTES",
     "REQUIRED_KEYS",
+    "SOURCE_KEYS",
     "RunLock",
     "atomic_write_bytes",
     "atomic_write_text",
     "check_logs",
     "check_payload",
+    "check_source_payload",
     "clean_stale_temps",
     "decode_checkpoint",
     "encode_checkpoint",
     "load_checkpoint",
+    "load_trained",
     "log_record",
     "read_checkpoint",
     "resolve_checkpoint",
     "save_checkpoint",
+    "source_payload",
     "truncate_logs",
 ]
 
@@ -455,6 +459,62 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------------------------
+# a finished run's trained weights (`source.pt`)
+
+TRAINED_KIND = "trained-weights"
+"""The `kind` of a trained-weights payload (a full checkpoint has none)."""
+SOURCE_KEYS = frozenset({"kind", "config", "env_spec", "agent", "mate", "optimiser", "summary"})
+"""The sections of a trained-weights payload: what a fine-tuning run reads of its source."""
+
+
+def source_payload(payload: dict[str, Any]) -> dict[str, Any]:
+    """The trained-weights payload of a finished run's final checkpoint payload: its config,
+    env spec, networks (actors, critics, target critics; MATE's encoders, decoder and mixer) and
+    summary, plus the MAA2C optimiser state when its profile restores that in fine-tuning
+    (`finetune_load_optimiser`, the `reference` profile). No RNG, env or rollout state: it cannot
+    be continued, only fine-tuned from or exported."""
+    cfg = TrainConfig.from_dict(payload["config"])
+    out: dict[str, Any] = {"kind": TRAINED_KIND, **{k: payload[k] for k in ("config", "env_spec", "agent") if k in payload}}
+    for key in ("mate", "summary"):
+        if payload.get(key) is not None:
+            out[key] = payload[key]
+    if cfg.profile_settings.finetune_load_optimiser:
+        out["optimiser"] = payload["optimiser"]
+    return out
+
+
+def check_source_payload(payload: dict[str, Any], path: str | Path = "<payload>") -> TrainConfig:
+    """Check a decoded trained-weights payload (:func:`source_payload`); returns its config."""
+    schema = _Schema(path, "trained-weights file")
+    missing = [k for k in ("kind", "config", "env_spec", "agent", "summary") if k not in payload]
+    if missing:
+        raise schema.bad(f"it lacks {', '.join(missing)}")
+    if payload["kind"] != TRAINED_KIND:
+        raise schema.bad(f"its kind is {payload['kind']!r}, expected {TRAINED_KIND!r}")
+    return schema.weights(payload, SOURCE_KEYS, optimiser_required=False)
+
+
+def load_trained(path: str | Path) -> dict[str, Any]:
+    """A finished run's weights: from a checkpoint file, a trained-weights file (`source.pt`),
+    or a run folder (its `checkpoint.pt`, else its `source.pt`: a record restored without the
+    checkpoint). The payload is checked against its schema; a trained-weights payload lacks the
+    RNG, env, rollout and counter sections (and the optimiser unless its profile loads it)."""
+    given = Path(path)
+    if given.is_dir() and not (given / CHECKPOINT_NAME).exists() and (given / SOURCE_NAME).exists():
+        given = given / SOURCE_NAME
+    resolved = resolve_checkpoint(given)
+    payload = read_checkpoint(resolved)
+    if "kind" in payload:  # a full checkpoint has no kind
+        check_source_payload(payload, resolved)
+        return payload
+    missing = [k for k in REQUIRED_KEYS if k not in payload]
+    if missing:
+        raise TrainingError(f"checkpoint {resolved} is not a MATE training checkpoint (it lacks {', '.join(missing)})")
+    check_payload(payload, resolved)
+    return payload
+
+
+# ---------------------------------------------------------------------------------------------
 # the payload's schema
 
 PAYLOAD_KEYS = frozenset({*REQUIRED_KEYS, "mate", "mate_optimiser", "mate_frozen", "rng", "env", "rollout", "logs", "summary"})
@@ -482,6 +542,65 @@ _RNG_CHECKS = {"torch": _check_torch_rng, "numpy": _check_numpy_rng, "python": _
 """Each random stream's state tried on a fresh generator of its kind (nothing global changes)."""
 
 
+class _Schema:
+    """The checks of a decoded payload shared by the full checkpoint and the trained-weights file."""
+
+    def __init__(self, path: str | Path, what: str):
+        self.path, self.what = path, what
+
+    def bad(self, what: str) -> TrainingError:
+        return TrainingError(f"checkpoint {self.path} is not a sound {self.what}: {what}")
+
+    @staticmethod
+    def is_int(v: Any, low: int = 0, high: int | None = None) -> bool:
+        from mate.config.train import MAX_STEPS
+
+        return isinstance(v, int) and not isinstance(v, bool) and low <= v <= (MAX_STEPS if high is None else high)
+
+    def kind(self, name: str, value: Any, want: type | tuple[type, ...], optional: bool = False) -> None:
+        if (value is None and optional) or isinstance(value, want):
+            return
+        names = want.__name__ if isinstance(want, type) else " or ".join(t.__name__ for t in want)
+        raise self.bad(f"{name} is a {type(value).__name__}, expected {names}{' or None' if optional else ''}")
+
+    def weights(self, payload: dict[str, Any], sections: frozenset[str], optimiser_required: bool) -> TrainConfig:
+        """The config (valid), no section outside `sections`, the env spec naming the config's
+        task, the networks as finite tensors (MATE's exactly when the algorithm has them), the
+        optimiser state where there is one."""
+        bad, kind = self.bad, self.kind
+        cfg = check_config(payload["config"], self.path)
+        try:
+            cfg.validate()
+        except TrainingError as err:
+            raise bad(f"its config is invalid ({err})") from None
+        unknown = sorted(str(k) for k in payload if k not in sections)
+        if unknown:
+            raise bad(f"it holds sections mate train does not write: {', '.join(unknown)}")
+        spec = payload["env_spec"]
+        kind("env_spec", spec, dict)
+        if spec.get("task") != cfg.task:
+            raise bad(f"env_spec names task {spec.get('task')!r}, its config {cfg.task!r}")
+        for key in ("n_agents", "obs_dim", "n_actions"):
+            if not self.is_int(spec.get(key), 1, 1 << 31):
+                raise bad(f"env_spec.{key} is {spec.get(key)!r}, expected a positive int")
+        for name in ("agent", "mate"):
+            section = payload.get(name)
+            kind(name, section, dict, optional=name == "mate")
+            if section is not None and not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in section.items()):
+                raise bad(f"{name} is not a mapping of parameter names to tensors")
+            for key, t in (section or {}).items():
+                if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+                    raise bad(f"{name}.{key} holds non-finite values (NaN or +-inf)")
+        if (payload.get("mate") is None) == cfg.uses_mate:
+            raise bad(f"its config's algorithm is {cfg.algorithm} but it {'lacks' if cfg.uses_mate else 'holds'} MATE weights")
+        if optimiser_required or payload.get("optimiser") is not None:
+            kind("optimiser", payload.get("optimiser"), dict)
+            if not isinstance(payload["optimiser"].get("state"), dict) or not isinstance(payload["optimiser"].get("param_groups"), list):
+                raise bad("optimiser is not an optimiser state (state, param_groups)")
+        kind("summary", payload.get("summary"), dict, optional=True)
+        return cfg
+
+
 def check_payload(payload: dict[str, Any], path: str | Path = "<payload>") -> TrainConfig:
     """Check a decoded training checkpoint against the schema that `mate train` writes: every
     section of the right kind, the counters of the right types, ranges and consistency with the
@@ -489,53 +608,14 @@ def check_payload(payload: dict[str, Any], path: str | Path = "<payload>") -> Tr
     shapes. A hash proves only that a file is whole, not that whoever hashed it wrote a sound
     payload; this is what keeps a crafted or foreign payload from reaching the loop or an export.
     Returns the config."""
-    from mate.config.train import MAX_STEPS
     from mate.training.state import RunState
 
-    def bad(what: str) -> TrainingError:
-        return TrainingError(f"checkpoint {path} is not a sound training checkpoint: {what}")
-
-    cfg = check_config(payload["config"], path)
-    try:
-        cfg.validate()
-    except TrainingError as err:
-        raise bad(f"its config is invalid ({err})") from None
-    unknown = sorted(str(k) for k in payload if k not in PAYLOAD_KEYS)
-    if unknown:
-        raise bad(f"it holds sections mate train does not write: {', '.join(unknown)}")
-
-    def is_int(v: Any, low: int = 0, high: int = MAX_STEPS) -> bool:
-        return isinstance(v, int) and not isinstance(v, bool) and low <= v <= high
-
-    def kind(name: str, value: Any, want: type | tuple[type, ...], optional: bool = False) -> None:
-        if (value is None and optional) or isinstance(value, want):
-            return
-        names = want.__name__ if isinstance(want, type) else " or ".join(t.__name__ for t in want)
-        raise bad(f"{name} is a {type(value).__name__}, expected {names}{' or None' if optional else ''}")
-
+    schema = _Schema(path, "training checkpoint")
+    bad, kind, is_int = schema.bad, schema.kind, schema.is_int
+    cfg = schema.weights(payload, PAYLOAD_KEYS, optimiser_required=True)
     spec = payload["env_spec"]
-    kind("env_spec", spec, dict)
-    if spec.get("task") != cfg.task:
-        raise bad(f"env_spec names task {spec.get('task')!r}, its config {cfg.task!r}")
-    for key in ("n_agents", "obs_dim", "n_actions"):
-        if not is_int(spec.get(key), 1, 1 << 31):
-            raise bad(f"env_spec.{key} is {spec.get(key)!r}, expected a positive int")
-    for name in ("agent", "mate"):
-        section = payload.get(name)
-        kind(name, section, dict, optional=name == "mate")
-        if section is not None and not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in section.items()):
-            raise bad(f"{name} is not a mapping of parameter names to tensors")
-        for key, t in (section or {}).items():
-            if t.is_floating_point() and not bool(torch.isfinite(t).all()):
-                raise bad(f"{name}.{key} holds non-finite values (NaN or +-inf)")
-    if (payload.get("mate") is None) == cfg.uses_mate:
-        raise bad(f"its config's algorithm is {cfg.algorithm} but it {'lacks' if cfg.uses_mate else 'holds'} MATE weights")
-    kind("optimiser", payload["optimiser"], dict)
-    if not isinstance(payload["optimiser"].get("state"), dict) or not isinstance(payload["optimiser"].get("param_groups"), list):
-        raise bad("optimiser is not an optimiser state (state, param_groups)")
     kind("mate_optimiser", payload.get("mate_optimiser"), dict, optional=True)
     kind("mate_frozen", payload.get("mate_frozen", False), bool)
-    kind("summary", payload.get("summary"), dict, optional=True)
 
     counters = payload["counters"]
     kind("counters", counters, dict)

@@ -29,7 +29,7 @@ from mate.errors import NonFiniteLossError, TrainingError, TrainingInterrupted
 from mate.training import checkpoint as ckpt_io
 from mate.training.evaluation import Evaluator
 from mate.training.resume import check_run_dir_text, checkpoint_payload, load_source, open_run_dir, read_source, restore
-from mate.training.rundir import CONFIG_NAME, SUMMARY_NAME
+from mate.training.rundir import CONFIG_NAME, SOURCE_NAME, SUMMARY_NAME
 from mate.training.signals import StopSignals
 from mate.training.state import RunLog, RunState, TrainResult
 
@@ -100,6 +100,8 @@ def _train(cfg: TrainConfig, run_dir: Path, saved: dict | None, source: dict | N
         if summary is not None:
             payload["summary"] = summary
         ckpt_io.save_checkpoint(run_dir / ckpt_io.CHECKPOINT_NAME, payload)
+        if finished:  # the trained weights alone, before summary.json marks the run finished
+            ckpt_io.save_checkpoint(run_dir / SOURCE_NAME, ckpt_io.source_payload(payload))
         state.last_save_time = time.monotonic()
 
     steps_per_update = cfg.maa2c.n_steps * cfg.maa2c.num_envs

@@ -21,7 +21,7 @@ from mate.algo.rollout import RolloutCollector
 from mate.config.train import TrainConfig
 from mate.errors import TrainingError
 from mate.training import checkpoint as ckpt_io
-from mate.training.rundir import CONFIG_NAME, RUN_ARTEFACTS
+from mate.training.rundir import CONFIG_NAME, RUN_ARTEFACTS, SOURCE_NAME, SUMMARY_NAME
 from mate.training.state import RunLog, RunState
 
 
@@ -82,6 +82,13 @@ def open_run_dir(
             cfg_saved.validate()
             files.atomic_write_text(run_dir / CONFIG_NAME, cfg_saved.to_json() + "\n")
         return cfg_saved, saved
+    if (run_dir / SUMMARY_NAME).exists() and (run_dir / SOURCE_NAME).exists():
+        # a finished run's record without its checkpoint (a grid restored it from --on-record):
+        # clearing it as a run killed before its first checkpoint would lose its weights
+        raise TrainingError(
+            f"{run_dir} holds a finished run's {SOURCE_NAME} and {SUMMARY_NAME} but no checkpoint (a record restored from "
+            "--on-record, or a copy of one): it can be fine-tuned from, not continued; remove the folder to run it again"
+        )
     if resume and (run_dir / CONFIG_NAME).exists():
         try:
             data = json.loads(files.read_text_capped(run_dir / CONFIG_NAME, files.MAX_CONFIG_BYTES, "run config"))
@@ -278,8 +285,14 @@ def set_rng_states(states: dict[str, Any]) -> None:
 
 def read_source(cfg: TrainConfig, source: str, mine: dict[str, int]) -> dict[str, Any]:
     """The checkpoint of a fine-tune source, checked against this run's sizes and algorithm."""
-    saved = ckpt_io.load_checkpoint(source)
+    saved = ckpt_io.load_trained(source)
     src_cfg, spec = saved["config"], saved["env_spec"]
+    if cfg.profile_settings.finetune_load_optimiser and saved.get("optimiser") is None:
+        raise TrainingError(
+            f"fine-tune source {source} is a trained-weights file without the optimiser state, which this run restores "
+            "(finetune_load_optimiser, the reference profile); fine-tune from the source run's checkpoint.pt, or pass "
+            "--no-finetune-load-optimiser"
+        )
     if any(spec[k] != v for k, v in mine.items()):
         raise TrainingError(
             f"fine-tune source {source} was trained on {src_cfg['task']} with {spec}, which does not fit {cfg.task} with {mine}"

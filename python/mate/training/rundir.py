@@ -31,6 +31,7 @@ __all__ = [
     "LOG_FILES",
     "METRICS_LOG",
     "RUN_ARTEFACTS",
+    "SOURCE_NAME",
     "SUMMARY_NAME",
     "TENSORBOARD_DIR",
     "check_logs",
@@ -44,6 +45,11 @@ SUMMARY_NAME = "summary.json"
 """Written last: a run folder with it holds a finished run."""
 CHECKPOINT_NAME = "checkpoint.pt"
 """The run's checkpoint (format: :mod:`mate.training.checkpoint`)."""
+SOURCE_NAME = "source.pt"
+"""Written when a run finishes, just before `summary.json`: its trained weights alone, what a
+fine-tuning run loads (the checkpoint format, with the `trained-weights` payload of
+:func:`mate.training.checkpoint.source_payload`); about a third of the checkpoint, so a
+reproduction can commit it and fine-tune on another machine without the training run's folder."""
 EPISODES_LOG = "episodes.csv"
 """One row per finished training episode (the learning curves are read from it)."""
 EVAL_LOG = "eval.csv"
@@ -56,7 +62,7 @@ TENSORBOARD_DIR = "tb"
 """TensorBoard event files (only with the `tensorboard` extra)."""
 LOG_FILES = (EPISODES_LOG, EVAL_LOG, METRICS_LOG, DIAGNOSTICS_LOG)
 """The append-only logs, checked against the checkpoint's record on resume."""
-RUN_ARTEFACTS = {*LOG_FILES, CONFIG_NAME, SUMMARY_NAME, TENSORBOARD_DIR, LOCK_NAME}
+RUN_ARTEFACTS = {*LOG_FILES, CONFIG_NAME, SUMMARY_NAME, SOURCE_NAME, TENSORBOARD_DIR, LOCK_NAME}
 """What a run folder may hold besides its checkpoint; a folder with only these is restarted cleanly."""
 _CHUNK = 1 << 20
 _SHA256 = re.compile(r"[0-9a-f]{64}")

@@ -29,7 +29,7 @@ def run_dirs(monkeypatch, tmp_path) -> list[Path]:
 
     monkeypatch.setattr(loop, "train", fake_train)
     source = make_config("rware-tiny-2ag", "maa2c").to_dict()
-    monkeypatch.setattr(checkpoint, "load_checkpoint", lambda run: {"config": source})
+    monkeypatch.setattr(checkpoint, "load_trained", lambda run: {"config": source})
     return seen
 
 

@@ -424,6 +424,60 @@ def test_phases_finished_on_record_are_not_run_again_unless_a_phase_that_runs_ne
     assert "no such folder" in capsys.readouterr().err
 
 
+def test_a_record_with_trained_weights_fine_tunes_on_a_new_machine_without_training_again(tmp_path, capsys):
+    """A reproduction commits each training run's source.pt beside config.json and summary.json:
+    a new machine's grid then runs only the testing phases, from the recorded weights, and gets
+    what the first machine got, bit for bit."""
+    spec = _spec(tmp_path / "a", methods=("fine-tune", "mix-mate"))
+    assert grid.run_local(spec.phases(), workers=1).ok
+    trains = [p.label for p in spec.phases() if p.kind == "train"]
+    tests = [p.label for p in spec.phases() if p.kind == "test"]
+    record = tmp_path / "record"
+    _record(tmp_path / "a", record, trains)
+    for label in trains:
+        (record / label / "source.pt").write_bytes((tmp_path / "a" / label / "source.pt").read_bytes())
+    to_run, on_record = grid.split_on_record(_spec(tmp_path / "b", methods=("fine-tune", "mix-mate")).phases(), record)
+    assert sorted(p.label for p in to_run) == sorted(tests) and sorted(p.label for p in on_record) == sorted(trains)
+    args = ["grid", "--rows", ROW, "--methods", "fine-tune", "mix-mate", "--seed-list", "0", "--train-steps", "600"]
+    args += ["--test-steps", "600", "--eval-episodes", "2", "--log-interval", "1000000000", "--no-tensorboard"]
+    assert main([*args, "--out", str(tmp_path / "b"), "--on-record", str(record)]) == 0
+    out = capsys.readouterr().out
+    assert out.count("restored   train/") == 2 and "2 phases: 2 done" in out
+    b = tmp_path / "b"
+    assert not list((b / "train").rglob("episodes.csv")), "a training phase ran again"
+    assert not list((b / "train").rglob("checkpoint.pt"))
+    for label in tests:  # the same fine-tuning, from the recorded weights
+        assert (b / label / "episodes.csv").read_text() == (tmp_path / "a" / label / "episodes.csv").read_text()
+        assert (b / label / "eval.csv").read_text() == (tmp_path / "a" / label / "eval.csv").read_text()
+    # a restored training run can be loaded, not continued: a resume is refused and loses nothing
+    restored = b / trains[0]
+    with pytest.raises(TrainingError, match="can be fine-tuned from, not continued"):
+        train(None, restored, resume=True)
+    assert (restored / "source.pt").is_file() and (restored / "summary.json").is_file()
+    # the grid again: everything finished here, nothing restored or run
+    assert main([*args, "--out", str(b), "--on-record", str(record)]) == 0
+    out = capsys.readouterr().out
+    assert "restored   train/" not in out and "4 phases: 0 done, 4 skipped" in out
+
+
+def test_a_local_checkpoint_of_a_recorded_training_run_continues_here(tmp_path):
+    """A training run this folder holds a checkpoint of is continued, not replaced by the record."""
+    spec = _spec(tmp_path / "a", methods=("fine-tune",))
+    assert grid.run_local(spec.phases(), workers=1).ok
+    label = "train/lbf-8x8-2p-2f/fine-tune/seed0"
+    record = tmp_path / "record"
+    _record(tmp_path / "a", record, [label])
+    (record / label / "source.pt").write_bytes((tmp_path / "a" / label / "source.pt").read_bytes())
+    fresh = _spec(tmp_path / "b", methods=("fine-tune",))
+    here = fresh.phases()[0]
+    assert here.label == label
+    here.run_dir.mkdir(parents=True)
+    (here.run_dir / "checkpoint.pt").write_bytes((tmp_path / "a" / label / "checkpoint.pt").read_bytes())
+    to_run, on_record = grid.split_on_record(fresh.phases(), record)
+    assert label in [p.label for p in to_run] and on_record == []
+    assert grid.restore_sources(to_run, on_record, record) == []
+
+
 def test_a_record_with_other_settings_is_a_clear_error(tmp_path):
     spec = _spec(tmp_path / "a", methods=("fine-tune",))
     assert grid.run_local(spec.phases(), workers=1).ok
