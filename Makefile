@@ -18,9 +18,9 @@ RUST_SOURCES := $(shell find rust -name '*.rs' -o -name Cargo.toml) Cargo.toml C
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk -F':.*?## ' '{printf "  make %-12s %s\n", $$1, $$2}'
 
-$(DEPS_STAMP): requirements/dev.txt requirements/train.txt requirements/export.txt requirements/reference.txt requirements/analysis.txt requirements/interop.txt requirements/benchmarl.txt
+$(DEPS_STAMP): requirements/dev.txt requirements/train.txt requirements/export.txt requirements/reference.txt requirements/analysis.txt requirements/interop.txt requirements/render.txt requirements/benchmarl.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --disable-pip-version-check -r requirements/dev.txt -r requirements/train.txt -r requirements/export.txt -r requirements/analysis.txt -r requirements/interop.txt
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements/dev.txt -r requirements/train.txt -r requirements/export.txt -r requirements/analysis.txt -r requirements/interop.txt -r requirements/render.txt
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements/reference.txt || echo "warning: reference envs not installed; differential tests will skip"
 	rm -rf $(VENV)/benchmarl-overlay && $(PY) -m pip install -q --disable-pip-version-check --no-deps --target $(VENV)/benchmarl-overlay -r requirements/benchmarl.txt
 	touch $@

@@ -17,6 +17,7 @@ EXTRA_MODULES: dict[str, tuple[str, ...]] = {
     "export": ("torch", "safetensors", "onnx", "onnxruntime"),
     "analysis": ("scipy", "matplotlib", "sklearn", "PIL", "pyarrow", "ray"),
     "interop": ("torch", "gymnasium", "torchrl", "tensordict", "stable_baselines3", "ray"),
+    "render": ("pygame",),
 }
 """The import names behind each extra of pyproject.toml (tests/python/test_packaging.py checks
 that the two agree)."""

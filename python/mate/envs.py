@@ -8,7 +8,9 @@ and preallocated numpy buffers for the batched :class:`VecEnv`.
 from __future__ import annotations
 
 import copy
+import importlib.util
 import json
+import os
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -175,10 +177,13 @@ class MateParallelEnv(ParallelEnv):
     share the native env, and stepping one would step the other.
 
     **Rendering.** ``render()`` returns an (H, W, 3) uint8 frame under ``render_mode="rgb_array"``
-    and the text picture under ``"ansi"``. ``"human"`` prints that text picture to stdout and
-    returns None, as the text ``human`` modes of many PettingZoo envs do: no window library is a
-    dependency of the base install, and stdout needs no display, so it works over SSH and in CI
-    (for a window or a video, show the ``rgb_array`` frames, or write a GIF: :func:`save_gif`).
+    and the text picture under ``"ansi"``. ``"human"`` shows the frame in a window (pygame, the
+    ``render`` extra; opened at the first ``render()``, closed by ``close()``, paced at
+    ``metadata["render_fps"]``) and returns None. Where no window can open (Linux without
+    ``DISPLAY`` or ``WAYLAND_DISPLAY``, e.g. over SSH or in CI) ``make(..., render_mode="human")``
+    is a ConfigError saying so; ``SDL_VIDEODRIVER=dummy`` draws into an off-screen window instead.
+    For a video, write the ``rgb_array`` frames as a GIF (:func:`save_gif`). A copy of the env
+    opens its own window when it renders.
 
     **Episode limit.** ``max_cycles`` (a positive integer; default the task's ``episode_limit``)
     truncates every episode after min(``max_cycles``, ``episode_limit``) steps: that step reports
@@ -189,7 +194,8 @@ class MateParallelEnv(ParallelEnv):
     """
 
     RENDER_MODES = ("rgb_array", "ansi", "human")
-    metadata = {"render_modes": list(RENDER_MODES), "name": "mate_v0", "is_parallelizable": True, "render_fps": 10}
+    RENDER_FPS = 10
+    metadata = {"render_modes": list(RENDER_MODES), "name": "mate_v0", "is_parallelizable": True, "render_fps": RENDER_FPS}
 
     def __init__(
         self,
@@ -211,6 +217,7 @@ class MateParallelEnv(ParallelEnv):
         _check_index("variant", variant, self.info.n_variants)
         self.task_id = task_id
         self.render_mode = render_mode
+        self._window = _Window(f"mate: {task_id}", self.RENDER_FPS) if render_mode == "human" else None
         self._env = _core.Env(task_id, seed, variant)
         self.possible_agents = [f"agent_{i}" for i in range(self.info.n_agents)]
         self.agents: list[str] = []
@@ -278,9 +285,8 @@ class MateParallelEnv(ParallelEnv):
             return self._env.render_rgb()
         if self.render_mode == "ansi":
             return self._env.render_text()
-        if self.render_mode == "human":
-            text = self._env.render_text()
-            print(text, end="" if text.endswith("\n") else "\n", file=sys.stdout, flush=True)
+        if self._window is not None:
+            self._window.show(self._env.render_rgb())
         return None
 
     def state(self) -> np.ndarray:
@@ -314,8 +320,71 @@ class MateParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents) if phase == "running" else []
 
     def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
         self._env.close()
         self.agents = []
+
+
+def _no_display() -> str | None:
+    """Why no window can open in this session (None: one can)."""
+    if os.environ.get("SDL_VIDEODRIVER"):  # a video driver chosen explicitly (`dummy`: off-screen)
+        return None
+    if sys.platform.startswith(("linux", "freebsd", "openbsd", "netbsd")) and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        return "this session has no display (neither DISPLAY nor WAYLAND_DISPLAY is set)"
+    return None
+
+
+class _Window:
+    """The window of ``render_mode="human"``: pygame, opened at the first frame. Checked when
+    made, so an env that cannot show one fails at ``make`` rather than at its first render. A
+    copy (deepcopy, pickle) is a new, unopened window."""
+
+    def __init__(self, title: str, fps: float):
+        problem = _no_display()
+        if problem is not None:
+            raise ConfigError(
+                f"render_mode='human' shows a window, and {problem}; use render_mode='rgb_array' for frames "
+                "(mate.envs.save_gif writes them as a GIF) or 'ansi' for text, or set SDL_VIDEODRIVER=dummy "
+                "to draw into an off-screen window"
+            )
+        if importlib.util.find_spec("pygame") is None:
+            from mate._extras import missing_extra
+
+            raise missing_extra("pygame", "render")
+        self.title, self.fps = title, fps
+        self._screen: Any = None
+        self._clock: Any = None
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (_Window, (self.title, self.fps))
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> _Window:
+        return _Window(self.title, self.fps)
+
+    def show(self, frame: np.ndarray) -> None:
+        os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+        import pygame
+
+        height, width = frame.shape[:2]
+        if self._screen is None or not pygame.display.get_init() or self._screen.get_size() != (width, height):
+            pygame.display.init()
+            self._screen = pygame.display.set_mode((width, height))
+            pygame.display.set_caption(self.title)
+            self._clock = pygame.time.Clock()
+        self._screen.blit(pygame.surfarray.make_surface(np.ascontiguousarray(frame.transpose(1, 0, 2))), (0, 0))
+        pygame.event.pump()  # keeps the window responsive
+        pygame.display.flip()
+        self._clock.tick(self.fps)
+
+    def close(self) -> None:
+        if self._screen is not None:
+            import pygame
+
+            pygame.display.quit()
+            self._screen = self._clock = None
 
 
 class VecEnv:

@@ -27,7 +27,7 @@ from mate.cli import app as cli
 
 REPO = Path(__file__).resolve().parents[3]
 PYPROJECT = tomllib.loads((REPO / "pyproject.toml").read_text())
-IMPORT_TO_DIST = {"sklearn": "scikit-learn", "PIL": "pillow", "stable_baselines3": "stable-baselines3"}
+IMPORT_TO_DIST = {"sklearn": "scikit-learn", "PIL": "pillow", "stable_baselines3": "stable-baselines3", "pygame": "pygame-ce"}
 
 
 def _name(req: str) -> str:
@@ -47,7 +47,7 @@ def _pins(path: Path) -> dict[str, str]:
 
 def test_extras_cover_what_each_command_imports() -> None:
     extras = PYPROJECT["project"]["optional-dependencies"]
-    assert {"train", "export", "analysis", "interop", "dev"} <= set(extras)
+    assert {"train", "export", "analysis", "interop", "render", "dev"} <= set(extras)
     for extra, modules in _extras.EXTRA_MODULES.items():
         declared = {_name(r) for r in extras[extra]}
         for module in modules:
@@ -60,7 +60,7 @@ def test_requirement_files_pin_versions_that_satisfy_pyproject() -> None:
     from packaging.requirements import Requirement
 
     extras = PYPROJECT["project"]["optional-dependencies"]
-    for extra in ("train", "export", "analysis", "interop", "dev"):
+    for extra in ("train", "export", "analysis", "interop", "render", "dev"):
         pins = _pins(REPO / "requirements" / f"{extra}.txt")
         for text in extras[extra]:
             req = Requirement(text)
