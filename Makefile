@@ -13,7 +13,7 @@ BUILD_STAMP := $(VENV)/.core-built
 RUST_SOURCES := $(shell find rust -name '*.rs' -o -name Cargo.toml) Cargo.toml Cargo.lock pyproject.toml
 
 .DEFAULT_GOAL := help
-.PHONY: help setup build demo test test-rust test-python lint fmt bench bench-training clean reproduce-curves reproduce-reference reproduce-bpush reproduce-rware reproduce-all reproduce-report
+.PHONY: help setup build demo test test-rust test-python lint fmt bench bench-training clean reproduce-curves reproduce-reference reproduce-bpush reproduce-rware reproduce-table1-lbf reproduce-table1-bpush reproduce-table1-mpe reproduce-table1-rware reproduce-mix-lag reproduce-all reproduce-report
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk -F':.*?## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -77,10 +77,14 @@ bench: setup ## env benchmarks (native, and vs the PyPI reference envs) and the 
 bench-training: setup ## training throughput: 100k steps on RWARE tiny, MAA2C vs each MATE variant (minutes)
 	$(PY) benchmarks/bench_training.py
 
-reproduce-curves reproduce-reference reproduce-bpush reproduce-rware: reproduce-%: setup ## the paper-budget reproduction blocks (resumable mate grid; days of CPU: docs/results/README.md)
+reproduce-curves reproduce-reference reproduce-bpush reproduce-rware reproduce-table1-lbf reproduce-table1-bpush reproduce-table1-mpe reproduce-table1-rware: reproduce-%: setup ## the paper-budget reproduction blocks (resumable mate grid; days of CPU: docs/results/README.md)
 	docs/results/paper-budget.sh $*
 	docs/results/paper-budget.sh export
 	docs/results/paper-budget.sh report
+
+reproduce-mix-lag: setup ## Mix-MATE's lag study on rware-tiny-2ag (docs/results/mix-lag/; resumable, about 2 h on 2 cores)
+	docs/results/mix-lag/run.sh
+	$(PY) docs/results/mix-lag/summarise.py
 
 reproduce-all: setup ## every paper-budget block, one seed at a time (resumable; run it again to continue)
 	docs/results/paper-budget.sh all

@@ -10,6 +10,13 @@
 #   docs/results/paper-budget.sh reference     MAA2C under --profile reference on the same tasks, 5M, 3 seeds
 #   docs/results/paper-budget.sh bpush         Table 1 BPUSH small -> medium, five methods, N_train 5M, N_test 10M
 #   docs/results/paper-budget.sh rware         Table 1 RWARE tiny-2ag -> small-2ag, five methods, 5M / 5M
+#   docs/results/paper-budget.sh table1-lbf    Table 1, the six LBF rows, five methods, N_train 5M, N_test 5M (the paper's)
+#   docs/results/paper-budget.sh table1-bpush  Table 1, the four BPUSH rows, N_train 5M (the paper's), N_test 10M (paper: 20M)
+#   docs/results/paper-budget.sh table1-mpe    Table 1, the two MPE rows, N_train 10M, N_test 10M (the paper's N_test: 25M)
+#   docs/results/paper-budget.sh table1-rware  Table 1, the six RWARE rows, N_train 10M, N_test 10M (paper: 25M/50M and 25M/50M)
+#                                              (the table1-* blocks: issue "The whole of Table 1"; LBF and BPUSH share the
+#                                              `curves` grid folder, whose training runs they reuse; MPE and RWARE at 10M
+#                                              share $OUT/table1-10M)
 #   docs/results/paper-budget.sh all           all four, one seed at a time (seed 0 of every block first: curves,
 #                                              reference, bpush, rware), exporting after each seed: the one
 #                                              command to continue the reproduction (a grid that fails or is
@@ -58,10 +65,17 @@ block() {  # block NAME SEED...
     rware)
       "$MATE" grid --rows rware-tiny-2ag/rware-small-2ag --train-steps 5M --test-steps 5M --out "$OUT/curves" \
         $(record curves) "${seeds[@]}" "${COMMON[@]}" ;;
+    table1-lbf)
+      "$MATE" grid --rows lbf --train-steps 5M --test-steps 5M --out "$OUT/curves" $(record curves) "${seeds[@]}" "${COMMON[@]}" ;;
+    table1-bpush)
+      "$MATE" grid --rows bpush --train-steps 5M --test-steps 10M --out "$OUT/curves" $(record curves) "${seeds[@]}" "${COMMON[@]}" ;;
+    table1-mpe | table1-rware)
+      "$MATE" grid --rows "${name#table1-}" --train-steps 10M --test-steps 10M --out "$OUT/table1-10M" $(record table1-10M) \
+        "${seeds[@]}" "${COMMON[@]}" ;;
   esac
 }
 case "${1:-}" in
-  curves | reference | bpush | rware)
+  curves | reference | bpush | rware | table1-lbf | table1-bpush | table1-mpe | table1-rware)
     # shellcheck disable=SC2086  # SEEDS is a list
     block "$1" $SEEDS ;;
   all)
@@ -75,7 +89,8 @@ case "${1:-}" in
   export)
     for domain in lbf bpush mpe rware; do
       runs=()
-      for d in "$OUT"/curves/train/"$domain"-* "$OUT"/curves/test/"$domain"-* "$OUT"/curves-reference/train/"$domain"-*; do
+      for d in "$OUT"/curves/train/"$domain"-* "$OUT"/curves/test/"$domain"-* "$OUT"/curves-reference/train/"$domain"-* \
+        "$OUT"/table1-10M/train/"$domain"-* "$OUT"/table1-10M/test/"$domain"-*; do
         [ -d "$d" ] && runs+=("$d")
       done
       if [ ${#runs[@]} -gt 0 ]; then
@@ -87,7 +102,7 @@ case "${1:-}" in
     # each run's small files (settings, summary, evaluations), in the grid's layout; no checkpoints or episode logs.
     # A run's files are copied once it has finished, or while no finished run of it is on record: an unfinished
     # rerun never overwrites the record of a finished run
-    for grid_dir in curves curves-reference; do
+    for grid_dir in curves curves-reference table1-10M; do
       [ -d "$OUT/$grid_dir" ] || continue
       (cd "$OUT" && find "$grid_dir" -mindepth 4 -name config.json) | while read -r f; do
         run=$(dirname "$f")
@@ -114,5 +129,5 @@ case "${1:-}" in
       fi
     done ;;
   *)
-    sed -n '2,28p' "$SELF"; exit 2 ;;
+    sed -n '2,35p' "$SELF"; exit 2 ;;
 esac
