@@ -73,6 +73,7 @@ bench: setup ## env benchmarks (native, and vs the PyPI reference envs) and the 
 	cargo run --release -q -p mate-envs --example bench
 	$(PY) benchmarks/bench_envs.py
 	$(PY) benchmarks/bench_runtime.py
+	$(PY) benchmarks/bench_cli.py
 
 bench-training: setup ## training throughput: 100k steps on RWARE tiny, MAA2C vs each MATE variant (minutes)
 	$(PY) benchmarks/bench_training.py

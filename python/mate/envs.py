@@ -22,12 +22,13 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from mate import _core
-from mate.errors import ConfigError, InvalidActionError, StateError
+from mate.errors import ConfigError, InvalidActionError, StateError, UnknownTaskError
 
 __all__ = [
     "TaskInfo",
     "list_tasks",
     "task_info",
+    "find_task",
     "register_task_file",
     "register_tasks",
     "register_task_definition",
@@ -117,6 +118,14 @@ def list_tasks() -> list[TaskInfo]:
 def task_info(task_id: str) -> TaskInfo:
     """One task; raises :class:`~mate.errors.UnknownTaskError` listing the valid ids."""
     return TaskInfo._from_core(_core.task_info(task_id))
+
+
+def find_task(task_id: str) -> TaskInfo | None:
+    """The registered task ``task_id``, or None when no task of that id is registered."""
+    try:
+        return task_info(task_id)
+    except UnknownTaskError:
+        return None
 
 
 def register_task_file(path: str | PathLike[str]) -> list[str]:

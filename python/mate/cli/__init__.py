@@ -20,7 +20,7 @@ def main(argv: list[str] | None = None) -> int:
     into UTF-8 files (config.json, summary.json, checkpoints, reports, the task registry) and
     they failed there with UnicodeEncodeError tracebacks, some after a whole training run. The
     arguments of `mate rt` go to mate-rt unchecked (it takes any path)."""
-    from mate.cli.rt import split_argv
+    from mate.cli.app import split_argv
 
     args = list(sys.argv[1:] if argv is None else argv)
     mine, _ = split_argv(args)

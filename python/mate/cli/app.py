@@ -178,6 +178,36 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"mate: error: {message} (see `{self.prog} --help`)\n")
 
 
+GLOBAL_OPTIONS: dict[str, dict[str, Any]] = {
+    "--tasks-file": {
+        "action": "append",
+        "default": [],
+        "metavar": "PATH",
+        "help": "register the tasks of a .toml/.json task file first (repeatable)",
+    },
+    "--debug": {"action": "store_true", "help": "show Python tracebacks instead of one-line error messages"},
+}
+"""mate's own options, given before the command (read by the parser and by :func:`split_argv`)."""
+
+
+def split_argv(argv: list[str]) -> tuple[list[str], list[str] | None]:
+    """`argv` cut after the `rt` command word: (mate's part, mate-rt's arguments), or (argv, None)
+    when the command is not `rt`. Only mate's own options (:data:`GLOBAL_OPTIONS`) may come
+    before the command."""
+    from mate.cli.rt import COMMAND
+
+    i = 0
+    while i < len(argv):
+        flag, eq, _ = argv[i].partition("=")
+        if flag not in GLOBAL_OPTIONS:
+            break
+        takes_value = GLOBAL_OPTIONS[flag]["action"] != "store_true"
+        i += 2 if takes_value and not eq else 1
+    if i < len(argv) and argv[i] == COMMAND:
+        return argv[: i + 1], argv[i + 1 :]
+    return argv, None
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The `mate` parser; imports only the `*_cli` modules (no torch, no scipy)."""
     from mate.cli import analysis as analysis_cli
@@ -188,10 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
     from mate.cli import train as train_cli
 
     p = _Parser(prog="mate", description="MATE-RL: multi-agent task embeddings for teamwork adaptation.")
-    p.add_argument(
-        "--tasks-file", action="append", default=[], metavar="PATH", help="register the tasks of a .toml/.json task file first (repeatable)"
-    )
-    p.add_argument("--debug", action="store_true", help="show Python tracebacks instead of one-line error messages")
+    for flag, settings in GLOBAL_OPTIONS.items():
+        p.add_argument(flag, **settings)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     d = sub.add_parser("demo", help="random play on a task: returns, steps/s and a GIF (the default job)")
@@ -282,8 +310,6 @@ def interrupted_message(err: TrainingInterrupted, command: str, argv: list[str])
 
 def main(argv: list[str] | None = None) -> int:
     """Run `mate` with `argv` (default: the process's arguments); returns the exit code."""
-    from mate.cli.rt import split_argv
-
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     argv, rt_args = split_argv(argv)  # `mate rt ...`: the rest is mate-rt's, unparsed

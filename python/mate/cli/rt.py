@@ -13,23 +13,6 @@ import subprocess
 COMMAND = "rt"
 
 
-def split_argv(argv: list[str]) -> tuple[list[str], list[str] | None]:
-    """`argv` cut after the `rt` command word: (mate's part, mate-rt's arguments), or (argv, None)
-    when the command is not `rt`. Only mate's own options may come before the command."""
-    i = 0
-    while i < len(argv):
-        a = argv[i]
-        if a == "--tasks-file":
-            i += 2
-        elif a.startswith("--tasks-file=") or a == "--debug":
-            i += 1
-        else:
-            break
-    if i < len(argv) and argv[i] == COMMAND:
-        return argv[: i + 1], argv[i + 1 :]
-    return argv, None
-
-
 def cmd_rt(args: argparse.Namespace) -> int:
     from mate.export.runtime import find_mate_rt, runtime_environment
 

@@ -558,7 +558,7 @@ def _write_bundle(
         "models": entries,
         "provenance": provenance,
     }
-    info = {t.id: t for t in envs.list_tasks()}.get(cfg.task)
+    info = envs.find_task(cfg.task)
     if info is not None and info.definition is not None:
         # a task of a task file: the bundle carries its definition, so it plays without the file
         manifest["task_definition"] = json.loads(info.definition)
@@ -578,7 +578,7 @@ def load_team(run_dir: str | Path) -> tuple[Maa2c, TaskEmbedding | None, TrainCo
     ckpt = load_checkpoint(run_dir)
     cfg = TrainConfig.from_dict(ckpt["config"])
     spec = ckpt["env_spec"]
-    registered = {t.id: t for t in envs.list_tasks()}.get(cfg.task)
+    registered = envs.find_task(cfg.task)
     if registered is not None:  # a task of an unregistered task file is taken as the checkpoint says
         have = {"n_agents": registered.n_agents, "obs_dim": registered.obs_dim, "n_actions": registered.n_actions}
         check_env_spec(spec, cfg.task, have, f"the checkpoint of {run_dir}")

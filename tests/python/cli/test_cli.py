@@ -58,29 +58,6 @@ def test_help_and_tasks_import_neither_torch_nor_scipy() -> None:
     assert impl == [], impl
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["train", "--help"], ["report", "--help"], ["tasks"]])
-def test_cli_answers_in_under_half_a_second(argv: list[str]) -> None:
-    # timed inside a fresh interpreter, from before `import mate` to the answer; best of 3 so
-    # that another job on a shared machine does not decide the result
-    code = """
-        import contextlib, io, sys, time
-        t0 = time.perf_counter()
-        from mate.cli.app import main
-        with contextlib.redirect_stdout(io.StringIO()):
-            try:
-                main(sys.argv[1:])
-            except SystemExit:
-                pass
-        print(time.perf_counter() - t0)
-    """
-    times = []
-    for _ in range(3):
-        res = _py(code, *argv)
-        assert res.returncode == 0, res.stderr
-        times.append(float(res.stdout.strip()))
-    assert min(times) < 0.5, times
-
-
 def test_every_command_has_help(capsys: pytest.CaptureFixture[str]) -> None:
     for command in _commands():
         if command == "rt":
@@ -375,7 +352,7 @@ def test_arguments_that_are_not_utf8_are_refused_before_any_command_runs(argv, c
 
 
 def test_mate_rt_arguments_pass_through_unchecked():
-    from mate.cli.rt import split_argv
+    from mate.cli.app import split_argv
 
     assert split_argv(["rt", "embed", "\udcff"]) == (["rt"], ["embed", "\udcff"])
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from mate.cli.rt import split_argv
+from mate.cli.app import split_argv
 from mate.export.runtime import ort_library
 
 

@@ -1093,3 +1093,8 @@ def test_vecenv_accepts_nested_integer_lists_and_rejects_float_lists():
     np.testing.assert_array_equal(a.obs, b.obs)
     with pytest.raises(InvalidActionError, match="integers"):
         a.step([[0.5, 1.0], [2.0, 3.0]])
+
+
+def test_find_task_is_the_registered_task_or_none():
+    assert envs.find_task("rware-tiny-2ag") == envs.task_info("rware-tiny-2ag")
+    assert envs.find_task("no-such-task") is None
