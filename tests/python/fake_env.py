@@ -222,3 +222,13 @@ def interrupted_at(env_module, env_steps: int):
         if hasattr(env_module, name):
             setattr(Module, name, staticmethod(getattr(env_module, name)))
     return Module
+
+
+def short_maa2c_run(run_dir):
+    """Train one short MAA2C run (200 steps, seed 1) on the fake env into `run_dir`; returns it."""
+    from mate.config.train import make_config
+    from mate.training.loop import train
+
+    cfg = make_config("fake-grid-2ag", "maa2c", total_steps=200, seed=1, eval_episodes=1, tensorboard=False)
+    train(cfg, run_dir, env_module=FakeEnvs)
+    return run_dir

@@ -20,17 +20,12 @@ pytest.importorskip("onnx")
 pytest.importorskip("torch")
 
 from mate import cli  # noqa: E402
-from mate.config.train import make_config  # noqa: E402
-from mate.training.loop import train  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> Path:
     """One short MAA2C run on the fake env."""
-    run = tmp_path_factory.mktemp("export-perm") / "runs" / "maa2c"
-    cfg = make_config("fake-grid-2ag", "maa2c", total_steps=200, seed=1, eval_episodes=1, tensorboard=False)
-    train(cfg, run, env_module=fake_env.FakeEnvs)
-    return run
+    return fake_env.short_maa2c_run(tmp_path_factory.mktemp("export-perm") / "runs" / "maa2c")
 
 
 def _mode(path: Path) -> int:
