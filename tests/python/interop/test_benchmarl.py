@@ -76,7 +76,9 @@ def test_benchmarl_accepts_every_task(checked):
     from mate import envs
 
     assert checked["versions"]["torchrl"].startswith("0.11.") and checked["versions"]["benchmarl"] == "1.5.2"
-    registry = {t.id: t for t in envs.list_tasks()}
+    # the built-in tasks (other tests register task files into this process's registry; the
+    # subprocess that ran BenchMARL saw only the built-ins)
+    registry = {t.id: t for t in envs.list_tasks() if t.source == "builtin"}
     assert len(registry) == 24 and set(checked["tasks"]) == set(registry)
     for task_id, seen in checked["tasks"].items():
         info = registry[task_id]
