@@ -450,7 +450,12 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     """Read a training checkpoint (`read_checkpoint`) and check its payload against the schema
     `mate train` writes (`check_payload`); whatever fails raises `TrainingError` naming it."""
     path = resolve_checkpoint(path)
-    payload = read_checkpoint(path)
+    return _checked_checkpoint(read_checkpoint(path), path)
+
+
+def _checked_checkpoint(payload: dict[str, Any], path: Path) -> dict[str, Any]:
+    """`payload` of the training checkpoint `path`, once it has every required section and
+    passes :func:`check_payload`."""
     missing = [k for k in REQUIRED_KEYS if k not in payload]
     if missing:
         raise TrainingError(f"checkpoint {path} is not a MATE training checkpoint (it lacks {', '.join(missing)})")
@@ -507,11 +512,7 @@ def load_trained(path: str | Path) -> dict[str, Any]:
     if "kind" in payload:  # a full checkpoint has no kind
         check_source_payload(payload, resolved)
         return payload
-    missing = [k for k in REQUIRED_KEYS if k not in payload]
-    if missing:
-        raise TrainingError(f"checkpoint {resolved} is not a MATE training checkpoint (it lacks {', '.join(missing)})")
-    check_payload(payload, resolved)
-    return payload
+    return _checked_checkpoint(payload, resolved)
 
 
 # ---------------------------------------------------------------------------------------------
