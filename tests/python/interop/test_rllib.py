@@ -148,11 +148,16 @@ def test_team_vector_env_steps_like_the_vecenv():
 
 
 def _episode_checks(episodes, limit: int) -> int:
-    """The finished episodes (chunks whose episode ended) end at the limit exactly when truncated."""
+    """The finished episodes (chunks whose episode ended) end at the limit when truncated and terminate
+    when they end before it. One that ends at the limit may have terminated there (LBF's last food taken at
+    the last step): the envs report that as terminated, not truncated, so the critic does not bootstrap it.
+    (RLlib's MultiAgentEpisode also sets is_terminated on a truncated episode once every agent is done, so
+    is_terminated alone says nothing at the limit.)"""
     done = [ep for ep in episodes if ep.is_done]
     for ep in done:
         length = ep.env_t if hasattr(ep, "env_t") else ep.t  # multi-agent / single-agent episodes
-        assert 0 < length <= limit and ep.is_truncated == (length == limit), (length, ep.is_truncated)
+        flags = (length, ep.is_terminated, ep.is_truncated)
+        assert 0 < length <= limit and (length == limit or (ep.is_terminated and not ep.is_truncated)), flags
     return len(done)
 
 
