@@ -22,8 +22,9 @@
 #                                              command to continue the reproduction (a grid that fails or is
 #                                              stopped stops it; run it again to continue)
 #   docs/results/paper-budget.sh export        write docs/results/curves/<domain>.csv (and <domain>-diagnostics.csv)
-#                                              from the runs so far, and copy each run's config.json, summary.json
-#                                              and eval.csv to docs/results/runs/
+#                                              from the runs so far, and write each run's record (`mate record`:
+#                                              config.json, summary.json, eval.csv; a training run's source.pt)
+#                                              to docs/results/runs/
 #   docs/results/paper-budget.sh report        docs/results/paper-budget/<domain>/ (report.md, figures, results.json)
 #                                              from the committed curve files alone (no run folders needed)
 # WORKERS (default: CPU count) sets the parallel runs; OUT (default runs/paper) the output root; SEEDS
@@ -99,24 +100,12 @@ case "${1:-}" in
           --diagnostics "docs/results/curves/$domain-diagnostics.csv"
       fi
     done
-    # each run's small files (settings, summary, evaluations), in the grid's layout; no checkpoints or episode logs.
-    # A run's files are copied once it has finished, or while no finished run of it is on record: an unfinished
-    # rerun never overwrites the record of a finished run
+    # each run's record (settings, summary, evaluations; a training run's trained weights), in the grid's layout:
+    # `mate record` is its one writer (`mate grid --on-record` its reader)
     for grid_dir in curves curves-reference table1-10M; do
-      [ -d "$OUT/$grid_dir" ] || continue
-      (cd "$OUT" && find "$grid_dir" -mindepth 4 -name config.json) | while read -r f; do
-        run=$(dirname "$f")
-        if [ -f "$OUT/$run/summary.json" ] || [ ! -f "docs/results/runs/$run/summary.json" ]; then
-          names="config.json summary.json eval.csv"
-          # a finished training run's trained weights (source.pt, ~2 MB): a new machine's grid fine-tunes from them
-          case "$run" in */train/*) names="$names source.pt" ;; esac
-          for name in $names; do
-            if [ -f "$OUT/$run/$name" ]; then install -D -m 644 "$OUT/$run/$name" "docs/results/runs/$run/$name"; fi
-          done
-        fi
-      done
+      if [ -d "$OUT/$grid_dir" ]; then "$MATE" record "$OUT/$grid_dir" --to "$RECORD/$grid_dir" | tail -n 1; fi
     done
-    echo "copied the runs' config.json, summary.json and eval.csv to docs/results/runs/" ;;
+    ;;
   report)
     for domain in lbf bpush mpe rware; do
       curves="docs/results/curves/$domain.csv"

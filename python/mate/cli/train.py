@@ -246,6 +246,16 @@ def cmd_grid(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_record(args: argparse.Namespace) -> int:
+    from mate.experiments import grid
+
+    written = grid.write_record(args.grid_folder, args.to)
+    for label in written:
+        print(f"  recorded   {label}")
+    print(f"record: {len(written)} runs of {args.grid_folder} written to {args.to}")
+    return 0
+
+
 def cmd_presets(args: argparse.Namespace) -> int:
     if args.json:
         out = {
@@ -386,12 +396,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="DIR",
         type=ct.folder_path,
         default=None,
-        help="a folder of finished runs' config.json and summary.json in the grid's layout (e.g. docs/results/runs/curves): "
-        "phases finished there are not run again, unless a phase that runs needs their checkpoint",
+        help="a record of finished runs, as `mate record` writes it (e.g. docs/results/runs/curves): phases finished there "
+        "are not run again; a training run a phase here fine-tunes from is restored from its trained weights there, "
+        "or run again when the record has none",
     )
     g.add_argument("--dry-run", action="store_true", help="list the phases and their state, run nothing")
     _add_common(g, seed=False)
     g.set_defaults(func=cmd_grid)
+
+    c = subparsers.add_parser(
+        "record",
+        help="copy a grid's runs' record (settings, summary, evaluations; trained weights of training runs) to a folder",
+        description="Write the record of a grid folder's runs into RECORD (the folder `mate grid --on-record` reads, in the "
+        "grid's layout; e.g. docs/results/runs/curves for runs/paper/curves): of each run config.json, eval.csv and "
+        "summary.json, and of a training run its trained weights (source.pt), so a grid on another machine fine-tunes "
+        "from them without training again. No checkpoints or episode logs. A finished run on record is not "
+        "overwritten by an unfinished rerun.",
+    )
+    c.add_argument("grid_folder", type=ct.folder_path, help="the grid's --out folder")
+    c.add_argument("--to", metavar="RECORD", type=ct.folder_path, required=True, help="the record folder")
+    c.set_defaults(func=cmd_record)
 
     b = subparsers.add_parser("train-bench", help="training throughput: wall time, steps/s and MATE overhead")
     b.add_argument("--tasks", nargs="+", default=["rware-tiny-2ag", "rware-tiny-4ag"], help="tasks (default rware tiny 2ag and 4ag)")

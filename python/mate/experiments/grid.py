@@ -55,9 +55,10 @@ from mate.config.registry import METHODS
 from mate.config.table1 import TABLE1_ROWS, find_row
 from mate.config.train import TrainConfig
 from mate.errors import TrainingError, TrainingInterrupted
+from mate.experiments.layout import TRAIN, find_run_dirs, parse_run_dir
 from mate.experiments.protocol import Phase, check_reusable, plan_phases
 from mate.files import RunLock, atomic_write_bytes, atomic_write_text, clean_stale_temps
-from mate.training.rundir import CHECKPOINT_NAME, CONFIG_NAME, EVAL_LOG, RUN_ARTEFACTS, SOURCE_NAME, SUMMARY_NAME
+from mate.training.rundir import CHECKPOINT_NAME, CONFIG_NAME, EVAL_LOG, SOURCE_NAME, SUMMARY_NAME, clear_unstarted
 from mate.training.signals import StopSignals
 
 BLOCKS = ("rware", "mpe", "bpush", "lbf")
@@ -231,40 +232,67 @@ def split_on_record(phases: Sequence[Phase], record: str | Path) -> tuple[list[P
 
 
 _MAX_RECORDED_BYTES = 1 << 30
-RESTORED_FILES = (CONFIG_NAME, EVAL_LOG, SOURCE_NAME, SUMMARY_NAME)
-"""What :func:`restore_sources` copies of a recorded training run, in this order (summary.json,
-which marks the run finished, last)."""
+RECORD_FILES = (CONFIG_NAME, EVAL_LOG, SOURCE_NAME, SUMMARY_NAME)
+"""What the record of a finished run holds (:func:`write_record` writes it, :func:`split_on_record`
+and :func:`restore_sources` read it), in the order both copy them (summary.json, which marks the
+run finished, last): its settings, evaluations and summary, and for a training run its trained
+weights, which a testing phase on another machine fine-tunes from. No checkpoint or episode log."""
+
+
+def _record_names(kind: str) -> tuple[str, ...]:
+    """A testing run's record has no trained weights: no phase fine-tunes from it."""
+    return RECORD_FILES if kind == TRAIN else tuple(n for n in RECORD_FILES if n != SOURCE_NAME)
+
+
+def _copy_run_files(src: Path, dst: Path, names: Sequence[str]) -> None:
+    """Copy the regular files `names` of run folder `src` that exist into `dst`, each atomically."""
+    dst.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        f = src / name
+        if f.is_symlink() or (f.exists() and not f.is_file()):
+            raise TrainingError(f"{f} is not a regular file; a record holds plain copies of a run's files")
+        if f.is_file():
+            if f.stat().st_size > _MAX_RECORDED_BYTES:
+                raise TrainingError(f"{f} is larger than {_MAX_RECORDED_BYTES >> 20} MiB; it is no recorded run file")
+            atomic_write_bytes(dst / name, f.read_bytes())
+
+
+def write_record(out: str | Path, record: str | Path) -> list[str]:
+    """Write the record of the grid folder `out`'s runs into `record`, in the grid's layout (what a
+    reproduction commits, e.g. docs/results/runs/curves, and `mate grid --on-record` reads). A run's
+    files are written once it has finished, or while no finished run of it is on record: an
+    unfinished rerun never overwrites the record of a finished one. Returns the labels written."""
+    out, record = Path(out), Path(record)
+    written = []
+    for run in find_run_dirs([out]):
+        key = parse_run_dir(run)
+        if key is None:  # not a phase of a grid
+            continue
+        label = run.relative_to(out).as_posix()
+        if (run / SUMMARY_NAME).is_file() or not (record / label / SUMMARY_NAME).is_file():
+            _copy_run_files(run, record / label, _record_names(key.phase))
+            written.append(label)
+    return written
 
 
 def restore_sources(to_run: Sequence[Phase], recorded: Sequence[Phase], record: str | Path) -> list[Phase]:
     """Put the recorded training runs that phases of `to_run` fine-tune from into this grid's
-    folder: their config.json, eval.csv, trained weights (`source.pt`) and summary.json, so the
-    testing phases load them as if they had been trained here (a folder with only these files
-    cannot be continued, only loaded; its curve stays the record's). A leftover of a run killed
-    before its first checkpoint is cleared first, as a rerun would. Returns the restored phases."""
+    folder: their record (:data:`RECORD_FILES`), so the testing phases load them as if they had
+    been trained here (a folder with only these files cannot be continued, only loaded; its curve
+    stays the record's). A leftover of a run killed before its first checkpoint is cleared first,
+    as a rerun would. Returns the restored phases."""
     record = Path(record)
     wanted = {p.depends_on.run_dir for p in to_run if p.depends_on is not None}
     restored = []
     for p in recorded:
-        if p.kind != "train" or p.run_dir not in wanted or p.is_finished():
+        if p.kind != TRAIN or p.run_dir not in wanted or p.is_finished():
             continue
         src = record / p.label
         if (p.run_dir / CHECKPOINT_NAME).exists():  # split_on_record keeps such a run here
             raise TrainingError(f"{p.run_dir} holds a checkpoint; it continues here instead of being restored from {src}")
         if p.run_dir.exists():
-            for leftover in p.run_dir.iterdir():
-                if leftover.name not in RUN_ARTEFACTS or leftover.is_dir():
-                    raise TrainingError(f"{p.run_dir} holds {leftover.name}, which is no run file; remove it to restore {src}")
-                leftover.unlink()
-        p.run_dir.mkdir(parents=True, exist_ok=True)
-        for name in RESTORED_FILES:
-            f = src / name
-            if f.is_symlink() or (f.exists() and not f.is_file()):
-                raise TrainingError(f"{f} is not a regular file; a record holds plain copies of a run's files")
-            if f.is_file():
-                if f.stat().st_size > _MAX_RECORDED_BYTES:
-                    raise TrainingError(f"{f} is larger than {_MAX_RECORDED_BYTES >> 20} MiB; it is no recorded run file")
-                atomic_write_bytes(p.run_dir / name, f.read_bytes())
+            clear_unstarted(p.run_dir, fix=f"remove it to restore {src}")
+        _copy_run_files(src, p.run_dir, RECORD_FILES)
         restored.append(p)
     return restored
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import random
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +20,7 @@ from mate.algo.rollout import RolloutCollector
 from mate.config.train import TrainConfig
 from mate.errors import TrainingError
 from mate.training import checkpoint as ckpt_io
-from mate.training.rundir import CONFIG_NAME, RUN_ARTEFACTS, SOURCE_NAME, SUMMARY_NAME
+from mate.training.rundir import CONFIG_NAME, SOURCE_NAME, SUMMARY_NAME, clear_unstarted
 from mate.training.state import RunLog, RunState
 
 
@@ -104,14 +103,7 @@ def open_run_dir(
     if run_dir.exists() and any(run_dir.iterdir()):
         if not resume and (run_dir / CONFIG_NAME).exists():
             raise TrainingError(f"run folder {run_dir} already holds a run; pass --resume to continue it or choose another folder")
-        foreign = sorted(p.name for p in run_dir.iterdir() if p.name not in RUN_ARTEFACTS)
-        if foreign:
-            raise TrainingError(
-                f"run folder {run_dir} is not empty and holds no checkpoint ({', '.join(foreign[:5])}); choose another folder"
-            )
-        for p in run_dir.iterdir():  # an interrupted run that never checkpointed: start again
-            if p.name != files.LOCK_NAME:
-                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+        clear_unstarted(run_dir, fix="it is not empty and holds no checkpoint; choose another folder")  # start again
     run_dir.mkdir(parents=True, exist_ok=True)
     files.atomic_write_text(run_dir / CONFIG_NAME, cfg.to_json() + "\n")
     return cfg, None

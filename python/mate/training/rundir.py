@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import os
 import re
+import shutil
 import stat
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -35,6 +36,7 @@ __all__ = [
     "SUMMARY_NAME",
     "TENSORBOARD_DIR",
     "check_logs",
+    "clear_unstarted",
     "log_record",
     "truncate_logs",
 ]
@@ -64,6 +66,22 @@ LOG_FILES = (EPISODES_LOG, EVAL_LOG, METRICS_LOG, DIAGNOSTICS_LOG)
 """The append-only logs, checked against the checkpoint's record on resume."""
 RUN_ARTEFACTS = {*LOG_FILES, CONFIG_NAME, SUMMARY_NAME, SOURCE_NAME, TENSORBOARD_DIR, LOCK_NAME}
 """What a run folder may hold besides its checkpoint; a folder with only these is restarted cleanly."""
+
+
+def clear_unstarted(run_dir: Path, *, fix: str) -> None:
+    """Empty the folder of a run that was killed before its first checkpoint, as a restart of it
+    does: its logs, config, summary and TensorBoard folder go, its lock file stays (the caller may
+    hold it). Anything else in the folder is no run file: a `TrainingError` naming it and `fix`,
+    with nothing removed. The caller has checked that no checkpoint is there."""
+    entries = list(run_dir.iterdir())
+    foreign = sorted(p.name for p in entries if p.name not in RUN_ARTEFACTS or (p.is_dir() and p.name != TENSORBOARD_DIR))
+    if foreign:
+        raise TrainingError(f"run folder {run_dir} holds {', '.join(foreign[:5])}, which is no run file; {fix}")
+    for p in entries:
+        if p.name != LOCK_NAME:
+            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+
+
 _CHUNK = 1 << 20
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -368,12 +369,68 @@ def test_a_killed_grid_leaves_no_worker_training_on(tmp_path):
     proc.communicate(timeout=30)
 
 
-def _record(grid_dir: Path, record: Path, labels) -> None:
-    """What a reproduction commits of each finished run: config.json and summary.json, no checkpoint."""
+def _record(grid_dir: Path, record: Path, labels, *, weights: bool = False) -> None:
+    """What a reproduction commits of the runs `labels` (`grid.write_record`, the one writer);
+    without `weights` as it was before trained weights were recorded (config.json, eval.csv and
+    summary.json only)."""
+    for label in grid.write_record(grid_dir, record):
+        if label not in labels:
+            shutil.rmtree(record / label)
+        elif not weights:
+            (record / label / "source.pt").unlink(missing_ok=True)
+
+
+def test_the_record_holds_each_run_s_small_files_and_a_finished_run_is_never_overwritten_by_a_rerun(tmp_path, capsys):
+    spec = _spec(tmp_path / "a", methods=("scratch", "fine-tune"))
+    assert grid.run_local(spec.phases(), workers=1).ok
+    labels = sorted(p.label for p in spec.phases())
+    record = tmp_path / "record"
+    assert sorted(grid.write_record(tmp_path / "a", record)) == labels
     for label in labels:
-        (record / label).mkdir(parents=True)
-        for name in ("config.json", "summary.json"):
-            (record / label / name).write_text((grid_dir / label / name).read_text())
+        kept = {"config.json", "eval.csv", "summary.json"} | ({"source.pt"} if label.startswith("train/") else set())
+        assert {f.name for f in (record / label).iterdir()} == kept, label
+        for name in kept:
+            assert (record / label / name).read_bytes() == (tmp_path / "a" / label / name).read_bytes()
+    # a rerun that has not finished yet: the finished record stays as it is
+    rerun = tmp_path / "a" / labels[0]
+    (rerun / "summary.json").unlink()
+    (rerun / "eval.csv").write_text("step\n")
+    assert labels[0] not in grid.write_record(tmp_path / "a", record)
+    assert (record / labels[0] / "eval.csv").read_bytes() != b"step\n"
+    # an unfinished run with no finished record is recorded as far as it is (its curve so far)
+    (record / labels[0] / "summary.json").unlink()
+    assert labels[0] in grid.write_record(tmp_path / "a", record)
+    assert (record / labels[0] / "eval.csv").read_text() == "step\n" and not (record / labels[0] / "summary.json").exists()
+    # a link in a run folder is refused, not followed
+    (tmp_path / "a" / labels[1] / "eval.csv").unlink()
+    (tmp_path / "a" / labels[1] / "eval.csv").symlink_to(tmp_path / "a" / labels[0] / "config.json")
+    with pytest.raises(TrainingError, match="is not a regular file"):
+        grid.write_record(tmp_path / "a", tmp_path / "other")
+    # the CLI
+    assert main(["record", str(tmp_path / "missing"), "--to", str(record)]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    (tmp_path / "a" / labels[1] / "eval.csv").unlink()
+    assert main(["record", str(tmp_path / "a"), "--to", str(tmp_path / "cli")]) == 0
+    assert f"record: {len(labels)} runs of" in capsys.readouterr().out
+
+
+def test_restoring_clears_a_leftover_run_but_not_a_foreign_file(tmp_path):
+    spec = _spec(tmp_path / "a", methods=("fine-tune",))
+    assert grid.run_local(spec.phases(), workers=1).ok
+    record = tmp_path / "record"
+    _record(tmp_path / "a", record, [p.label for p in spec.phases() if p.kind == "train"], weights=True)
+    fresh = _spec(tmp_path / "b", methods=("fine-tune",))
+    to_run, on_record = grid.split_on_record(fresh.phases(), record)
+    train_dir = on_record[0].run_dir
+    (train_dir / "tb").mkdir(parents=True)  # a run killed before its first checkpoint
+    (train_dir / "episodes.csv").write_text("partial\n")
+    (train_dir / "notes.txt").write_text("mine\n")
+    with pytest.raises(TrainingError, match="notes.txt, which is no run file; remove it to restore"):
+        grid.restore_sources(to_run, on_record, record)
+    assert (train_dir / "notes.txt").is_file() and (train_dir / "episodes.csv").is_file()  # nothing removed
+    (train_dir / "notes.txt").unlink()
+    assert grid.restore_sources(to_run, on_record, record) == on_record
+    assert {f.name for f in train_dir.iterdir()} == {"config.json", "eval.csv", "source.pt", "summary.json"}
 
 
 def test_phases_finished_on_record_are_not_run_again_unless_a_phase_that_runs_needs_their_checkpoint(tmp_path, capsys):
@@ -433,9 +490,7 @@ def test_a_record_with_trained_weights_fine_tunes_on_a_new_machine_without_train
     trains = [p.label for p in spec.phases() if p.kind == "train"]
     tests = [p.label for p in spec.phases() if p.kind == "test"]
     record = tmp_path / "record"
-    _record(tmp_path / "a", record, trains)
-    for label in trains:
-        (record / label / "source.pt").write_bytes((tmp_path / "a" / label / "source.pt").read_bytes())
+    _record(tmp_path / "a", record, trains, weights=True)
     to_run, on_record = grid.split_on_record(_spec(tmp_path / "b", methods=("fine-tune", "mix-mate")).phases(), record)
     assert sorted(p.label for p in to_run) == sorted(tests) and sorted(p.label for p in on_record) == sorted(trains)
     args = ["grid", "--rows", ROW, "--methods", "fine-tune", "mix-mate", "--seed-list", "0", "--train-steps", "600"]
@@ -466,8 +521,7 @@ def test_a_local_checkpoint_of_a_recorded_training_run_continues_here(tmp_path):
     assert grid.run_local(spec.phases(), workers=1).ok
     label = "train/lbf-8x8-2p-2f/fine-tune/seed0"
     record = tmp_path / "record"
-    _record(tmp_path / "a", record, [label])
-    (record / label / "source.pt").write_bytes((tmp_path / "a" / label / "source.pt").read_bytes())
+    _record(tmp_path / "a", record, [label], weights=True)
     fresh = _spec(tmp_path / "b", methods=("fine-tune",))
     here = fresh.phases()[0]
     assert here.label == label
