@@ -26,6 +26,7 @@
 #                                              config.json, summary.json, eval.csv; a training run's source.pt)
 #                                              to docs/results/runs/
 #   docs/results/paper-budget.sh report        docs/results/paper-budget/<domain>/ (report.md, figures, results.json)
+#                                              and docs/results/paper-budget/table1/ (all domains: the whole table)
 #                                              from the committed curve files alone (no run folders needed)
 # WORKERS (default: CPU count) sets the parallel runs; OUT (default runs/paper) the output root; SEEDS
 # (default "0 1 2") the seeds.
@@ -116,7 +117,15 @@ case "${1:-}" in
       else
         echo "no report for $domain yet (see the error above)"
       fi
-    done ;;
+    done
+    # the whole of Table 1 in one report: every domain's rows against the paper's, the rows not run yet listed
+    files=()
+    for domain in lbf bpush mpe rware; do
+      for f in "docs/results/curves/$domain.csv" "docs/results/curves/$domain-diagnostics.csv"; do [ -f "$f" ] && files+=("$f"); done
+    done
+    "$MATE" report "${files[@]}" --out docs/results/paper-budget/table1 --compare docs/results/paper-table1.csv \
+      --bootstrap-samples 100000 --title "Table 1 at the paper's budgets (runs so far)" >/dev/null
+    echo "wrote docs/results/paper-budget/table1" ;;
   *)
     sed -n '2,35p' "$SELF"; exit 2 ;;
 esac

@@ -12,7 +12,11 @@ from mate.config.registry import METHODS
 from mate.config.steps import format_steps
 from mate.errors import TrainingError
 
-__all__ = ["TABLE1_ROWS", "PhaseSpec", "Table1Row", "find_row"]
+__all__ = ["BLOCKS", "TABLE1_ROWS", "PhaseSpec", "Table1Row", "find_row"]
+
+
+BLOCKS = ("rware", "mpe", "bpush", "lbf")
+"""The domains of Table 1, in the paper's order: a grid selects a block's rows by its name."""
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,11 @@ class Table1Row:
     """Per method: the testing phase (fine-tuning, or training from scratch)."""
     published_scratch_steps: int
     """How long the published scratch baseline actually ran (it is plotted over N_test)."""
+
+    @property
+    def block(self) -> str:
+        """The domain the row belongs to (one of :data:`BLOCKS`): its tasks' family, e.g. `lbf`."""
+        return self.test_task.split("-", 1)[0]
 
     def describe(self) -> str:
         return f"{self.name}: train {self.train_task} ({format_steps(self.n_train)}) -> test {self.test_task} ({format_steps(self.n_test)})"

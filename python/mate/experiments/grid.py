@@ -52,7 +52,7 @@ from types import FrameType
 from typing import Any
 
 from mate.config.registry import METHODS
-from mate.config.table1 import TABLE1_ROWS, find_row
+from mate.config.table1 import BLOCKS, TABLE1_ROWS, find_row
 from mate.config.train import TrainConfig
 from mate.errors import TrainingError, TrainingInterrupted
 from mate.experiments.layout import TRAIN, find_run_dirs, parse_run_dir
@@ -60,9 +60,6 @@ from mate.experiments.protocol import Phase, check_reusable, plan_phases
 from mate.files import RunLock, atomic_write_bytes, atomic_write_text, clean_stale_temps
 from mate.training.rundir import CHECKPOINT_NAME, CONFIG_NAME, EVAL_LOG, SOURCE_NAME, SUMMARY_NAME, clear_unstarted
 from mate.training.signals import StopSignals
-
-BLOCKS = ("rware", "mpe", "bpush", "lbf")
-"""Row blocks of Table 1, selectable by name (`all` selects every row)."""
 
 GRID_FILE = "grid.json"
 STATUS_FILE = "grid-status.json"
@@ -77,7 +74,7 @@ def select_rows(names: Iterable[str]) -> list[str]:
         if name == "all":
             picked = [r.name for r in TABLE1_ROWS]
         elif name in BLOCKS:
-            picked = [r.name for r in TABLE1_ROWS if r.test_task.startswith(name + "-")]
+            picked = [r.name for r in TABLE1_ROWS if r.block == name]
         else:
             try:
                 picked = [find_row(name).name]

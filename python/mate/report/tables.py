@@ -555,20 +555,27 @@ def best_set(values: dict[str, float]) -> set[str]:
     return {m for m, v in shown.items() if v == top}
 
 
-def final_returns(group: Group, source: str, bins: int) -> np.ndarray:
-    return np.array([run_curve(r, source, bins)[1][-1] for r in group.runs], dtype=np.float64)
+LAST_WINDOWS = 10
+"""The second measure of Table 1 beside the final window: the mean of each seed's last ten
+windows (evaluations, for an evaluation source), less sensitive to one noisy window."""
+
+
+def final_returns(group: Group, source: str, bins: int, last: int = 1) -> np.ndarray:
+    """Per seed the final return: its last window, or the mean of its last `last` windows."""
+    return np.array([np.mean(run_curve(r, source, bins)[1][-last:]) for r in group.runs], dtype=np.float64)
 
 
 def table_cells(
-    groups: Sequence[Group], source: str, bins: int, ddof: int = DEFAULT_DDOF
+    groups: Sequence[Group], source: str, bins: int, ddof: int = DEFAULT_DDOF, last: int = 1
 ) -> dict[tuple[str, str | None, str], dict[str, Cell]]:
     """(profile, train task, test task) -> method -> cell, with the bold marks of Table 1 (see
-    :func:`bold_set`); `ddof` of the standard deviation across seeds."""
+    :func:`bold_set`); `ddof` of the standard deviation across seeds; `last`: each seed's return
+    is the mean of its last `last` windows (1: the final window, as the paper)."""
     table: dict[tuple[str, str | None, str], dict[str, Cell]] = defaultdict(dict)
     for g in groups:
         if g.phase != "test" or g.test_task is None or not g.runs:
             continue
-        finals = final_returns(g, source, bins)
+        finals = final_returns(g, source, bins, last)
         table[(g.profile, g.train_task, g.test_task)][g.method] = Cell(g, finals, float(iqm(finals)), seed_std(finals, ddof))
     for cells in table.values():
         marked = bold_set({m: (c.iqm, c.std) for m, c in cells.items()})
@@ -740,55 +747,111 @@ def read_paper_table(path: str | Path) -> dict[tuple[str, str], dict[str, PaperC
     return dict(out)
 
 
-def comparison_table(
+def _labels(methods: Sequence[str], chosen: set[str]) -> str:
+    """The labels of the `chosen` methods, in the order of `methods` (– for none)."""
+    return ", ".join(METHOD_LABELS.get(m, m) for m in methods if m in chosen) or "–"
+
+
+def _block_of(train_task: str | None, test_task: str) -> str | None:
+    """The Table-1 block of a row (None for a row not in Table 1)."""
+    return next((r.block for r in TABLE1_ROWS if (r.train_task, r.test_task) == (train_task, test_task)), None)
+
+
+@dataclass(frozen=True)
+class Agreement:
+    """How one row of ours compares with the published one: whether our best method is bold in
+    the paper, and whether the paper's best is bold in ours (None: not judged, see
+    :func:`comparison_table`)."""
+
+    ours_best_in_paper_bold: bool | None
+    paper_best_in_our_bold: bool | None
+
+
+def agreement_line(agreements: Sequence[Agreement]) -> str:
+    """The two counts of a comparison, in one sentence."""
+    judged = [a for a in agreements if a.ours_best_in_paper_bold is not None]
+    first = sum(bool(a.ours_best_in_paper_bold) for a in judged)
+    second = sum(bool(a.paper_best_in_our_bold) for a in judged)
+    return (
+        f"Our best method is bold in the paper in {first} of {len(judged)} rows, and the paper's best is bold in ours in "
+        f"{second} of {len(judged)} (judged at the printed precision; rows where all our methods tie or some have no "
+        "finished run are not counted; the paper's bold marks as published)."
+    )
+
+
+def compare_rows(
     table: dict[tuple[str, str | None, str], dict[str, Cell]],
     paper: dict[tuple[str, str], dict[str, PaperCell]],
     profile: str,
     methods: Sequence[str],
-) -> str:
-    """Ours beside the published IQMs, our best method(s) and the paper's bold ones, and whether
-    they agree: every method with our best printed IQM is bold in the paper. Rows where all our
-    methods tie (all bold at the printed precision) have no winner and are not counted; nor are
-    rows where a method the paper reports has no finished run of ours yet (no best can be named)."""
-    lines = [
-        "| testing task | "
-        + " | ".join(f"{METHOD_LABELS.get(m, m)} ours / paper" for m in methods)
-        + " | best ours | bold in paper | agree |",
-        "| --- | " + " | ".join("---:" for _ in methods) + " | --- | --- | --- |",
-    ]
-    agree_count, rows = 0, 0
-    for key in sorted((k for k in table if k[0] == profile), key=_row_order):
-        cells = table[key]
-        pub = paper.get((str(key[1]), key[2]), {})
-        row = [key[2]]
+    blocks: Iterable[str] = (),
+) -> list[tuple[tuple[str | None, str], list[str], Agreement]]:
+    """Per row (ours, and the published rows of `blocks` and of the Table-1 blocks ours touch
+    that have no run of ours yet) its cells as printed and its :class:`Agreement`, in Table-1
+    order."""
+    ours_keys = {(k[1], k[2]) for k in table if k[0] == profile}
+    blocks = {*blocks, *(b for k in ours_keys if (b := _block_of(*k)) is not None)}
+    not_run = {k for k in paper if k not in ours_keys and _block_of(*k) in blocks}
+    out = []
+    for key in sorted(ours_keys | not_run, key=lambda k: _row_order((profile, k[0], k[1]))):
+        cells = table.get((profile, key[0], key[1]), {})
+        pub = paper.get((str(key[0]), key[1]), {})
+        row = [key[1]]
         for m in methods:
             c, ref = cells.get(m), pub.get(m)
             ours_text = f"{c.iqm:.{PRECISION}f}" if c else "–"
             row.append(f"{ours_text} / {ref.iqm:.{PRECISION}f}" if ref else (f"{ours_text} / –" if c else "–"))
         ours = {m: (c.iqm, c.std) for m, c in cells.items() if not math.isnan(c.iqm)}
-        best = best_set({m: v for m, (v, _) in ours.items()})
+        best, ours_bold = best_set({m: v for m, (v, _) in ours.items()}), bold_set(ours)
         bold = {m for m, ref in pub.items() if ref.bold}
-        tied = len(ours) > 1 and bold_set(ours) == set(ours)  # every method within one std: no winner
-        missing = [m for m in methods if m in pub and m not in ours]
-        ok = None if tied or missing or not best or not bold else best <= bold
-        if ok is not None:
-            rows += 1
-            agree_count += bool(ok)
-        best_text = ", ".join(METHOD_LABELS.get(m, m) for m in methods if m in best) or "–"
-        if missing:
+        paper_best = best_set({m: ref.iqm for m, ref in pub.items()})
+        tied = len(ours) > 1 and ours_bold == set(ours)  # every method within one std: no winner
+        missing = [m for m in methods if m in pub and m not in ours] if ours else []
+        judged = not (tied or missing or not best or not bold)
+        agreement = Agreement(best <= bold if judged else None, paper_best <= ours_bold if judged else None)
+        if not ours:
+            best_text = "not run yet"
+        elif missing:
             best_text = f"incomplete ({len(ours)} of {len(ours) + len(missing)} methods)"
+        elif tied:
+            best_text = "all tied"
+        else:
+            best_text = _labels(methods, best)
+        verdict = {True: "yes", False: "no", None: "–"}
         row += [
-            "all tied" if tied and not missing else best_text,
-            ", ".join(METHOD_LABELS.get(m, m) for m in methods if m in bold) or "–",
-            {True: "yes", False: "no", None: "–"}[ok],
+            best_text,
+            _labels(methods, bold),
+            verdict[agreement.ours_best_in_paper_bold],
+            _labels(methods, paper_best),
+            _labels(methods, ours_bold),
+            verdict[agreement.paper_best_in_our_bold],
         ]
-        lines.append("| " + " | ".join(row) + " |")
-    lines += [
-        "",
-        f"Our best method is bold in the paper in {agree_count} of {rows} rows (judged at the printed precision; "
-        "rows where all our methods tie or some have no finished run are not counted; the paper's bold marks as published).",
+        out.append((key, row, agreement))
+    return out
+
+
+def comparison_table(
+    table: dict[tuple[str, str | None, str], dict[str, Cell]],
+    paper: dict[tuple[str, str], dict[str, PaperCell]],
+    profile: str,
+    methods: Sequence[str],
+    blocks: Iterable[str] = (),
+) -> str:
+    """Ours beside the published IQMs, both ways round: our best method(s) and the paper's bold
+    ones (agree: every method with our best printed IQM is bold in the paper), and the paper's
+    best and our bold ones (agree: the paper's best is bold in ours). Rows where all our methods
+    tie (all bold at the printed precision) have no winner and are not counted; nor are rows where
+    a method the paper reports has no finished run of ours yet. The published rows of `blocks`
+    and of the blocks ours touch that have no run of ours are listed as not run yet."""
+    lines = [
+        "| testing task | "
+        + " | ".join(f"{METHOD_LABELS.get(m, m)} ours / paper" for m in methods)
+        + " | best ours | bold in paper | agree | best in paper | bold ours | agree |",
+        "| --- | " + " | ".join("---:" for _ in methods) + " | --- | --- | --- | --- | --- | --- |",
     ]
-    return "\n".join(lines)
+    rows = compare_rows(table, paper, profile, methods, blocks)
+    lines += ["| " + " | ".join(row) + " |" for _, row, _ in rows]
+    return "\n".join([*lines, "", agreement_line([a for _, _, a in rows])])
 
 
 def plot_curves(
@@ -900,6 +963,10 @@ def _write_report(
     except OSError as err:
         raise ReportError(f"cannot create the output folder {out}: {err.strerror or err}") from None
     table = table_cells(reportable, source, bins, ddof)
+    table_last = table_cells(reportable, source, bins, ddof, last=LAST_WINDOWS)
+    last_what = f"{LAST_WINDOWS} windows" if source == "train" else f"{LAST_WINDOWS} evaluations"
+    # the Table-1 blocks any run belongs to (a training phase too): their rows not run yet are listed
+    blocks = {r.block for r in TABLE1_ROWS for g in groups if r.train_task == g.train_task or r.test_task == g.test_task}
     methods = [m for m in METHODS if any(g.method == m for g in reportable)]
     ylabel = "return (sum over agents)"
     lines = [f"# {title}", ""]
@@ -911,7 +978,7 @@ def _write_report(
         f"Curves: IQM across seeds with stratified-bootstrap 95 % CIs ({n_resamples:,} resamples); dashed: a method none of whose "
         "runs has finished yet, drawn as far as its runs are."
     )
-    results: dict[str, Any] = {"source": source, "bins": bins, "ddof": ddof, "groups": []}
+    results: dict[str, Any] = {"source": source, "bins": bins, "ddof": ddof, "last_windows": LAST_WINDOWS, "groups": []}
     curve_rows: list[list[Any]] = []
     for profile in profiles:
         lines += ["", f"## Fine-tuning (profile `{profile}`)", ""]
@@ -920,12 +987,17 @@ def _write_report(
                 (g.profile, g.train_task, str(g.test_task), g.method): len(g.unfinished) for g in groups if g.phase == "test" and not g.runs
             }
             lines.append(markdown_table(table, profile, methods, unstarted))
+            lines += ["", f"The same cells on the mean of each seed's last {last_what}:", ""]
+            lines.append(markdown_table(table_last, profile, methods, unstarted))
             if paper is not None and compare is not None:
                 lines += [
                     "",
                     f"### Against the published Table 1 ({comparison_path(compare).name})",
                     "",
-                    comparison_table(table, paper, profile, methods),
+                    comparison_table(table, paper, profile, methods, blocks),
+                    "",
+                    f"On the mean of the last {last_what}: "
+                    + agreement_line([a for _, _, a in compare_rows(table_last, paper, profile, methods, blocks)]),
                 ]
         else:
             lines.append("(no finished testing-phase runs)")
@@ -967,6 +1039,7 @@ def _write_report(
                                 "unfinished": [str(r.path) for r in g.unfinished],
                                 "total_steps": g.total_steps,
                                 "final_returns": final_returns(g, source, bins).tolist(),
+                                "last_window_means": final_returns(g, source, bins, LAST_WINDOWS).tolist(),
                             }
                         )
                         for i in range(len(c.x)):

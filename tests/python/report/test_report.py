@@ -267,6 +267,53 @@ def test_a_row_with_methods_not_yet_finished_names_no_best_and_is_not_counted(tm
     assert "| incomplete (1 of 5 methods) | Fine-tune, Mix-MATE | – |" in partial and "in 0 of 0 rows" in partial, partial
 
 
+def test_agreement_is_judged_both_ways_and_rows_not_run_yet_of_the_same_block_are_listed(tmp_path):
+    """Ours: Fine-tune and Mix-MATE best (both print 0.81), the rest below."""
+    root = make_grid(tmp_path / "grid", seeds=(0, 1, 2))
+    groups = [g for g in group_runs(find_runs([root])) if g.runs]
+    table = table_cells(groups, "train", 100)
+    paper = {  # row 1: the paper's best (Mix-MATE) is bold in ours; row 2: its best (Cen-MATE) is not
+        ROWS[0]: {m: PaperCell(1.0 if m == "mix-mate" else 0.5, 0.0, m in ("fine-tune", "mix-mate")) for m in LEVEL},
+        ROWS[1]: {m: PaperCell(1.0 if m == "cen-mate" else 0.5, 0.0, m in ("fine-tune", "mix-mate", "cen-mate")) for m in LEVEL},
+        ("lbf-8x8-4p-4f", "lbf-15x15-4p-6f"): {m: PaperCell(0.5, 0.0, True) for m in LEVEL},  # same block, not run
+        ("rware-tiny-2ag", "rware-small-2ag"): {m: PaperCell(0.5, 0.0, True) for m in LEVEL},  # another block
+    }
+    text = comparison_table(table, paper, "paper", list(LEVEL))
+    assert "| Fine-tune, Mix-MATE | Fine-tune, Mix-MATE | yes | Mix-MATE | Fine-tune, Mix-MATE | yes |" in text, text
+    assert "| Fine-tune, Mix-MATE | Fine-tune, Cen-MATE, Mix-MATE | yes | Cen-MATE | Fine-tune, Mix-MATE | no |" in text, text
+    assert (
+        "| lbf-15x15-4p-6f | – / 0.50 | – / 0.50 | – / 0.50 | – / 0.50 | – / 0.50 | not run yet |" in text and "rware-small-2ag" not in text
+    ), text
+    assert "in 2 of 2 rows, and the paper's best is bold in ours in 1 of 2" in text, text
+    # a block ours has only training runs of (the report passes it): its rows are listed too
+    assert "| rware-small-2ag | – / 0.50 |" in comparison_table(table, paper, "paper", list(LEVEL), blocks=["rware"])
+
+
+def test_the_last_ten_windows_are_a_second_measure(tmp_path):
+    """The fixture's returns ramp up to `level` at the last step, one episode every 25 steps: its
+    last ten of 100 windows (10 steps each) hold the episodes at 900, 900 (carried), 925, 925,
+    950, 950, 950, 975, 975 and 1000 steps, a mean of 0.945 × level."""
+    root = make_grid(tmp_path / "grid", seeds=(0, 1))
+    out = tmp_path / "rep"
+    md = write_report([root], out, n_resamples=100, compare=_paper_file(tmp_path)).read_text()
+    results = json.loads((out / "results.json").read_text())
+    assert results["last_windows"] == 10
+    for g in results["groups"]:
+        if g["phase"] == "test":
+            levels = [LEVEL[g["method"]] + 0.01 * s for s in g["seeds"]]
+            assert np.allclose(g["final_returns"], levels) and np.allclose(g["last_window_means"], np.multiply(levels, 0.945))
+    assert "The same cells on the mean of each seed's last 10 windows:" in md
+    assert f"| **{0.945 * 0.80:.2f} ± {0.945 * 0.005:.2f}** |" in md, md  # Mix-MATE: seeds at 0.795 and 0.805
+    assert md.count("Our best method is bold in the paper in") == 2 and "On the mean of the last 10 windows: Our best" in md
+
+
+def _paper_file(tmp_path: Path) -> Path:
+    path = tmp_path / "paper.csv"
+    rows = [f"{tr},{te},{m},0.5,0.1,{int(m == 'fine-tune')}" for tr, te in ROWS for m in LEVEL]
+    path.write_text("train_task,test_task,method,iqm,std,bold\n" + "\n".join(rows) + "\n")
+    return path
+
+
 def test_std_is_ddof_0_by_default_and_ddof_1_on_request(tmp_path):
     root = make_grid(tmp_path / "grid", seeds=(0, 1, 2))
     groups = [g for g in group_runs(find_runs([root])) if g.runs]
