@@ -119,7 +119,10 @@ class GridSpec:
             find_row(r)
 
     def phases(self) -> list[Phase]:
-        """Every phase once, training phases first, seed-major (so whole seeds finish early)."""
+        """Every phase once, seed-major, and within a seed by training task (in the order of the
+        rows), its training phases before its testing phases: so whole seeds, and within one the
+        rows of one training task, finish early (a reproduction that stops part-way has whole rows
+        on record, not every training run and no row)."""
         seen: dict[Path, Phase] = {}
         for seed in self.seeds:
             for row in self.rows:
@@ -140,7 +143,8 @@ class GridSpec:
         phases = list(seen.values())
         if not phases:
             raise TrainingError("the grid selects no phases (scratch has no training phase); pick other methods")
-        return sorted(phases, key=lambda p: (p.seed, p.kind != "train"))
+        group = {task: i for i, task in enumerate(dict.fromkeys(find_row(r).train_task for r in self.rows))}
+        return sorted(phases, key=lambda p: (p.seed, group[p.table_row.train_task], p.kind != "train"))
 
     def shared_settings(self) -> dict[str, Any]:
         return {k: _jsonable(getattr(self, k)) for k in _SHARED_SETTINGS}

@@ -57,6 +57,13 @@ def test_phases_share_training_runs():
         if dep is not None:  # the training run shared by the rows (same folder), scheduled earlier
             assert dep.run_dir in order and order[dep.run_dir] < order[p.run_dir]
     assert [p.seed for p in phases] == sorted(p.seed for p in phases)  # seed-major
+    # within a seed, by training task: the LBF rows of lbf-8x8-2p-2f (trained, then tested)
+    # come before anything of lbf-8x8-4p-4f, so a grid stopped part-way has whole rows done
+    lbf = grid.GridSpec(rows=tuple(grid.select_rows(["lbf"])), seeds=(0,), out="/tmp/x").phases()
+    tasks = [p.table_row.train_task for p in lbf]
+    assert tasks == sorted(tasks, key=["lbf-8x8-2p-2f", "lbf-8x8-4p-4f"].index) and len(lbf) == 2 * (4 + 3 * 5)
+    first = lbf[: 4 + 3 * 5]
+    assert [p.kind for p in first] == ["train"] * 4 + ["test"] * 15
 
 
 def test_scheduler_respects_dependencies_capacity_and_failures(tmp_path):
