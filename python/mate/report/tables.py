@@ -59,15 +59,16 @@ from mate.files import (
     repo_hint,
     shown_path,
 )
+from mate.report.claims import claims_table, judge_all
 from mate.report.curves import COLUMNS as CURVE_COLUMNS
 from mate.report.curves import DIAGNOSTICS_COLUMNS as DIAGNOSTICS_FILE_COLUMNS
 from mate.report.curves import POINTS as CURVE_POINTS
 from mate.report.figures import check_output_folder, check_outputs, save_figures
+from mate.report.marks import PRECISION, best_set, bold_set
 from mate.report.stats import DEFAULT_DDOF, bin_curve, iqm, seed_std, stratified_bootstrap_ci
 from mate.training.rundir import CONFIG_NAME, DIAGNOSTICS_LOG, EPISODES_LOG, EVAL_LOG, SUMMARY_NAME
 
 SOURCES = ("train", "eval-greedy", "eval-stochastic")
-PRECISION = 2
 """Decimals of the table cells; ties and the best method are judged at this precision."""
 METHOD_LABELS = {m.name: m.label for m in REGISTRY.values()}
 """How tables and figures name each method (from the registry)."""
@@ -526,35 +527,6 @@ class Cell:
     bold: bool = False
 
 
-def printed(value: float) -> float:
-    """`value` as the table prints it (PRECISION decimals), as a float; -0.00 counts as 0.00."""
-    return float(f"{value:.{PRECISION}f}") + 0.0
-
-
-def _tol() -> float:
-    return 0.5 * 10.0**-PRECISION * 1e-6  # float noise of the printed values' subtraction only
-
-
-def bold_set(values: dict[str, tuple[float, float]]) -> set[str]:
-    """Methods whose printed IQM is the highest printed IQM, or within one printed standard
-    deviation (of that best method) of it. `values`: method -> (iqm, std)."""
-    shown = {m: (printed(v), printed(sd)) for m, (v, sd) in values.items() if not math.isnan(v)}
-    if not shown:
-        return set()
-    top = max(v for v, _ in shown.values())
-    best_std = max(sd for v, sd in shown.values() if v == top)  # several tie for the best: the widest
-    return {m for m, (v, _) in shown.items() if v >= top - best_std - _tol()}
-
-
-def best_set(values: dict[str, float]) -> set[str]:
-    """Methods whose printed IQM is the highest printed IQM (several when they tie)."""
-    shown = {m: printed(v) for m, v in values.items() if not math.isnan(v)}
-    if not shown:
-        return set()
-    top = max(shown.values())
-    return {m for m, v in shown.items() if v == top}
-
-
 LAST_WINDOWS = 10
 """The second measure of Table 1 beside the final window: the mean of each seed's last ten
 windows (evaluations, for an evaluation source), less sensitive to one noisy window."""
@@ -582,6 +554,15 @@ def table_cells(
         for m, c in cells.items():
             c.bold = m in marked
     return dict(table)
+
+
+def _claim_values(
+    table: dict[tuple[str, str | None, str], dict[str, Cell]], profile: str
+) -> dict[tuple[str, str], dict[str, tuple[float, float]]]:
+    """The rows of `profile` as the claims read them: (train, test) -> method -> (IQM, std)."""
+    return {
+        (k[1], k[2]): {m: (c.iqm, c.std) for m, c in cells.items()} for k, cells in table.items() if k[0] == profile and k[1] is not None
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -999,6 +980,24 @@ def _write_report(
                     f"On the mean of the last {last_what}: "
                     + agreement_line([a for _, _, a in compare_rows(table_last, paper, profile, methods, blocks)]),
                 ]
+                published = {k: {m: (c.iqm, c.std) for m, c in row.items()} for k, row in paper.items()}
+                bold = {k: {m for m, c in row.items() if c.bold} for k, row in paper.items()}
+                columns = [
+                    ("the published table", published),
+                    ("ours, final window", _claim_values(table, profile)),
+                    (f"ours, last {last_what}", _claim_values(table_last, profile)),
+                ]
+                lines += [
+                    "",
+                    "### The paper's claims",
+                    "",
+                    "Each qualitative claim of the paper's Sec. 5.2 as a rule over the rows it is about (docs/evaluation.md, "
+                    '"The paper\'s claims"), judged on the printed IQMs: it holds once enough rows agree, fails once too many '
+                    "disagree, and is open until then.",
+                    "",
+                    claims_table(columns, bold),
+                ]
+                results.setdefault("claims", {})[profile] = judge_all(columns, bold)
         else:
             lines.append("(no finished testing-phase runs)")
         if any(g.profile == profile and g.phase == "train" for g in groups):

@@ -12,14 +12,12 @@ from mate.cli.app import main
 from mate.config.registry import METHODS
 from mate.config.train import make_config
 from mate.errors import MateError, ReportError
+from mate.report.marks import best_set, bold_set, printed
 from mate.report.tables import (
     PaperCell,
-    best_set,
-    bold_set,
     comparison_table,
     find_runs,
     group_runs,
-    printed,
     read_paper_table,
     table_cells,
     write_report,
