@@ -728,6 +728,16 @@ def read_paper_table(path: str | Path) -> dict[tuple[str, str], dict[str, PaperC
     return dict(out)
 
 
+def published_claim_inputs(
+    paper: dict[tuple[str, str], dict[str, PaperCell]],
+) -> tuple[dict[tuple[str, str], dict[str, tuple[float, float]]], dict[tuple[str, str], set[str]]]:
+    """A published table as :func:`mate.report.claims.judge` reads it: the (IQM, std) of each
+    cell, and the methods printed in bold in each row."""
+    values = {k: {m: (c.iqm, c.std) for m, c in row.items()} for k, row in paper.items()}
+    bold = {k: {m for m, c in row.items() if c.bold} for k, row in paper.items()}
+    return values, bold
+
+
 def _labels(methods: Sequence[str], chosen: set[str]) -> str:
     """The labels of the `chosen` methods, in the order of `methods` (– for none)."""
     return ", ".join(METHOD_LABELS.get(m, m) for m in methods if m in chosen) or "–"
@@ -980,8 +990,7 @@ def _write_report(
                     f"On the mean of the last {last_what}: "
                     + agreement_line([a for _, _, a in compare_rows(table_last, paper, profile, methods, blocks)]),
                 ]
-                published = {k: {m: (c.iqm, c.std) for m, c in row.items()} for k, row in paper.items()}
-                bold = {k: {m for m, c in row.items() if c.bold} for k, row in paper.items()}
+                published, bold = published_claim_inputs(paper)
                 columns = [
                     ("the published table", published),
                     ("ours, final window", _claim_values(table, profile)),

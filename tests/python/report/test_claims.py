@@ -11,16 +11,13 @@ from test_report import make_grid
 
 from mate.config.table1 import TABLE1_ROWS, find_row
 from mate.report.claims import ALL, CLAIMS, claims_table, judge, judge_all
-from mate.report.tables import PAPER_TABLE, read_paper_table, write_report
+from mate.report.tables import PAPER_TABLE, published_claim_inputs, read_paper_table, write_report
 
 BY_NAME = {c.name: c for c in CLAIMS}
 
 
 def _published():
-    paper = read_paper_table(PAPER_TABLE)
-    values = {k: {m: (c.iqm, c.std) for m, c in row.items()} for k, row in paper.items()}
-    bold = {k: {m for m, c in row.items() if c.bold} for k, row in paper.items()}
-    return values, bold
+    return published_claim_inputs(read_paper_table(PAPER_TABLE))
 
 
 def _key(test_task: str) -> tuple[str, str]:
